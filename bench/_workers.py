@@ -333,14 +333,18 @@ class _GemmRecorder:
         ops: collections.Counter = collections.Counter()
         self.calls, self.ops = calls, ops
         meta = self.META
+        # Functional, out= and in-place overloads (the fused update writes with out=).
+        mms = (aten.mm.default, aten.mm.out)
+        addmms = (aten.addmm.default, aten.addmm.out, aten.addmm_.default)
+        bmms = (aten.bmm.default, aten.bmm.out, aten.baddbmm.default, aten.baddbmm.out)
+        gemms = mms + addmms + bmms
 
         class Mode(TorchDispatchMode):
             def __torch_dispatch__(self, func, types, args=(), kwargs=None):
                 kwargs = kwargs or {}
                 name = func.__name__.split('.')[0]
                 tensors = [x for x in args if isinstance(x, torch.Tensor)]
-                if func in (aten.mm.default, aten.addmm.default, aten.bmm.default,
-                            aten.baddbmm.default):
+                if func in gemms:
                     ops['gemm'] += 1
                 elif name in meta:
                     ops['metadata'] += 1
@@ -348,11 +352,11 @@ class _GemmRecorder:
                     ops['large_elementwise'] += 1
                 else:
                     ops['small'] += 1
-                if func in (aten.mm.default, aten.addmm.default):
-                    x, w = (args[0], args[1]) if func is aten.mm.default else (args[1], args[2])
+                if func in mms or func in addmms:
+                    x, w = (args[0], args[1]) if func in mms else (args[1], args[2])
                     calls[(1, x.shape[0], x.shape[1], w.shape[1], _trans(x), _trans(w))] += 1
-                elif func in (aten.bmm.default, aten.baddbmm.default):
-                    x, w = (args[0], args[1]) if func is aten.bmm.default else (args[1], args[2])
+                elif func in bmms:
+                    x, w = (args[0], args[1]) if func in bmms[:2] else (args[1], args[2])
                     calls[(x.shape[0], x.shape[1], x.shape[2], w.shape[2], False, False)] += 1
                 return func(*args, **kwargs)
 
@@ -436,6 +440,9 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
         # time is the framework floor (Python, dispatch, autograd engine, optimizers, replay).
         floor_agent = _filled_agent(obs_dim, act_dim, a, hidden_sizes=(8, 8), batch_size=8)
         floor_agent.update(block)
+        # The autograd reference implementation of the same update, timed alongside.
+        ref_agent = _filled_agent(obs_dim, act_dim, a, update_impl='autograd')
+        ref_agent.update(block)
         rec = _GemmRecorder()
         with rec.mode:
             agent.update(1)
@@ -448,11 +455,13 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
         tiny = torch.ones(4, device=device)
         act = torch.randn(batch, hidden[0], device=device)
         upd, sq, gsum, t_small, t_large, floor = [], [], [], [], [], []
-        upd_wall = []
+        upd_wall, upd_ref = [], []
         for _ in range(rounds):
             t_wall = time.perf_counter()
             upd.append(_time_block(lambda: agent.update(block), 1, device, clock) / block)
             upd_wall.append((time.perf_counter() - t_wall) / block)
+            upd_ref.append(_time_block(lambda: ref_agent.update(block), 1, device, clock)
+                           / block)
             sq.append(_time_block(lambda: torch.mm(x, w), 100, device, clock))
             floor.append(_time_block(lambda: floor_agent.update(block), 1, device, clock)
                          / block)
@@ -480,6 +489,9 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
             'gemm_shapes': [[list(k), c] for k, c in sorted(rec.calls.items())],
             'update_ms': 1e3 * t_upd, 'update_ms_rounds': [1e3 * v for v in upd],
             'update_wall_ms': 1e3 * statistics.median(upd_wall),
+            'update_impl': agent.config.update_impl,
+            'update_ms_autograd': 1e3 * statistics.median(upd_ref),
+            'fused_vs_autograd': t_upd / statistics.median(upd_ref),
             'matmul_gflops': gflops, 'matmul_gflops_rounds': [sq_flops / v / 1e9 for v in sq],
             'matmul_shape': [batch, hidden[0], hidden[0]],
             'roofline_ms': 1e3 * roof, 'update_vs_roofline': t_upd / roof,

@@ -27,16 +27,22 @@ def _nodes(context):
     algo_file = os.path.join(params, 'algos', f'{algo}.yaml')
     if os.path.exists(algo_file):
         files.append(algo_file)
+    # The policy computes episode value scores only for algorithms that read them (a user
+    # params_file, loaded after, can still turn them on).
+    from ued_ros.core.teachers import REGISTRY
+    scoring = ([{'score_episodes': bool(REGISTRY[algo].needs_value_scores)}]
+               if algo in REGISTRY else [])
     extra = LaunchConfiguration('params_file').perform(context)
-    if extra:
-        files.append(extra)
+    user = [extra] if extra else []
+    files += user
     nodes = []
     for role in roles:
         ns = f'/ued/{role}'
         nodes.append(Node(package='ued_ros', executable='simulator', namespace=ns,
                           parameters=[*files, {'env': env, 'role': role}]))
         nodes.append(Node(package='ued_ros', executable='policy', namespace=ns,
-                          parameters=[*files, {'env': env, 'role': role}]))
+                          parameters=[*files[:len(files) - len(user)], *scoring, *user,
+                                      {'env': env, 'role': role}]))
     nodes.append(Node(package='ued_ros', executable='teacher', namespace='/ued',
                       parameters=[*files, {'env': env, 'algo': algo}]))
     nodes.append(Node(package='ued_ros', executable='curriculum', namespace='/ued',

@@ -6,6 +6,7 @@
     num_envs: 1
     total_steps: 0                # env steps over all slots; 0 = run until stopped (paper: 5,760,000)
     gae_lambda: 0.95              # GAE lambda of PLR scores (dcd default)
+    score_episodes: true          # value scores of finished episodes; train / launch set it per algorithm
     checkpoint_every: 10000
     checkpoint_replay: false
     eval_interval: 16000          # paper section 5.1: evaluate every 16,000 steps ...
@@ -34,4 +35,5 @@
       torch_threads: 1            # one thread per process: 2 threads collapse when cores are shared
       device: cpu
       fused_adam: true
+      update_impl: fused          # hand-written backward (sac/fused.py); autograd = the reference
       seed: 0

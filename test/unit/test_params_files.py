@@ -89,3 +89,18 @@ def test_scale_preset_overrides_algorithm_paper_values(tmp_path):
     dr = build_params(RunSpec(algo='dr', scale='smoke', run_dir=str(tmp_path / 'd')),
                       ('protagonist',))[node_key('teacher')]
     assert not any(k.startswith('algo_config.') for k in dr)
+
+
+def test_policy_scores_episodes_only_for_value_scored_algorithms(tmp_path):
+    from ued_ros.cli.train import RunSpec, build_params, node_key
+    from ued_ros.core.teachers import REGISTRY
+
+    assert {n for n, cls in REGISTRY.items() if cls.needs_value_scores} == {
+        'plr', 'plr_robust', 'accel'}
+    for algo, cls in REGISTRY.items():
+        spec = RunSpec(algo=algo, scale='smoke', run_dir=str(tmp_path / algo))
+        policy = build_params(spec, cls.roles)[node_key('policy')]
+        assert policy['score_episodes'] is cls.needs_value_scores, algo
+    spec = RunSpec(algo='dr', scale='smoke', run_dir=str(tmp_path / 'on'),
+                   overrides=['policy.score_episodes=true'])
+    assert build_params(spec, ('protagonist',))[node_key('policy')]['score_episodes'] is True

@@ -126,6 +126,12 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     algo_file = pdir / 'algos' / f'{spec.algo}.yaml'
     if algo_file.is_file():
         layers.append(load_params_file(algo_file))
+    from ued_ros.core.teachers import REGISTRY
+
+    # Value scores cost the policy a forward pass over every finished episode: only the
+    # algorithms that read them get them (user files and --set can still turn them on).
+    layers.append({node_key('policy'): {
+        'score_episodes': bool(REGISTRY[spec.algo].needs_value_scores)}})
     layers.append(_only_algo_fields(load_params_file(scale_file), spec.algo))
     layers += [_user_file(spec, p) for p in spec.params_files]
     params = merge(*layers)

@@ -23,6 +23,7 @@ so the metrics continue without gaps or duplicated steps.
 
 from __future__ import annotations
 
+import array
 import collections
 import json
 import os
@@ -75,6 +76,11 @@ class PolicyNode(Node):
         self.total_steps = declare('total_steps', 0,
                                    'stop after this many env steps, all slots (0: never)')
         self.gae_lambda = declare('gae_lambda', 0.95, 'GAE lambda of the PLR value scores')
+        self.score_episodes = declare(
+            'score_episodes', True,
+            'compute value scores of finished episodes (GAE L1 / positive value loss, mean V). '
+            'Only value-scored teachers (plr, plr_robust, accel) use them; ued-ros train and '
+            'the launch file set this from the algorithm')
         self.checkpoint_path = declare('checkpoint_path', '', 'checkpoint file ("": none)')
         self.checkpoint_every = declare('checkpoint_every', 10000,
                                         'env steps between checkpoints')
@@ -280,8 +286,9 @@ class PolicyNode(Node):
         if not np.all(np.isfinite(actions)):
             self._numerical_fault(f'policy produced NaN/Inf actions for state seq {seq}')
             return
+        # array.array: the float32 bytes go in as one block (a list is checked element-wise).
         out = self._ActionBatch(seq=seq, num_envs=n, act_dim=self.act_dim,
-                                action=actions.ravel().tolist())
+                                action=array.array('f', actions.tobytes()))
         self.action_pub.publish(out)
         self._last_action_t = time.monotonic()
         self.last_seq, self.last_action = seq, out
@@ -320,7 +327,7 @@ class PolicyNode(Node):
             if start[i]:
                 # A fault episode is reported (flagged, unscored) like any other, at its end.
                 self._score_episode(i, int(msg.seq), ep, final[i], bool(term[i]),
-                                    unscored=bool(fault[i]))
+                                    unscored=bool(fault[i]) or not self.score_episodes)
                 self.episodes[i] = _Episode()
                 self.episodes[i].obs.append(obs[i])
             else:
@@ -352,7 +359,7 @@ class PolicyNode(Node):
         key = (slot, end_seq)
         if ep.partial or unscored:
             # Joined mid-way or a numerical fault: the return is the simulator's, value scores
-            # would be wrong.
+            # would be wrong (or the teacher does not use them: score_episodes false).
             raw = self._raw.pop(key, None)
             if raw is not None:
                 self._publish_scored(raw, None, self.steps)

@@ -23,6 +23,7 @@ from torch.nn import functional as F
 
 from ued_ros.core.errors import CheckpointError, ConfigError
 from ued_ros.core.sac.config import SACConfig
+from ued_ros.core.sac.fused import FusedUpdate
 from ued_ros.core.sac.networks import Actor, NumpyActor, TwinQ
 from ued_ros.core.sac.normalize import ObsNormalizer, RewardNormalizer
 from ued_ros.core.sac.replay import Batch, ReplayBuffer
@@ -180,6 +181,9 @@ class SACAgent:
         self.value_gen = torch.Generator(device=self.device)
         self.value_gen.manual_seed(int(seeds[3].generate_state(1)[0]))
 
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+        self._fused: FusedUpdate | None = None  # buffers of update_impl='fused'
         self.env_steps = 0  # env steps passed to observe(), stored or not
         self.num_updates = 0  # gradient updates run so far
 
@@ -287,7 +291,9 @@ class SACAgent:
                      terminated=batch.terminated)
 
     def _checked(self, name: str, loss: torch.Tensor) -> float:
-        value = loss.item()
+        return self._finite(name, loss.item())
+
+    def _finite(self, name: str, value: float) -> float:
         if not math.isfinite(value):
             raise NonFiniteLossError(name, value, self.num_updates + 1)
         return value
@@ -300,55 +306,78 @@ class SACAgent:
         sums = dict.fromkeys(METRIC_KEYS, 0.0)
         if num_updates <= 0:
             return sums
-        cfg = self.config
-        critic_params = list(self.critic.parameters())
-        target_params = list(self.critic_target.parameters())
+        step = self._fused_update if self.config.update_impl == 'fused' else self._autograd_update
         for _ in range(num_updates):
-            raw = self.replay.sample(cfg.batch_size, self.sample_rng, self.device)
-            b = self._prepare(raw)
-
-            # Critic: regress both Q heads on the clipped double-Q soft target.
-            with torch.no_grad():
-                next_u, next_log_prob = self.actor.sample(b.next_obs, self.update_gen)
-                tq1, tq2 = self.critic_target(b.next_obs, next_u)
-                target = soft_td_target(b.rewards, b.terminated, torch.min(tq1, tq2),
-                                        next_log_prob, cfg.gamma, self.alpha)
-            q1, q2 = self.critic(b.obs, b.actions)
-            critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
-            sums['train/critic_loss'] += self._checked('train/critic_loss', critic_loss)
-            self.critic_opt.zero_grad(set_to_none=True)
-            critic_loss.backward()
-            self.critic_opt.step()
-
-            # Actor: maximise E[min Q(s, u) - alpha log pi(u|s)] (critic weights frozen).
-            self.critic.requires_grad_(False)
-            u, log_prob = self.actor.sample(b.obs, self.update_gen)
-            pq1, pq2 = self.critic(b.obs, u)
-            actor_loss = (self.alpha * log_prob - torch.min(pq1, pq2)).mean()
-            self.critic.requires_grad_(True)
-            sums['train/actor_loss'] += self._checked('train/actor_loss', actor_loss)
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
-
-            # Temperature: move log alpha so the entropy tracks the target.
-            if self.alpha_opt is not None:
-                alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-                sums['train/alpha_loss'] += self._checked('train/alpha_loss', alpha_loss)
-                self.alpha_opt.zero_grad(set_to_none=True)
-                alpha_loss.backward()
-                self.alpha_opt.step()
-                self.alpha = self.log_alpha.exp().item()
-
+            b = self._prepare(self.replay.sample(self.config.batch_size, self.sample_rng,
+                                                 self.device))
+            step(b, sums)
             with torch.no_grad():
                 # One multi-tensor op instead of one lerp_ per parameter (same arithmetic).
-                torch._foreach_lerp_(target_params, critic_params, cfg.tau)
-                sums['train/entropy'] -= log_prob.mean().item()
-                sums['train/q_mean'] += 0.5 * (q1.mean() + q2.mean()).item()
+                torch._foreach_lerp_(self._target_params, self._critic_params, self.config.tau)
             sums['train/alpha'] += self.alpha
             self.num_updates += 1
         self.numpy_actor.sync(self.actor)
         return {k: v / num_updates for k, v in sums.items()}
+
+    def _autograd_update(self, b: Batch, sums: dict[str, float]) -> None:
+        """One update with modules and ``loss.backward()`` (the readable reference)."""
+        cfg = self.config
+        # Critic: regress both Q heads on the clipped double-Q soft target.
+        with torch.no_grad():
+            next_u, next_log_prob = self.actor.sample(b.next_obs, self.update_gen)
+            tq1, tq2 = self.critic_target(b.next_obs, next_u)
+            target = soft_td_target(b.rewards, b.terminated, torch.min(tq1, tq2),
+                                    next_log_prob, cfg.gamma, self.alpha)
+        q1, q2 = self.critic(b.obs, b.actions)
+        critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+        sums['train/critic_loss'] += self._checked('train/critic_loss', critic_loss)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # Actor: maximise E[min Q(s, u) - alpha log pi(u|s)] (critic weights frozen).
+        self.critic.requires_grad_(False)
+        u, log_prob = self.actor.sample(b.obs, self.update_gen)
+        pq1, pq2 = self.critic(b.obs, u)
+        actor_loss = (self.alpha * log_prob - torch.min(pq1, pq2)).mean()
+        self.critic.requires_grad_(True)
+        sums['train/actor_loss'] += self._checked('train/actor_loss', actor_loss)
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+
+        # Temperature: move log alpha so the entropy tracks the target.
+        if self.alpha_opt is not None:
+            alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+            sums['train/alpha_loss'] += self._checked('train/alpha_loss', alpha_loss)
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_opt.step()
+            self.alpha = self.log_alpha.exp().item()
+        with torch.no_grad():
+            sums['train/entropy'] -= log_prob.mean().item()
+            sums['train/q_mean'] += 0.5 * (q1.mean() + q2.mean()).item()
+
+    def _fused_update(self, b: Batch, sums: dict[str, float]) -> None:
+        """The same update with hand-written backward passes (:mod:`ued_ros.core.sac.fused`)."""
+        f = self._fused
+        if f is None or f.batch != b.obs.shape[0]:
+            f = self._fused = FusedUpdate(self, b.obs.shape[0])
+        critic_loss, q_mean = f.critic_loss(b.obs, b.actions, b.rewards, b.next_obs,
+                                            b.terminated)
+        sums['train/critic_loss'] += self._finite('train/critic_loss', critic_loss)
+        f.critic_step()
+        actor_loss, mean_log_prob = f.actor_loss(b.obs)
+        sums['train/actor_loss'] += self._finite('train/actor_loss', actor_loss)
+        f.actor_step(b.obs)
+        if self.alpha_opt is not None:
+            g = -(mean_log_prob + self.target_entropy)
+            sums['train/alpha_loss'] += self._finite('train/alpha_loss',
+                                                     self.log_alpha.item() * g)
+            f.alpha_step(g)
+            self.alpha = self.log_alpha.exp().item()
+        sums['train/entropy'] -= mean_log_prob
+        sums['train/q_mean'] += q_mean
 
     # ----------------------------------------------------------------------------- checkpoints
     def _meta(self) -> dict[str, Any]:
@@ -401,6 +430,7 @@ class SACAgent:
                 for k in keys if theirs.get(k) != mine[k]]
         if diff:
             raise CheckpointError('SAC checkpoint does not match this agent: ' + '; '.join(diff))
+        self._fused = None  # its cached optimiser-state lists would point at replaced tensors
         self.actor.load_state_dict(state['actor'])
         self.critic.load_state_dict(state['critic'])
         self.critic_target.load_state_dict(state['critic_target'])

@@ -8,7 +8,10 @@ from dataclasses import dataclass
 
 from ued_ros.core.errors import ConfigError
 
-__all__ = ['SACConfig']
+__all__ = ['SACConfig', 'UPDATE_IMPLS']
+
+UPDATE_IMPLS = ('fused', 'autograd')
+"""Allowed values of :attr:`SACConfig.update_impl` (same arithmetic, see ``sac/fused.py``)."""
 
 
 @dataclass
@@ -59,6 +62,8 @@ class SACConfig:
     """Torch device of the networks and the update (cpu or cuda[:N])."""
     fused_adam: bool = True
     """Use the fused Adam kernel when this torch build supports it on the device."""
+    update_impl: str = 'fused'
+    """Gradient update code: fused (hand-written backward, preallocated) or autograd (reference)."""
     seed: int = 0
     """Seed of network initialisation, exploration noise and replay sampling."""
 
@@ -104,6 +109,8 @@ class SACConfig:
         if not isinstance(self.device, str) or not (
                 self.device == 'cpu' or self.device.startswith(('cuda', 'mps', 'xpu'))):
             raise bad('device', "allowed: 'cpu', 'cuda', 'cuda:N' (or another torch device)")
+        if self.update_impl not in UPDATE_IMPLS:
+            raise bad('update_impl', f'allowed: one of {", ".join(UPDATE_IMPLS)}')
         if not _is_int(self.seed) or self.seed < 0:
             raise bad('seed', 'allowed: an integer >= 0')
         return self

@@ -108,6 +108,9 @@ class Teacher(abc.ABC):
     """Students this algorithm needs."""
     config_cls: ClassVar[type | None] = None
     """Dataclass of this algorithm's hyperparameters (None if it has none)."""
+    needs_value_scores: ClassVar[bool] = False
+    """Whether observe() uses the students' value scores (GAE L1 / positive value loss, mean
+    V); if not, the policy nodes skip computing them (``score_episodes: false``)."""
 
     def __init__(self, space: LevelSpace, config: Any = None, seed: int = 0):
         """Create the teacher over ``space`` with a typed ``config`` and a seed."""

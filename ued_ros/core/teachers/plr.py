@@ -140,6 +140,7 @@ class PLR(Teacher):
     """Prioritized Level Replay; subclasses change the score default and learning on new levels."""
 
     name = 'plr'
+    needs_value_scores = True
     config_cls = PLRConfig
     train_on_new: ClassVar[bool] = True
     """Whether the student learns on newly generated levels (False = robust PLR)."""

@@ -1,0 +1,302 @@
+"""The SAC gradient update with hand-written backward passes into preallocated buffers.
+
+:meth:`SACAgent.update` has two implementations of the same arithmetic, chosen by
+``SACConfig.update_impl``:
+
+- ``'autograd'``: the readable reference (modules, losses, ``loss.backward()``);
+- ``'fused'`` (this module): the same losses differentiated by hand. Every activation, gradient
+  and temporary lives in a buffer allocated once per batch size, every matmul writes with
+  ``out=`` (weight gradients straight into ``param.grad``), and the critic pass of the actor
+  loss only propagates to the action columns of the first layer. There is no autograd graph,
+  no allocation and no per-op bookkeeping. On one CPU thread this cuts the update time by
+  about a fifth (``bench/perf.py`` times both side by side: ``fused_vs_autograd``). The ops
+  are device-generic torch ops, so it runs wherever the reference runs.
+
+The parameters, optimisers, random streams and draw order are those of the agent, so one update
+of either implementation from the same state gives the same weights up to float rounding
+(``test/unit/test_sac_fused.py`` checks gradients and weights against the reference).
+
+Maths (per sample; B = batch size; u = tanh(x) the unit action, x = mean + std * eps):
+
+- critic loss ``L_c = mean((Q1 - y)^2) + mean((Q2 - y)^2)``: ``dL_c/dQk = 2 (Qk - y) / B``;
+- actor loss ``L_a = mean(alpha log pi - min(Q1, Q2))`` with
+  ``log pi = sum_i(-eps_i^2 / 2 - log std_i - log(2 pi) / 2 - log(1 - u_i^2))``:
+  ``dL_a/dx = (alpha * 2u - (1 - u^2) dminQ/du) / B`` (``d log(1 - tanh(x)^2)/dx = -2u``),
+  ``dL_a/dlog_std = dL_a/dx * std * eps - alpha / B``, then through
+  ``log_std = MIN + (MAX - MIN) (tanh(s) + 1) / 2``: ``ds = dlog_std (MAX - MIN) (1 - t^2) / 2``;
+- temperature loss ``L_alpha = -mean(log_alpha (log pi + H))``: ``dL/dlog_alpha = -mean(log pi + H)``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import torch
+from torch import nn
+
+from ued_ros.core.sac.networks import LOG_STD_MAX, LOG_STD_MIN
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ued_ros.core.sac.agent import SACAgent
+
+__all__ = ['FusedUpdate']
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+_LOG2 = math.log(2.0)
+_STD_SPAN = 0.5 * (LOG_STD_MAX - LOG_STD_MIN)
+
+
+def _linears(seq: nn.Sequential) -> list[nn.Linear]:
+    return [m for m in seq if isinstance(m, nn.Linear)]
+
+
+class _MLP:
+    """Forward/backward of a Linear-ReLU stack with its activations kept in buffers."""
+
+    def __init__(self, layers: list[nn.Linear], batch: int, relu_last: bool,
+                 device: torch.device):
+        self.layers = layers
+        self.relu_last = relu_last
+        kw = {'device': device, 'dtype': torch.float32}
+        self.out = [torch.empty(batch, m.out_features, **kw) for m in layers]
+        self.grad = [torch.empty(batch, m.out_features, **kw) for m in layers]
+
+    def forward(self, x: torch.Tensor, weights: list[nn.Linear] | None = None) -> torch.Tensor:
+        """Run ``x`` through the stack (``weights``: other layers of the same shapes)."""
+        layers = self.layers if weights is None else weights
+        last = len(layers) - 1
+        h = x
+        for i, m in enumerate(layers):
+            z = self.out[i]
+            torch.addmm(m.bias, h, m.weight.t(), out=z)
+            if i < last or self.relu_last:
+                z.clamp_min_(0.0)
+            h = z
+        return h
+
+    def backward(self, x: torch.Tensor, dout: torch.Tensor, weight_grads: bool,
+                 input_cols: slice | None = None, dinput: torch.Tensor | None = None) -> None:
+        """Backpropagate ``dout`` (gradient of the last output; overwritten).
+
+        ``weight_grads`` writes every layer's weight and bias gradient into ``.grad``;
+        ``dinput`` receives the gradient of the input columns ``input_cols``.
+        """
+        last = len(self.layers) - 1
+        dz = dout
+        for i in range(last, -1, -1):
+            m = self.layers[i]
+            if i < last or self.relu_last:
+                # ReLU backward in place: zero where the output was clamped to 0.
+                torch.ops.aten.threshold_backward.grad_input(dz, self.out[i], 0.0,
+                                                             grad_input=dz)
+            h_prev = self.out[i - 1] if i > 0 else x
+            if weight_grads:
+                torch.mm(dz.t(), h_prev, out=m.weight.grad)
+                torch.sum(dz, 0, out=m.bias.grad)
+            if i > 0:
+                torch.mm(dz, m.weight, out=self.grad[i - 1])
+                dz = self.grad[i - 1]
+            elif dinput is not None:
+                w = m.weight if input_cols is None else m.weight[:, input_cols]
+                torch.mm(dz, w, out=dinput)
+
+
+class _AdamStep:
+    """``optimizer.step()`` of a fused torch Adam without its per-call Python bookkeeping.
+
+    The first call runs the optimiser itself (it creates the state); later calls run the kernel
+    it runs (``_fused_adam_``) on lists gathered once, after one increment of the step counts
+    (made views into one tensor), reading lr, betas, eps and weight decay from the
+    param group every time.
+    Optimisers that are not fused (or have options this does not cover) always use ``step()``.
+    """
+
+    def __init__(self, opt: torch.optim.Optimizer):
+        self.opt = opt
+        group = opt.param_groups[0]
+        self.direct = (len(opt.param_groups) == 1 and bool(group.get('fused'))
+                       and not group.get('amsgrad') and not group.get('maximize')
+                       and not group.get('capturable') and not group.get('differentiable')
+                       and not group.get('decoupled_weight_decay')
+                       and not isinstance(group['lr'], torch.Tensor))
+        self.lists: tuple[list[torch.Tensor], ...] | None = None
+
+    def __call__(self) -> None:
+        if not self.direct or self.lists is None:
+            self.opt.step()
+            if self.direct:
+                ps = self.opt.param_groups[0]['params']
+                st = [self.opt.state[p] for p in ps]
+                # The step counts become elements of one tensor (still one 0-d tensor per
+                # parameter, as torch keeps them): one increment per step for all of them.
+                self.steps = torch.stack([s['step'] for s in st])
+                for i, s in enumerate(st):
+                    s['step'] = self.steps[i]
+                self.lists = (ps, [s['exp_avg'] for s in st], [s['exp_avg_sq'] for s in st],
+                              [s['step'] for s in st])
+            return
+        g = self.opt.param_groups[0]
+        params, m, v, steps = self.lists
+        self.steps.add_(1)
+        torch._fused_adam_(params, [p.grad for p in params], m, v, [], steps, lr=g['lr'],
+                           beta1=g['betas'][0], beta2=g['betas'][1],
+                           weight_decay=g['weight_decay'], eps=g['eps'], amsgrad=False,
+                           maximize=False)
+
+
+class FusedUpdate:
+    """Buffers and hand-written backward passes for one agent at one batch size."""
+
+    def __init__(self, agent: SACAgent, batch: int):
+        self.agent = agent
+        self.batch = batch
+        dev = agent.device
+        kw = {'device': dev, 'dtype': torch.float32}
+        od, ad = agent.obs_dim, agent.act_dim
+        self.obs_dim, self.act_dim = od, ad
+        actor = agent.actor
+        for p in self._all_params():
+            if p.grad is None:
+                p.grad = torch.zeros_like(p)
+        self.trunk = _MLP(_linears(actor.trunk), batch, True, dev)
+        q1, q2 = _linears(agent.critic.q1), _linears(agent.critic.q2)
+        self.critics = [_MLP(q1, batch, False, dev), _MLP(q2, batch, False, dev)]
+        self.targets = [_linears(agent.critic_target.q1), _linears(agent.critic_target.q2)]
+        self.heads = [actor.mean_head, actor.log_std_head]
+        e = lambda *shape: torch.empty(*shape, **kw)  # noqa: E731
+        self.x_in = e(batch, od + ad)       # critic input [obs, unit action]
+        self.mean, self.s, self.t = e(batch, ad), e(batch, ad), e(batch, ad)
+        self.log_std, self.std, self.eps = e(batch, ad), e(batch, ad), e(batch, ad)
+        self.x, self.u, self.tmp = e(batch, ad), e(batch, ad), e(batch, ad)
+        self.logp_terms, self.logp = e(batch, ad), e(batch)
+        self.target, self.tq = e(batch), e(batch)
+        self.dq = [e(batch, 1), e(batch, 1)]
+        self.du = [e(batch, ad), e(batch, ad)]
+        self.dx, self.dls = e(batch, ad), e(batch, ad)
+        self.dh = e(batch, actor.mean_head.in_features)
+        self.q_sel = torch.empty(batch, dtype=torch.bool, device=dev)
+        self.q_sel2 = torch.empty(batch, dtype=torch.bool, device=dev)
+        self.zero = torch.zeros((), **kw)
+        self.critic_adam = _AdamStep(agent.critic_opt)
+        self.actor_adam = _AdamStep(agent.actor_opt)
+        self.alpha_adam = _AdamStep(agent.alpha_opt) if agent.alpha_opt is not None else None
+
+    def __deepcopy__(self, memo: dict) -> None:
+        """A copied agent rebuilds its buffers (they are a cache bound to this agent)."""
+        return None
+
+    def _all_params(self) -> list[torch.Tensor]:
+        a = self.agent
+        return list(a.actor.parameters()) + list(a.critic.parameters()) + (
+            [a.log_alpha] if a.alpha_opt is not None else [])
+
+    # ------------------------------------------------------------------ actor forward
+    def _policy(self, obs: torch.Tensor, gen: torch.Generator) -> None:
+        """Fill mean, t, log_std, std, eps, x, u and logp for ``obs`` (a sampled action)."""
+        h = self.trunk.forward(obs)
+        mh, sh = self.heads
+        torch.addmm(mh.bias, h, mh.weight.t(), out=self.mean)
+        torch.addmm(sh.bias, h, sh.weight.t(), out=self.s)
+        torch.tanh(self.s, out=self.t)
+        torch.add(self.t, 1.0, out=self.log_std).mul_(_STD_SPAN).add_(LOG_STD_MIN)
+        torch.exp(self.log_std, out=self.std)
+        torch.randn(self.eps.shape, generator=gen, out=self.eps)
+        torch.addcmul(self.mean, self.std, self.eps, out=self.x)
+        torch.tanh(self.x, out=self.u)
+        # log N(eps) - log std - log(1 - tanh(x)^2), the last as 2 (log 2 - x - softplus(-2x)).
+        lt, tmp = self.logp_terms, self.tmp
+        torch.mul(self.x, -2.0, out=tmp)
+        torch.logaddexp(tmp, self.zero, out=tmp)          # softplus(-2x)
+        tmp.add_(self.x).sub_(_LOG2).mul_(2.0)            # -2 (log 2 - x - softplus(-2x))
+        torch.mul(self.eps, self.eps, out=lt).mul_(-0.5).sub_(self.log_std).sub_(_HALF_LOG_2PI)
+        lt.add_(tmp)
+        torch.sum(lt, 1, out=self.logp)
+
+    def _critic_input(self, obs: torch.Tensor, unit_action: torch.Tensor) -> torch.Tensor:
+        self.x_in[:, :self.obs_dim].copy_(obs)
+        self.x_in[:, self.obs_dim:].copy_(unit_action)
+        return self.x_in
+
+    # ------------------------------------------------------------------ critic
+    @torch.no_grad()
+    def critic_loss(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                    next_obs: torch.Tensor, terminated: torch.Tensor) -> tuple[float, float]:
+        """Forward pass of the critic loss; return (loss, mean of Q1 and Q2)."""
+        a, cfg = self.agent, self.agent.config
+        self._policy(next_obs, a.update_gen)
+        x = self._critic_input(next_obs, self.u)
+        c1, c2 = self.critics
+        self.tq.copy_(c1.forward(x, self.targets[0]).view(-1))
+        torch.minimum(self.tq, c2.forward(x, self.targets[1]).view(-1), out=self.tq)
+        # y = r + gamma (1 - terminated) (min Q' - alpha log pi')
+        self.tq.sub_(self.logp, alpha=a.alpha)
+        torch.mul(terminated, -cfg.gamma, out=self.target).add_(cfg.gamma)
+        self.target.mul_(self.tq).add_(rewards)
+
+        x = self._critic_input(obs, actions)
+        loss = q_mean = 0.0
+        for c, dq in zip(self.critics, self.dq):
+            q = c.forward(x).view(-1)
+            torch.sub(q, self.target, out=dq.view(-1))
+            loss += float(dq.view(-1).dot(dq.view(-1))) / self.batch
+            q_mean += 0.5 * float(q.mean())
+        return loss, q_mean
+
+    @torch.no_grad()
+    def critic_step(self) -> None:
+        """Backpropagate the loss of :meth:`critic_loss` into the critics and step them."""
+        for c, dq in zip(self.critics, self.dq):
+            dq.mul_(2.0 / self.batch)
+            c.backward(self.x_in, dq, weight_grads=True)
+        self.critic_adam()
+
+    # ------------------------------------------------------------------ actor
+    @torch.no_grad()
+    def actor_loss(self, obs: torch.Tensor) -> tuple[float, float]:
+        """Sample actions for ``obs``; return (actor loss, mean log pi)."""
+        a = self.agent
+        self._policy(obs, a.update_gen)
+        x = self._critic_input(obs, self.u)
+        q1 = self.critics[0].forward(x).view(-1)
+        q2 = self.critics[1].forward(x).view(-1)
+        torch.le(q1, q2, out=self.q_sel)
+        torch.where(self.q_sel, q1, q2, out=self.tq)
+        torch.mul(self.logp, a.alpha, out=self.target).sub_(self.tq)
+        return float(self.target.mean()), float(self.logp.mean())
+
+    @torch.no_grad()
+    def actor_step(self, obs: torch.Tensor) -> None:
+        """Backpropagate the loss of :meth:`actor_loss` into the actor and step it."""
+        a = self.agent
+        B = self.batch
+        cols = slice(self.obs_dim, self.obs_dim + self.act_dim)
+        for k, c in enumerate(self.critics):
+            # dL/dQk = -1/B on the rows where Qk is the minimum (Q1 on ties), else 0.
+            sel = self.q_sel if k == 0 else torch.logical_not(self.q_sel, out=self.q_sel2)
+            torch.mul(sel, -1.0 / B, out=self.dq[k].view(-1))
+            c.backward(self.x_in, self.dq[k], weight_grads=False, input_cols=cols,
+                       dinput=self.du[k])
+        du = self.du[0].add_(self.du[1])                              # dL/du
+        dx, dls = self.dx, self.dls
+        torch.mul(self.u, self.u, out=dx).neg_().add_(1.0).mul_(du)   # (1 - u^2) dL/du
+        dx.add_(self.u, alpha=2.0 * a.alpha / B)                      # + alpha/B d log pi/dx
+        torch.mul(dx, self.std, out=dls).mul_(self.eps).sub_(a.alpha / B)
+        torch.mul(self.t, self.t, out=self.tmp).neg_().add_(1.0).mul_(_STD_SPAN)
+        dls.mul_(self.tmp)                                            # dL/ds
+        mh, sh = self.heads
+        h = self.trunk.out[-1]
+        torch.mm(dx.t(), h, out=mh.weight.grad)
+        torch.sum(dx, 0, out=mh.bias.grad)
+        torch.mm(dls.t(), h, out=sh.weight.grad)
+        torch.sum(dls, 0, out=sh.bias.grad)
+        torch.mm(dx, mh.weight, out=self.dh)
+        self.dh.addmm_(dls, sh.weight)
+        self.trunk.backward(obs, self.dh, weight_grads=True)
+        self.actor_adam()
+
+    @torch.no_grad()
+    def alpha_step(self, grad: float) -> None:
+        """Step log alpha with the gradient ``-mean(log pi + H)`` of the temperature loss."""
+        self.agent.log_alpha.grad.fill_(grad)
+        self.alpha_adam()
