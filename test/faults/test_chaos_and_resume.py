@@ -65,6 +65,11 @@ def test_kills_faults_supervisor_death_and_resume(ros_env, tmp_path, procs, faul
         injected.append((key, sig.name, progress()))
         wait_for(lambda: node_pids(train.pid).get(key) not in (None, pids[key]), 60,
                  what=f'{key} restarted by the supervisor')
+        # The graph must be training again (a new episode row past the one at the kill) before
+        # the next kill: a policy killed before a restarted simulator's first state would never
+        # see that restart.
+        wait_for(lambda: progress() > injected[-1][2], 180,
+                 what=f'training to continue after the restart of {key}')
     # Finally the supervisor dies by SIGKILL: the nodes get SIGTERM (PR_SET_PDEATHSIG) and end.
     # First let the restarted policy train again (its steps went back to its checkpoint).
     policy_log = run / 'proc' / 'protagonist_policy.log'

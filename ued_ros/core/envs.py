@@ -241,11 +241,14 @@ class EnvSlots:
         start = np.zeros(n, bool)
         final = np.empty((n, self.obs_dim), np.float32)
         ended = []
+        # One clip and one finiteness check for all slots (per-slot numpy calls cost ~5 us each).
+        bad = ~np.isfinite(actions).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise FloatingPointError(f'slot {i}: action contains NaN/Inf: {actions[i]}')
+        clipped = np.clip(actions, self.action_low, self.action_high)
         for i, env in enumerate(self.envs):
-            a = np.clip(actions[i], self.action_low, self.action_high)
-            if not np.all(np.isfinite(a)):
-                raise FloatingPointError(f'slot {i}: action contains NaN/Inf: {actions[i]}')
-            obs, r, te, tr, fa = env.step(a)
+            obs, r, te, tr, fa = env.step(clipped[i])
             self._ret[i] += r
             self._len[i] += 1
             reward[i], term[i], trunc[i], fault[i] = r, te, tr, fa
