@@ -50,6 +50,8 @@ TARGETS = {
     'replay_bytes_vs_sb3': ('<=', 0.5),
 }
 TRAIN_ENVS = ('HalfCheetah-v5', 'Humanoid-v5')
+PIPELINE_GROUPS = 2
+"""simulator.pipeline_groups of the pipelined collection runs (configurations with >= 2 envs)."""
 ENV_DIMS = {'HalfCheetah-v5': (17, 6), 'Humanoid-v5': (348, 17)}
 
 
@@ -164,10 +166,12 @@ def bench_roofline(s: dict[str, Any], device: str, envs: list[str]) -> dict[str,
 
 # ------------------------------------------------------------------------------ 4
 def _graph_collect(env_id: str, n: int, mode: str, s: dict[str, Any], device: str,
-                   executor: str, tmp: pathlib.Path) -> dict[str, Any]:
+                   executor: str, tmp: pathlib.Path, groups: int = 1) -> dict[str, Any]:
     # random: the warm-up phase never ends; policy: policy actions from step 0, no updates.
     sac = ([f'policy.sac.learning_starts={10**9}'] if mode == 'random' else
            ['policy.sac.learning_starts=0', 'policy.sac.updates_per_interval=0'])
+    if groups > 1:
+        sac.append(f'simulator.pipeline_groups={groups}')
     run = H.GraphRun(env_id, num_envs=n, workdir=tmp / f'collect_{n}_{mode}_{time.monotonic_ns()}',
                      overrides=_graph_overrides(device, executor) + sac)
     start = lambda x: x.get('steps', 0) >= 200 * n  # noqa: E731
@@ -190,13 +194,17 @@ def bench_collect(s: dict[str, Any], device: str, executor: str, env_id: str,
         for mode in s['collect_modes']:
             rounds = []
             for r in range(s['collect_repeats']):
-                order = ['graph', 'syncvec'] + ([f'graph_{other}'] if compare else [])
+                order = (['graph', 'syncvec'] + ([f'graph_{other}'] if compare else [])
+                         + (['graph_pipelined'] if n >= 2 else []))
                 order = order[r % len(order):] + order[:r % len(order)]
                 row: dict[str, Any] = {'order': order}
                 for kind in order:
                     H.log(f'collect {env_id} x{n} {mode} round {r + 1}: {kind}')
                     if kind == 'graph':
                         row[kind] = _graph_collect(env_id, n, mode, s, device, executor, tmp)
+                    elif kind == 'graph_pipelined':
+                        row[kind] = _graph_collect(env_id, n, mode, s, device, executor, tmp,
+                                                   groups=PIPELINE_GROUPS)
                     elif kind.startswith('graph_'):
                         row[kind] = _graph_collect(env_id, n, mode, s, device, other, tmp)
                     else:
@@ -210,6 +218,11 @@ def bench_collect(s: dict[str, Any], device: str, executor: str, env_id: str,
                 if compare:
                     row[f'graph_{other}_ratio'] = (row[f'graph_{other}']['steps_per_s']
                                                    / row['syncvec']['steps_per_s'])
+                if 'graph_pipelined' in row:
+                    gp = row['graph_pipelined']
+                    row['pipelined_ratio'] = gp['steps_per_s'] / row['syncvec']['steps_per_s']
+                    row['pipelined_ratio_cpu'] = (gp['steps_per_cpu_s'] / o if o and
+                                                  gp.get('steps_per_cpu_s') else None)
                 rounds.append(row)
             out[f'{n}_{mode}'] = {
                 'num_envs': n, 'actions': mode, 'env': env_id, 'rounds': rounds,
@@ -220,6 +233,10 @@ def bench_collect(s: dict[str, Any], device: str, executor: str, env_id: str,
                 'ratio_cpu': H.summary([x['ratio_cpu'] for x in rounds]),
                 f'graph_{other}_ratio': H.summary([x.get(f'graph_{other}_ratio')
                                                    for x in rounds]),
+                'pipeline_groups': PIPELINE_GROUPS if n >= 2 else 1,
+                'pipelined_ratio': H.summary([x.get('pipelined_ratio') for x in rounds]),
+                'pipelined_ratio_cpu': H.summary([x.get('pipelined_ratio_cpu')
+                                                  for x in rounds]),
                 # Cost per lockstep step the graph adds over SyncVectorEnv (ms).
                 'graph_overhead_ms_per_step': H.summary([
                     1e3 * n / x['graph']['steps_per_s'] - 1e3 * n / x['syncvec']['steps_per_s']
@@ -262,9 +279,9 @@ def measure_rtt(env_id: str, executor: str, samples: int, warmup: int, device: s
             self.rtt_ns: list[int] = []
             self._tp = (-1, 0)
 
-        def _publish_state(self, r):
-            self._tp = (self.seq, time.perf_counter_ns())
-            super()._publish_state(r)
+        def _publish_state(self, r, group=0):
+            self._tp = (self.seqs[group], time.perf_counter_ns())
+            super()._publish_state(r, group)
 
         def _on_action(self, msg):
             t = time.perf_counter_ns()
@@ -400,6 +417,12 @@ def table(res: dict[str, Any]) -> str:
             'graph vs SyncVectorEnv', _rng(c['graph_steps_per_s'], 0),
             _rng(c['syncvec_steps_per_s'], 0), c['ratio'], 'collect_vs_syncvec',
             c.get('ratio_cpu'))
+        if c.get('pipelined_ratio', {}).get('n'):
+            gp = H.summary([x['graph_pipelined']['steps_per_s'] for x in c['rounds']])
+            row(f'collect env steps/s {c["env"]} x{c["num_envs"]} ({c["actions"]} actions): '
+                f'graph with pipeline_groups {c["pipeline_groups"]} vs SyncVectorEnv',
+                _rng(gp, 0), _rng(c['syncvec_steps_per_s'], 0), c['pipelined_ratio'],
+                'collect_vs_syncvec', c.get('pipelined_ratio_cpu'))
     rp = res.get('replay')
     if rp:
         row(f'replay bytes, 1e6 {rp["env"]} transitions: ours vs SB3 default',
@@ -448,11 +471,21 @@ def headline(res: dict[str, Any], executor: str) -> dict[str, Any]:
     col = res.get('collect', {})
     if col:
         # The paper's configuration (16 env slots, warm-up) where measured, else the largest.
+        # With several slots, the graph as configured for collection: slot groups pipelined
+        # (simulator.pipeline_groups); the one-group figure stays alongside.
         key = '16_random' if '16_random' in col else sorted(col)[-1]
-        h['collect_vs_syncvec'] = col[key]['ratio']['median']
-        h['collect_vs_syncvec_cpu'] = col[key].get('ratio_cpu', {}).get('median')
-        h['collect_vs_syncvec_config'] = key
+        c = col[key]
+        piped = bool(c.get('pipelined_ratio', {}).get('n'))
+        pick = 'pipelined_ratio' if piped else 'ratio'
+        h['collect_vs_syncvec'] = c[pick]['median']
+        h['collect_vs_syncvec_cpu'] = c.get(f'{pick}_cpu', {}).get('median')
+        h['collect_vs_syncvec_config'] = key + (f'_pipeline_groups_{c["pipeline_groups"]}'
+                                                if piped else '')
+        h['collect_vs_syncvec_one_group'] = c['ratio']['median']
         h['collect_vs_syncvec_by_config'] = {k: c['ratio']['median'] for k, c in col.items()}
+        h['collect_vs_syncvec_by_config'].update({
+            f'{k}_pipeline_groups_{c["pipeline_groups"]}': c['pipelined_ratio']['median']
+            for k, c in col.items() if c.get('pipelined_ratio', {}).get('n')})
     if res.get('replay'):
         h['replay_bytes_vs_sb3'] = res['replay']['ratio']
     rtt = res.get('rtt')

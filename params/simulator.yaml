@@ -10,3 +10,4 @@
     resend_period_s: 30.0         # fallback: republish an unanswered state (a restarted policy is served when it appears)
     stats_period_s: 2.0
     executor: single              # single | events
+    pipeline_groups: 1            # slot groups in flight at once; 2 overlaps stepping with acting (many slots)

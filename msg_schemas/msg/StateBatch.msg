@@ -1,7 +1,10 @@
-# Lockstep state of all env slots of one simulator, answered by exactly one ActionBatch.
+# Lockstep state of one group of env slots of a simulator (all slots unless the simulator's
+# pipeline_groups > 1), answered by exactly one ActionBatch.
 
-# Step counter: the policy answers with ActionBatch.seq == seq.
+# Step counter of this group: the policy answers with ActionBatch.seq == seq.
 uint64 seq
+# First slot of the group: rows are slots first_slot .. first_slot + num_envs - 1.
+uint32 first_slot
 uint32 num_envs
 uint32 obs_dim
 # Observations to act on, row-major [num_envs x obs_dim]; after an episode end this is the

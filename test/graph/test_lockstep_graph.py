@@ -27,12 +27,14 @@ def _spawn(module, ns, env, log, *params):
     return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
-@pytest.fixture
-def graph(ros_env, tmp_path):
+@pytest.fixture(params=[1, 2], ids=['one_batch', 'pipelined'])
+def graph(ros_env, tmp_path, request):
+    """The graph with both slots in one lockstep batch, or in two pipelined groups."""
     log = open(tmp_path / 'nodes.log', 'w')
     common = ['env:=Hopper-v5', 'num_envs:=2']
     procs = [
-        _spawn('simulator_node', '/ued/protagonist', ros_env, log, *common, 'seed:=3'),
+        _spawn('simulator_node', '/ued/protagonist', ros_env, log, *common, 'seed:=3',
+               f'pipeline_groups:={request.param}'),
         _spawn('policy_node', '/ued/protagonist', ros_env, log, *common,
                'sac.learning_starts:=100', 'sac.update_interval:=20',
                'sac.updates_per_interval:=2', 'sac.batch_size:=32', 'eval_interval:=0',
@@ -40,7 +42,7 @@ def graph(ros_env, tmp_path):
         _spawn('curriculum_node', '/ued', ros_env, log),
         _spawn('teacher_node', '/ued', ros_env, log, 'algo:=dr', 'env:=Hopper-v5', 'seed:=5'),
     ]
-    yield procs, tmp_path / 'nodes.log'
+    yield procs, tmp_path / 'nodes.log', request.param
     for p in procs:
         p.terminate()
     for p in procs:
@@ -52,7 +54,7 @@ def graph(ros_env, tmp_path):
 
 
 def test_lockstep_levels_and_rejection(graph):
-    procs, log_path = graph
+    procs, log_path, groups = graph
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -62,10 +64,11 @@ def test_lockstep_levels_and_rejection(graph):
     node = rclpy.create_node('observer', namespace='/ued')
     states, actions, episodes, assignments = [], [], [], {}
     sim_stats, policy_stats = {}, {}
-    node.create_subscription(msgs.StateBatch, 'protagonist/state',
-                             lambda m: states.append((m.seq, list(m.level_id))), EVENT_QOS)
+    node.create_subscription(
+        msgs.StateBatch, 'protagonist/state',
+        lambda m: states.append((m.first_slot, m.num_envs, m.seq, list(m.level_id))), EVENT_QOS)
     node.create_subscription(msgs.ActionBatch, 'protagonist/action',
-                             lambda m: actions.append(m.seq), EVENT_QOS)
+                             lambda m: actions.append((m.first_slot, m.seq)), EVENT_QOS)
     node.create_subscription(msgs.Metrics, 'protagonist/sim_stats',
                              lambda m: sim_stats.update(zip(m.names, m.values)), EVENT_QOS)
     node.create_subscription(msgs.Metrics, 'protagonist/policy_stats',
@@ -80,10 +83,10 @@ def test_lockstep_levels_and_rejection(graph):
     client = AsyncParameterClient(node, 'protagonist/simulator')
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and (not states or states[-1][0] < STEPS):
+        while time.monotonic() < deadline and (not states or states[-1][2] < STEPS):
             rclpy.spin_once(node, timeout_sec=0.1)
             assert all(p.poll() is None for p in procs), log_path.read_text()[-3000:]
-        assert states and states[-1][0] >= STEPS, log_path.read_text()[-3000:]
+        assert states and states[-1][2] >= STEPS, log_path.read_text()[-3000:]
 
         # Counters that cover the steps above (sim_stats comes every 2 s).
         deadline = time.monotonic() + 15
@@ -107,11 +110,17 @@ def test_lockstep_levels_and_rejection(graph):
     # the simulator republished while waiting for a late policy is the same step). The observer
     # is not in the lockstep loop, so under load it may miss messages; losses inside the loop
     # are what the nodes' own counters below detect.
-    seqs = [s for i, (s, _) in enumerate(states) if i == 0 or s != states[i - 1][0]]
-    assert seqs == sorted(set(seqs)), 'a step was published twice or out of order'
+    # Groups: slot ranges that tile 0..1, each with its own seq stream.
+    layout = sorted({(first, n) for first, n, _, _ in states})
+    assert layout == ([(0, 2)] if groups == 1 else [(0, 1), (1, 1)]), layout
+    for first, _ in layout:
+        mine = [s for f, _, s, _ in states if f == first]
+        seqs = [s for i, s in enumerate(mine) if i == 0 or s != mine[i - 1]]
+        assert seqs == sorted(set(seqs)), f'a step of group {first} was published twice'
+        # (It may match the action publisher only after a few hundred steps: a count.)
+        assert len(seqs) >= 50 and sum(f == first for f, _ in actions) >= 50
     assert len(actions) == len(set(actions)), 'an action was sent twice'
-    # (It may match the action publisher only after a few hundred steps: count, not a share.)
-    assert len(seqs) >= 50 and len(actions) >= 50
+    assert all(len(ids) == n for _, n, _, ids in states)
     # The nodes' own counters over the whole run: the simulator never got an action for a step
     # it was not at (stale or future seq), and the policy never saw a gap in the state seqs.
     assert sim_stats['seq'] >= STEPS and sim_stats['steps'] >= STEPS

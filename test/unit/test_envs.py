@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ued_ros.core.envs import EnvSlots, LevelEnv, SlotLevel
+from ued_ros.core.envs import EnvSlots, LevelEnv, SlotLevel, split_slots
 from ued_ros.core.levels import level_space
 
 
@@ -118,3 +118,41 @@ def test_unknown_env_lists_allowed():
 
     with pytest.raises(UnknownNameError, match='Hopper-v5'):
         level_space('Hoper-v5')
+
+
+def test_split_slots_into_contiguous_groups():
+    assert split_slots(16, 2) == [range(0, 8), range(8, 16)]
+    assert split_slots(5, 2) == [range(0, 2), range(2, 5)]
+    assert split_slots(3, 3) == [range(0, 1), range(1, 2), range(2, 3)]
+    assert split_slots(4, 1) == [range(0, 4)]
+    with pytest.raises(ValueError, match=r'groups = 3; allowed: 1 to num_envs = 2'):
+        split_slots(2, 3)
+
+
+def test_stepping_slot_groups_equals_stepping_all_slots():
+    """Each group stepped on its own gives the trajectory of the whole-batch lockstep."""
+    whole, piped = (EnvSlots('Hopper-v5', num_envs=3, seed=4) for _ in range(2))
+    whole.reset_all()
+    piped.reset_all()
+    groups = split_slots(3, 2)
+    assert [piped.result_of(g).obs.shape[0] for g in groups] == [1, 2]
+    rng = np.random.default_rng(0)
+    ends_whole, ends_piped = [], []
+    for _ in range(60):
+        a = rng.uniform(-1, 1, (3, 3))
+        r = whole.step(a)
+        ends_whole += [(e.slot, e.episode_index, e.length) for e in r.ended]
+        # The second group first: the order of groups does not matter.
+        parts = {g.start: piped.step(a[g.start:g.stop], g) for g in reversed(groups)}
+        for p in parts.values():
+            ends_piped += [(e.slot, e.episode_index, e.length) for e in p.ended]
+        np.testing.assert_array_equal(np.concatenate([parts[0].obs, parts[1].obs]), r.obs)
+        np.testing.assert_array_equal(np.concatenate([parts[0].reward, parts[1].reward]),
+                                      r.reward)
+        np.testing.assert_array_equal(
+            np.concatenate([parts[0].episode_start, parts[1].episode_start]), r.episode_start)
+    assert sorted(ends_piped) == sorted(ends_whole) and ends_whole  # absolute slot ids
+    with pytest.raises(ValueError, match='allowed: a non-empty range'):
+        piped.step(np.zeros((1, 3)), range(2, 4))
+    whole.close()
+    piped.close()

@@ -15,7 +15,8 @@ import numpy as np
 
 from ued_ros.core.levels import Level, LevelSpace, level_space
 
-__all__ = ['SlotLevel', 'EpisodeEnd', 'StepResult', 'LevelEnv', 'EnvSlots', 'make_gym_env']
+__all__ = ['SlotLevel', 'EpisodeEnd', 'StepResult', 'LevelEnv', 'EnvSlots', 'make_gym_env',
+           'split_slots']
 
 
 def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None):
@@ -165,6 +166,14 @@ class StepResult:
     ended: list[EpisodeEnd] = field(default_factory=list)
 
 
+def split_slots(num_envs: int, groups: int) -> list[range]:
+    """Split slots 0..num_envs-1 into ``groups`` contiguous, non-empty ranges of near-equal size."""
+    if not 1 <= groups <= num_envs:
+        raise ValueError(f'groups = {groups}; allowed: 1 to num_envs = {num_envs}')
+    bounds = [g * num_envs // groups for g in range(groups + 1)]
+    return [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 class EnvSlots:
     """``num_envs`` level envs stepped in lockstep, each with a pending level for its reset."""
 
@@ -230,10 +239,19 @@ class EnvSlots:
         return StepResult(self._obs.copy(), np.zeros(n, np.float32), zeros, zeros.copy(),
                           zeros.copy(), np.ones(n, dtype=bool), self._obs.copy(), ids, learn)
 
-    def step(self, actions: np.ndarray) -> StepResult:
-        """Step every slot once; finished slots are reset with their pending level."""
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.act_dim)
-        n = self.num_envs
+    def step(self, actions: np.ndarray, slots: 'range | None' = None) -> StepResult:
+        """Step every slot (or the contiguous ``slots``) once; finished slots are reset.
+
+        ``actions`` has one row per stepped slot; the result's arrays too (row k is slot
+        ``slots[k]``), while :attr:`EpisodeEnd.slot` is the absolute slot index.
+        """
+        slots = range(self.num_envs) if slots is None else slots
+        if not (isinstance(slots, range) and slots.step == 1 and len(slots)
+                and 0 <= slots.start and slots.stop <= self.num_envs):
+            raise ValueError(f'slots {slots!r}; allowed: a non-empty range(a, b) within '
+                             f'0..{self.num_envs}')
+        n = len(slots)
+        actions = np.asarray(actions, dtype=np.float64).reshape(n, self.act_dim)
         reward = np.zeros(n, np.float32)
         term = np.zeros(n, bool)
         trunc = np.zeros(n, bool)
@@ -244,27 +262,39 @@ class EnvSlots:
         # One clip and one finiteness check for all slots (per-slot numpy calls cost ~5 us each).
         bad = ~np.isfinite(actions).all(axis=1)
         if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise FloatingPointError(f'slot {i}: action contains NaN/Inf: {actions[i]}')
+            k = int(np.flatnonzero(bad)[0])
+            raise FloatingPointError(
+                f'slot {slots[k]}: action contains NaN/Inf: {actions[k]}')
         clipped = np.clip(actions, self.action_low, self.action_high)
-        for i, env in enumerate(self.envs):
-            obs, r, te, tr, fa = env.step(clipped[i])
+        for k, i in enumerate(slots):
+            obs, r, te, tr, fa = self.envs[i].step(clipped[k])
             self._ret[i] += r
             self._len[i] += 1
-            reward[i], term[i], trunc[i], fault[i] = r, te, tr, fa
-            final[i] = obs
+            reward[k], term[k], trunc[k], fault[k] = r, te, tr, fa
+            final[k] = obs
             if te or tr:
                 ended.append(EpisodeEnd(i, self.episode_index[i], self.current[i],
                                         float(self._ret[i]), int(self._len[i]), te, tr, fa,
                                         self.model_values[i]))
                 self.episode_index[i] += 1
                 obs = self._reset_slot(i)
-                start[i] = True
+                start[k] = True
             self._obs[i] = obs
         self.steps += 1
         ids, learn = self._levels()
-        return StepResult(self._obs.copy(), reward, term, trunc, fault, start, final, ids, learn,
-                          ended)
+        sel = slice(slots.start, slots.stop)
+        return StepResult(self._obs[sel].copy(), reward, term, trunc, fault, start, final,
+                          ids[sel], learn[sel], ended)
+
+    def result_of(self, slots: range) -> StepResult:
+        """The current observations of ``slots`` as a first-step result (after reset_all)."""
+        sel = slice(slots.start, slots.stop)
+        ids, learn = self._levels()
+        n = len(slots)
+        zeros = np.zeros(n, dtype=bool)
+        return StepResult(self._obs[sel].copy(), np.zeros(n, np.float32), zeros, zeros.copy(),
+                          zeros.copy(), np.ones(n, dtype=bool), self._obs[sel].copy(),
+                          ids[sel], learn[sel])
 
     def close(self) -> None:
         """Close every env."""

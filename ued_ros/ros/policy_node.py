@@ -59,6 +59,20 @@ class _Episode:
         """True when this node joined the episode after its start (scores would be wrong)."""
 
 
+class _Stream:
+    """Lockstep state of one slot group of the simulator (all slots unless it pipelines)."""
+
+    __slots__ = ('first', 'last_seq', 'last_action', 'prev_obs', 'prev_act', 'prev_learn')
+
+    def __init__(self, first: int) -> None:
+        self.first = first
+        self.last_seq = -1
+        self.last_action = None
+        self.prev_obs: 'np.ndarray | None' = None
+        self.prev_act: 'np.ndarray | None' = None
+        self.prev_learn: 'np.ndarray | None' = None
+
+
 class PolicyNode(Node):
     """SAC student in lockstep with one simulator."""
 
@@ -132,11 +146,8 @@ class PolicyNode(Node):
         self.create_subscription(StateBatch, 'state', self._on_state, LOCKSTEP_QOS)
         self.create_subscription(EpisodeResult, 'sim_episode', self._on_sim_episode, EVENT_QOS)
 
-        self.last_seq = -1
-        self.last_action = None
-        self.prev_obs = None
-        self.prev_act = None
-        self.prev_learn = None
+        self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot
+        self.last_seq = -1  # seq of the last answered state (any group; for the logs)
         self.episodes = [_Episode() for _ in range(self.num_envs)]
         self._scores: dict[tuple[int, int], dict] = {}
         self._raw: dict[tuple[int, int], object] = {}
@@ -244,56 +255,66 @@ class PolicyNode(Node):
         if self._silent:
             self._silent = False
             self.get_logger().info(f'simulator is back (state seq {seq})')
-        if seq == self.last_seq and self.last_action is not None:
-            self.counters['repeats'] += 1
-            self.action_pub.publish(self.last_action)
-            return
-        n, d = int(msg.num_envs), int(msg.obs_dim)
-        if n != self.num_envs or d != self.obs_dim:
+        f, n, d = int(msg.first_slot), int(msg.num_envs), int(msg.obs_dim)
+        if n < 1 or f + n > self.num_envs or d != self.obs_dim:
             self.get_logger().error(
-                f'state batch has {n} slots x obs {d}; this policy expects {self.num_envs} x '
-                f'{self.obs_dim} (check num_envs and env)')
+                f'state batch has slots {f}..{f + n - 1} x obs {d}; this policy expects slots '
+                f'within 0..{self.num_envs - 1} x obs {self.obs_dim} (check num_envs and env)')
+            return
+        st = self.streams.get(f)
+        if st is None:
+            st = self.streams[f] = _Stream(f)
+        if seq == st.last_seq and st.last_action is not None:
+            self.counters['repeats'] += 1
+            self.action_pub.publish(st.last_action)
             return
         obs = as_array(msg.obs, np.float32, (n, d))
-        contiguous = self.last_seq >= 0 and seq == self.last_seq + 1
-        if self.last_seq >= 0 and not contiguous:
-            if seq < self.last_seq:
+        contiguous = st.last_seq >= 0 and seq == st.last_seq + 1
+        if st.last_seq >= 0 and not contiguous:
+            if seq < st.last_seq:
                 self.counters['restarts'] += 1
                 self.get_logger().warning(
-                    f'state seq went back from {self.last_seq} to {seq}: simulator restarted; '
+                    f'state seq went back from {st.last_seq} to {seq}: simulator restarted; '
                     'interrupted episodes discarded')
                 # Results of the dead simulator that never matched are stale: (slot, end_seq)
                 # keys repeat after a restart and must not pair with new episodes.
                 self._scores.clear()
                 self._raw.clear()
                 self.agent.reward_norm.reset()
+                # Every group of the new simulator starts again: each one's next state is a
+                # first state (its episodes in flight are partial), not another restart.
+                for other in self.streams.values():
+                    other.last_seq, other.prev_obs = -1, None
+                self._break_chains(range(self.num_envs))
             else:
-                self.counters['lost'] += seq - self.last_seq - 1
-                self.get_logger().error(f'lost states {self.last_seq + 1}..{seq - 1}')
-            self._break_chains()
+                self.counters['lost'] += seq - st.last_seq - 1
+                self.get_logger().error(
+                    f'lost states {st.last_seq + 1}..{seq - 1} (slots from {f})')
+                st.prev_obs = None
+                self._break_chains(range(f, f + n))
         due = 0
         if contiguous:
-            due = self._transitions(msg, obs, n, d)
+            due = self._transitions(msg, st, obs, n, d)
             if self.done:
                 return
         else:
             # A first state or one after a gap: episodes that did not start here are partial.
             start = np.asarray(msg.episode_start, bool)
-            self.episodes = [_Episode(partial=not bool(start[i])) for i in range(n)]
-            for ep, o in zip(self.episodes, obs):
-                ep.obs.append(o)
+            for k in range(n):
+                self.episodes[f + k] = _Episode(partial=not bool(start[k]))
+                self.episodes[f + k].obs.append(obs[k])
         actions = self.agent.act(obs, random=self.agent.in_warmup).astype(np.float32)
         if not np.all(np.isfinite(actions)):
             self._numerical_fault(f'policy produced NaN/Inf actions for state seq {seq}')
             return
         # array.array: the float32 bytes go in as one block (a list is checked element-wise).
-        out = self._ActionBatch(seq=seq, num_envs=n, act_dim=self.act_dim,
+        out = self._ActionBatch(seq=seq, first_slot=f, num_envs=n, act_dim=self.act_dim,
                                 action=array.array('f', actions.tobytes()))
         self.action_pub.publish(out)
         self._last_action_t = time.monotonic()
-        self.last_seq, self.last_action = seq, out
-        self.prev_obs, self.prev_act = obs, actions
-        self.prev_learn = np.asarray(msg.learn, bool)
+        self.last_seq, st.last_seq, st.last_action = seq, seq, out
+        st.prev_obs, st.prev_act = obs, actions
+        st.prev_learn = np.asarray(msg.learn, bool)
         # Gradient updates run after the action is out: the simulator steps the env while the
         # learner updates (the next action uses the updated weights; this one used the weights
         # of the previous update, i.e. one update behind, as any pipelined learner).
@@ -304,34 +325,36 @@ class PolicyNode(Node):
         # An evaluation or checkpoint just now is our own time, not the simulator's silence.
         self._last_action_t = time.monotonic()
 
-    def _break_chains(self) -> None:
-        for i in range(self.num_envs):
+    def _break_chains(self, slots: range) -> None:
+        """End the replay chains of ``slots`` (their next stored step starts a new chain)."""
+        for i in slots:
             self.agent.replay.close(i)
-        self.prev_obs = None
 
-    def _transitions(self, msg, obs, n, d) -> int:
+    def _transitions(self, msg, st: _Stream, obs, n, d) -> int:
         """Store the transitions that ``msg`` completes; return the gradient updates due."""
+        f = st.first
         reward = np.asarray(msg.reward, np.float64)
         term = np.asarray(msg.terminated, bool)
         trunc = np.asarray(msg.truncated, bool)
         fault = np.asarray(msg.fault, bool)
         start = np.asarray(msg.episode_start, bool)
         final = as_array(msg.final_obs, np.float32, (n, d))
-        learn = self.prev_learn & ~fault
-        due = self.agent.observe(self.prev_obs, self.prev_act, reward, final, term,
-                                 trunc | fault, learn=learn)
+        learn = st.prev_learn & ~fault
+        due = self.agent.observe(st.prev_obs, st.prev_act, reward, final, term, trunc | fault,
+                                 learn=learn, slots=np.arange(f, f + n))
         self.steps += n
-        for i in range(n):
+        for k in range(n):
+            i = f + k
             ep = self.episodes[i]
-            ep.rewards.append(float(reward[i]))
-            if start[i]:
+            ep.rewards.append(float(reward[k]))
+            if start[k]:
                 # A fault episode is reported (flagged, unscored) like any other, at its end.
-                self._score_episode(i, int(msg.seq), ep, final[i], bool(term[i]),
-                                    unscored=bool(fault[i]) or not self.score_episodes)
+                self._score_episode(i, int(msg.seq), ep, final[k], bool(term[k]),
+                                    unscored=bool(fault[k]) or not self.score_episodes)
                 self.episodes[i] = _Episode()
-                self.episodes[i].obs.append(obs[i])
+                self.episodes[i].obs.append(obs[k])
             else:
-                ep.obs.append(obs[i])
+                ep.obs.append(obs[k])
         return due
 
     def _run_updates(self, due: int) -> None:

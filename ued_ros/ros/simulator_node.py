@@ -1,7 +1,8 @@
 """simulator node: MuJoCo env slots stepped in lockstep with a policy node.
 
 Topics (relative to the node's namespace, e.g. /ued/protagonist):
-  state          ued_ros_msgs/StateBatch      published, one per step (answered by one action)
+  state          ued_ros_msgs/StateBatch      published, one per step of a slot group (answered
+                                              by one action)
   action         ued_ros_msgs/ActionBatch     subscribed
   sim_episode    ued_ros_msgs/EpisodeResult   published at every episode end (raw, unscored)
   level_request  ued_ros_msgs/LevelAssignment published when a slot needs its next level
@@ -9,6 +10,11 @@ Topics (relative to the node's namespace, e.g. /ued/protagonist):
 Parameters: env, num_envs, seed, role, max_episode_steps, ... and per slot ``env_<i>.<param>``
 (level parameters with ranges from the level schema), ``env_<i>.level_id``, ``.learn``,
 ``.origin``, ``.episode_index``: the level of the slot's next episode, applied at its reset.
+
+Pipelining: with ``pipeline_groups: G`` the slots form G contiguous groups, each its own lockstep
+stream (StateBatch.first_slot, its own seq). While the policy acts on one group's states the
+simulator steps another, so the two processes work at the same time instead of in turn. Every
+slot is still stepped exactly once per action of its group.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from ued_ros.core.envs import EnvSlots, SlotLevel, StepResult
+from ued_ros.core.envs import EnvSlots, SlotLevel, StepResult, split_slots
 from ued_ros.core.errors import UedError
 from ued_ros.core.levels import level_space
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, level_to_msg,
@@ -61,8 +67,16 @@ class SimulatorNode(Node):
         self._policies = 0
         self.stats_period = declare('stats_period_s', 2.0, 'period of sim_stats messages')
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
+        groups = declare('pipeline_groups', 1,
+                         'lockstep groups of slots, each with its own StateBatch/ActionBatch '
+                         'stream: with 2, one group steps while the policy acts on the other '
+                         '(1: all slots in one batch)')
         if self.num_envs < 1:
             raise UedError(f'num_envs must be >= 1; got {self.num_envs}')
+        if not 1 <= groups <= self.num_envs:
+            raise UedError(f'pipeline_groups = {groups} is not allowed; allowed: 1 to num_envs '
+                           f'= {self.num_envs}')
+        self.groups = split_slots(self.num_envs, groups)
         self.space = level_space(self.env_id)
         self.slots = EnvSlots(self.env_id, self.num_envs, self.seed, self.space,
                               max_steps or None)
@@ -84,9 +98,10 @@ class SimulatorNode(Node):
         self.action_sub = self.create_subscription(ActionBatch, 'action', self._on_action,
                                                    LOCKSTEP_QOS)
 
-        self.seq = -1
+        self.seq = -1  # before the start: -1 / -2 (asking for levels); then group 0's seq
+        self.seqs = [-1] * len(self.groups)
         self.started = False
-        self.state_msg = None
+        self.state_msgs: list = [None] * len(self.groups)
         self.counters = dict(steps=0, resends=0, stale_actions=0, future_actions=0,
                              bad_actions=0, faults=0, episodes=0)
         self._t0 = time.monotonic()
@@ -165,49 +180,69 @@ class SimulatorNode(Node):
         joined = policies > self._policies
         self._policies = policies
         silent = now - self._last_publish > self.resend_period
-        if self.state_msg is not None and policies and (joined or silent):
-            self.state_pub.publish(self.state_msg)
-            self.counters['resends'] += 1
+        if self.state_msgs[0] is not None and policies and (joined or silent):
+            for msg in self.state_msgs:
+                self.state_pub.publish(msg)
+                self.counters['resends'] += 1
             self._last_publish = now
 
     def _start(self) -> None:
         self.started = True
         self._policies = self.action_sub.get_publisher_count()
         self.seq = 0
-        result = self.slots.reset_all()
+        self.seqs = [0] * len(self.groups)
+        self.slots.reset_all()
         for i in range(self.num_envs):
             self._request_level(i, 1)
-        self._publish_state(result)
+        for g, slots in enumerate(self.groups):
+            self._publish_state(self.slots.result_of(slots), g)
         self.get_logger().info('started stepping')
 
     def _on_action(self, msg) -> None:
         if not self.started:
             return
-        if msg.seq < self.seq:
+        g = self._group_at(int(msg.first_slot))
+        if g is None:
+            self.counters['bad_actions'] += 1
+            self.get_logger().error(
+                f'rejected action batch seq {msg.seq}: first_slot {msg.first_slot} is not the '
+                f'first slot of a group; allowed: {[r.start for r in self.groups]}')
+            return
+        seq = self.seqs[g]
+        if msg.seq < seq:
             self.counters['stale_actions'] += 1
             return
-        if msg.seq > self.seq:
+        if msg.seq > seq:
             self.counters['future_actions'] += 1
-            self.get_logger().warning(f'action seq {msg.seq} ahead of state seq {self.seq}')
+            self.get_logger().warning(f'action seq {msg.seq} ahead of state seq {seq} (slots '
+                                      f'from {msg.first_slot})')
             return
-        expected = self.num_envs * self.slots.act_dim
+        slots = self.groups[g]
+        expected = len(slots) * self.slots.act_dim
         actions = np.asarray(msg.action, dtype=np.float64)
         if actions.size != expected or not np.all(np.isfinite(actions)):
             self.counters['bad_actions'] += 1
             self.get_logger().error(
                 f'rejected action batch seq {msg.seq}: expected {expected} finite values '
-                f'({self.num_envs} slots x {self.slots.act_dim}), got {actions.size} '
+                f'({len(slots)} slots x {self.slots.act_dim}), got {actions.size} '
                 f'(finite: {bool(np.all(np.isfinite(actions)))})')
             return
-        result = self.slots.step(actions)
-        self.seq += 1
+        result = self.slots.step(actions, slots)
+        self.seqs[g] += 1
+        self.seq = self.seqs[0]
         self.counters['steps'] += 1
         for end in result.ended:
-            self._publish_episode(end)
+            self._publish_episode(end, self.seqs[g])
             self._request_level(end.slot, end.episode_index + 2)
-        self._publish_state(result)
+        self._publish_state(result, g)
 
-    def _publish_episode(self, end) -> None:
+    def _group_at(self, first_slot: int) -> 'int | None':
+        for g, r in enumerate(self.groups):
+            if r.start == first_slot:
+                return g
+        return None
+
+    def _publish_episode(self, end, end_seq: int) -> None:
         self.counters['episodes'] += 1
         self.counters['faults'] += int(end.fault)
         if end.fault:
@@ -219,17 +254,18 @@ class SimulatorNode(Node):
         ran = self.space.make(end.model_values) if end.model_values else lv.level
         msg = self._EpisodeResult(
             stamp=now_msg(self), role=self.role, slot=end.slot, episode_index=end.episode_index,
-            end_seq=self.seq, level=level_to_msg(ran, lv.level_id, lv.learn, lv.origin),
+            end_seq=end_seq, level=level_to_msg(ran, lv.level_id, lv.learn, lv.origin),
             episode_return=end.episode_return, length=end.length, terminated=end.terminated,
             truncated=end.truncated, fault=end.fault, scored=False,
             l1_value_loss=float('nan'), positive_value_loss=float('nan'),
             mean_value=float('nan'))
         self.episode_pub.publish(msg)
 
-    def _publish_state(self, r: StepResult) -> None:
+    def _publish_state(self, r: StepResult, group: int = 0) -> None:
         msg = self._StateBatch()
-        msg.seq = self.seq
-        msg.num_envs = self.num_envs
+        msg.seq = self.seqs[group]
+        msg.first_slot = self.groups[group].start
+        msg.num_envs = len(self.groups[group])
         msg.obs_dim = self.slots.obs_dim
         # array.array skips the generated setter's per-element checks of a list (16 Humanoid
         # slots: 0.83 ms -> 0.04 ms per message; measured by bench/perf.py); same float32s.
@@ -242,7 +278,7 @@ class SimulatorNode(Node):
         msg.final_obs = array.array('f', r.final_obs.astype(np.float32).tobytes())
         msg.level_id = [int(x) for x in r.level_id]
         msg.learn = r.learn.tolist()
-        self.state_msg = msg
+        self.state_msgs[group] = msg
         self.state_pub.publish(msg)
         self._last_publish = time.monotonic()
 
@@ -251,9 +287,9 @@ class SimulatorNode(Node):
         rate = (self.counters['steps'] - self._stats_steps) / max(now - self._stats_t, 1e-9)
         self._stats_steps, self._stats_t = self.counters['steps'], now
         stats = dict(self.counters, steps_per_s=rate, level_repeats=self.slots.level_repeats,
-                     seq=self.seq)
+                     seq=min(self.seqs))
         self.stats_pub.publish(self._Metrics(
-            stamp=now_msg(self), source=f'simulator/{self.role}', step=max(self.seq, 0),
+            stamp=now_msg(self), source=f'simulator/{self.role}', step=max(min(self.seqs), 0),
             names=list(stats), values=[float(v) for v in stats.values()]))
 
     def close(self) -> None:
