@@ -77,9 +77,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 def _graph_overrides(device: str, executor: str) -> list[str]:
     o = ['policy.eval_interval=0', 'policy.checkpoint_every=1000000000',
          'policy.stats_period_s=0.5', f'policy.sac.device={device}']
-    if executor != 'single':
-        o += [f'{n}.executor={executor}' for n in ('simulator', 'policy', 'teacher',
-                                                   'curriculum')]
+    # The executor of the lockstep pair (teacher and curriculum keep their default).
+    o += [f'{n}.executor={executor}' for n in ('simulator', 'policy')]
     return o
 
 
@@ -515,7 +514,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of bench/perf.py (shared with ``ued-ros bench``)."""
     p.add_argument('--quick', action='store_true', help='one round, short windows (minutes)')
     p.add_argument('--device', default='cpu', help='torch device of every learner: cpu | cuda')
-    p.add_argument('--executor', default='single', choices=('single', 'events'),
+    p.add_argument('--executor', default='events', choices=('single', 'events'),
                    help='rclpy executor of the graph nodes for the throughput runs')
     p.add_argument('--repeats', type=int, default=0, help='rounds (default 1 quick, 3 full)')
     p.add_argument('--window', type=float, default=0.0,
@@ -559,7 +558,7 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     if getattr(args, 'render', ''):
         path = pathlib.Path(args.render)
         res = json.loads(path.read_text())
-        res.update(headline(res, res.get('executor', 'single')))
+        res.update(headline(res, res.get('executor', 'events')))
         path.write_text(json.dumps(res, indent=2, default=float) + '\n')
         print(table(res))
         return 0

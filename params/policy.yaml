@@ -12,7 +12,7 @@
     eval_interval: 16000          # paper section 5.1: evaluate every 16,000 steps ...
     eval_episodes: 10             # ... averaged over 10 rollouts
     stats_period_s: 2.0
-    executor: single
+    executor: events              # events | single, as the simulator's
     sac:
       hidden_sizes: [256, 256]    # paper Table 2: 2 hidden layers, 256 units
       actor_lr: 0.0003            # paper Table 2: learning rate 3e-4

@@ -9,5 +9,5 @@
     initial_level_timeout_s: 30.0 # start on the unmodified env if no teacher answers by then
     resend_period_s: 30.0         # fallback: republish an unanswered state (a restarted policy is served when it appears)
     stats_period_s: 2.0
-    executor: single              # single | events
+    executor: events              # events | single (events: ~20 % more lockstep steps/s, bench/perf.py)
     pipeline_groups: 1            # slot groups in flight at once; 2 overlaps stepping with acting (many slots)

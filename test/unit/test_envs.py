@@ -156,3 +156,19 @@ def test_stepping_slot_groups_equals_stepping_all_slots():
         piped.step(np.zeros((1, 3)), range(2, 4))
     whole.close()
     piped.close()
+
+
+def test_env_slots_flag_a_numerical_fault_in_one_slot_only():
+    slots = EnvSlots('Hopper-v5', num_envs=3, seed=1)
+    slots.reset_all()
+    slots.step(np.zeros((3, 3)))
+    slots.envs[1].data.qvel[:] = 1e12  # a real instability: MuJoCo warns and the state blows up
+    r = slots.step(np.zeros((3, 3)))
+    assert r.fault.tolist() == [False, True, False]
+    assert r.truncated.tolist() == [False, True, False] and not r.terminated[1]
+    assert np.all(np.isfinite(r.final_obs)) and np.isfinite(r.reward).all()
+    assert [(e.slot, e.fault, e.truncated, e.length) for e in r.ended] == [(1, True, True, 2)]
+    assert r.episode_start.tolist() == [False, True, False]  # slot 1 was reset
+    r = slots.step(np.zeros((3, 3)))
+    assert not r.fault.any()
+    slots.close()

@@ -44,6 +44,8 @@ class LevelEnv:
         self.env = make_gym_env(env_id, max_episode_steps)
         self.model = self.env.unwrapped.model
         self.data = self.env.unwrapped.data
+        # A live view of the warning counters (the field lookup itself costs ~0.5 us a step).
+        self._warning_numbers = self.data.warning.number
         self._gravity0 = self.model.opt.gravity.copy()
         self._gear0 = self.model.actuator_gear[:, 0].copy()
         self._viscosity0 = float(self.model.opt.viscosity)
@@ -92,7 +94,16 @@ class LevelEnv:
     def _warning_count(self) -> int:
         # Vectorised field of the warning list: ~5 us, against ~100-270 us for a Python loop
         # over the 7 MjWarningStat objects (measured by bench/perf.py: 45 % of a simulator).
-        return int(self.data.warning.number.sum())
+        return int(self._warning_numbers.sum())
+
+    def new_warning(self) -> bool:
+        """Whether MuJoCo raised a warning (e.g. an unstable simulation) since the reset."""
+        return self._warning_count() > self._warnings0
+
+    def step_raw(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """Step without fault detection; :class:`EnvSlots` checks all its slots at once."""
+        obs, reward, terminated, truncated, _ = self.env.step(action)
+        return obs, reward, terminated, truncated
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, bool]:
         """Step; returns (obs, reward, terminated, truncated, fault).
@@ -100,9 +111,9 @@ class LevelEnv:
         A numerical fault (NaN/Inf in observation or reward, or a new MuJoCo warning such as an
         unstable simulation) ends the episode as truncated with ``fault=True``.
         """
-        obs, reward, terminated, truncated, _ = self.env.step(action)
+        obs, reward, terminated, truncated = self.step_raw(action)
         fault = (not np.all(np.isfinite(obs)) or not np.isfinite(reward)
-                 or self._warning_count() > self._warnings0)
+                 or self.new_warning())
         if fault:
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
             reward = 0.0 if not np.isfinite(reward) else reward
@@ -266,20 +277,30 @@ class EnvSlots:
             raise FloatingPointError(
                 f'slot {slots[k]}: action contains NaN/Inf: {actions[k]}')
         clipped = np.clip(actions, self.action_low, self.action_high)
+        raw_reward = np.empty(n)
         for k, i in enumerate(slots):
-            obs, r, te, tr, fa = self.envs[i].step(clipped[k])
-            self._ret[i] += r
-            self._len[i] += 1
-            reward[k], term[k], trunc[k], fault[k] = r, te, tr, fa
-            final[k] = obs
-            if te or tr:
-                ended.append(EpisodeEnd(i, self.episode_index[i], self.current[i],
-                                        float(self._ret[i]), int(self._len[i]), te, tr, fa,
-                                        self.model_values[i]))
-                self.episode_index[i] += 1
-                obs = self._reset_slot(i)
-                start[k] = True
-            self._obs[i] = obs
+            final[k], raw_reward[k], term[k], trunc[k] = self.envs[i].step_raw(clipped[k])
+        # Numerical faults (the checks of LevelEnv.step, for all slots at once): NaN/Inf in an
+        # observation or reward, or a new MuJoCo warning. Such an episode ends as truncated.
+        fault[:] = ~(np.isfinite(final).all(axis=1) & np.isfinite(raw_reward))
+        fault |= [self.envs[i].new_warning() for i in slots]
+        if fault.any():
+            final[fault] = np.nan_to_num(final[fault], nan=0.0, posinf=0.0, neginf=0.0)
+            raw_reward[fault & ~np.isfinite(raw_reward)] = 0.0
+            term[fault], trunc[fault] = False, True
+        reward[:] = raw_reward
+        self._ret[slots.start:slots.stop] += raw_reward
+        self._len[slots.start:slots.stop] += 1
+        self._obs[slots.start:slots.stop] = final
+        for k in np.flatnonzero(term | trunc):
+            i = slots[k]
+            te, tr, fa = bool(term[k]), bool(trunc[k]), bool(fault[k])
+            ended.append(EpisodeEnd(i, self.episode_index[i], self.current[i],
+                                    float(self._ret[i]), int(self._len[i]), te, tr, fa,
+                                    self.model_values[i]))
+            self.episode_index[i] += 1
+            self._obs[i] = self._reset_slot(i)
+            start[k] = True
         self.steps += 1
         ids, learn = self._levels()
         sel = slice(slots.start, slots.stop)

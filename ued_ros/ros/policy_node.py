@@ -112,7 +112,9 @@ class PolicyNode(Node):
         self.state_timeout = declare('state_timeout_s', 5.0,
                                      'log the simulator as silent (dead or restarting?) when '
                                      'no state came this long after an action')
-        self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
+        self.executor_kind = declare(
+            'executor', 'events', 'rclpy executor: events (default: the lockstep pair spends '
+            'least per message) or single')
         read_sac = declare_config(self, 'sac', SACConfig())
         self.sac_config = read_sac()
 

@@ -66,7 +66,9 @@ class SimulatorNode(Node):
                                      'when its publisher appears)', read_only=False)
         self._policies = 0
         self.stats_period = declare('stats_period_s', 2.0, 'period of sim_stats messages')
-        self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
+        self.executor_kind = declare(
+            'executor', 'events', 'rclpy executor: events (default: the lockstep pair spends '
+            'least per message) or single')
         groups = declare('pipeline_groups', 1,
                          'lockstep groups of slots, each with its own StateBatch/ActionBatch '
                          'stream: with 2, one group steps while the policy acts on the other '

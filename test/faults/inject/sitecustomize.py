@@ -5,7 +5,7 @@ matching ued_ros node module (seen in ``sys.orig_argv``), nothing happens elsewh
 
 ``sim_unstable_every`` (simulator): every N-th env step sets the MuJoCo velocities to 1e12
   first, a real instability (MuJoCo warns "Nan, Inf or huge value in QVEL") that
-  ``LevelEnv.step`` must flag as a fault.
+  ``EnvSlots.step`` / ``LevelEnv.step`` must flag as a fault.
 ``policy_nan_update`` (policy): at the N-th ``SACAgent.update`` call the actor's weights become
   NaN first, so the update hits a real non-finite loss.
 ``policy_nan_action`` (policy): the N-th ``SACAgent.act`` call after learning started returns
@@ -24,16 +24,16 @@ _ARGV = ' '.join(getattr(sys, 'orig_argv', sys.argv))
 def _arm_simulator(every: int) -> None:
     from ued_ros.core import envs
 
-    original = envs.LevelEnv.step
+    original = envs.LevelEnv.step_raw  # the env step under both fault-checking paths
     count = {'n': 0}
 
-    def step(self, action):
+    def step_raw(self, action):
         count['n'] += 1
         if count['n'] % every == 0:
             self.data.qvel[:] = 1e12
         return original(self, action)
 
-    envs.LevelEnv.step = step
+    envs.LevelEnv.step_raw = step_raw
 
 
 def _arm_policy(nan_update: int, nan_action: int) -> None:
