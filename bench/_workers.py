@@ -139,6 +139,23 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------- SB3
+def _sb3_model(a: dict[str, Any]):
+    """SB3 SAC with :data:`SAC_HPARAMS` on a VecNormalize(obs + reward) DummyVecEnv of a['env']."""
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    h = SAC_HPARAMS
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make(a['env'])]), norm_obs=True,
+                        norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=h['gamma'])
+    return SAC('MlpPolicy', venv, learning_rate=h['lr'], buffer_size=h['buffer_size'],
+               learning_starts=int(a['learning_starts']), batch_size=h['batch_size'],
+               tau=h['tau'], gamma=h['gamma'], train_freq=1, gradient_steps=1,
+               ent_coef='auto_1.0', target_entropy='auto',
+               policy_kwargs=dict(net_arch=list(h['hidden'])), device=a.get('device', 'cpu'),
+               seed=int(a.get('seed', 0)), verbose=0)
+
+
 def sb3(a: dict[str, Any]) -> dict[str, Any]:
     """Stable-Baselines3 SAC, one process, the same hyperparameters as the graph's student.
 
@@ -148,21 +165,9 @@ def sb3(a: dict[str, Any]) -> dict[str, Any]:
     thread. The window starts once ``skip_updates`` gradient steps ran.
     """
     torch = _torch_setup(a.get('threads', 1))
-    import gymnasium as gym
-    from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    h = SAC_HPARAMS
-    env = DummyVecEnv([lambda: gym.make(a['env'])])
-    env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0,
-                       gamma=h['gamma'])
-    model = SAC('MlpPolicy', env, learning_rate=h['lr'], buffer_size=h['buffer_size'],
-                learning_starts=int(a['learning_starts']), batch_size=h['batch_size'],
-                tau=h['tau'], gamma=h['gamma'], train_freq=1, gradient_steps=1,
-                ent_coef='auto_1.0', target_entropy='auto',
-                policy_kwargs=dict(net_arch=list(h['hidden'])), device=a.get('device', 'cpu'),
-                seed=int(a.get('seed', 0)), verbose=0)
+    model = _sb3_model(a)
     skip_updates = int(a.get('skip_updates', 20))
     window_s = float(a['window_s'])
     deadline = time.monotonic() + float(a.get('timeout_s', 600))
@@ -201,19 +206,10 @@ def sb3_learn(a: dict[str, Any]) -> dict[str, Any]:
     """
     torch = _torch_setup(a.get('threads', 1))
     import gymnasium as gym
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    h = SAC_HPARAMS
     torch.manual_seed(int(a.get('seed', 0)))
-    venv = VecNormalize(DummyVecEnv([lambda: gym.make(a['env'])]), norm_obs=True,
-                        norm_reward=True, clip_obs=10.0, clip_reward=10.0, gamma=h['gamma'])
-    model = SAC('MlpPolicy', venv, learning_rate=h['lr'], buffer_size=h['buffer_size'],
-                learning_starts=int(a['learning_starts']), batch_size=h['batch_size'],
-                tau=h['tau'], gamma=h['gamma'], train_freq=1, gradient_steps=1,
-                ent_coef='auto_1.0', target_entropy='auto',
-                policy_kwargs=dict(net_arch=list(h['hidden'])), device=a.get('device', 'cpu'),
-                seed=int(a.get('seed', 0)), verbose=0)
+    model = _sb3_model(a)
+    venv = model.get_vec_normalize_env()
     t = time.monotonic()
     c = time.process_time()
     model.learn(total_timesteps=int(a['steps']))

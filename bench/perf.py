@@ -83,19 +83,23 @@ def _graph_overrides(device: str, executor: str) -> list[str]:
 
 
 # ------------------------------------------------------------------------------ 1 + 2
-def _graph_train(env_id: str, s: dict[str, Any], device: str, executor: str,
-                 tmp: pathlib.Path) -> dict[str, Any]:
-    run = H.GraphRun(env_id, workdir=tmp / f'graph_{env_id}_{time.monotonic_ns()}',
-                     overrides=_graph_overrides(device, executor) + [
-                         f'policy.sac.learning_starts={s["learning_starts"]}'])
-    start = lambda x: x.get('updates', 0) >= s['skip_updates']  # noqa: E731
-    run.run(H.window_done(start, s['window_s']), timeout_s=s['window_s'] + 240)
+def _window_rate(run: H.GraphRun, start: Any, window_s: float) -> dict[str, Any]:
+    """Run the graph until a ``window_s`` window after ``start(sample)``; its rates + command."""
+    run.run(H.window_done(start, window_s), timeout_s=window_s + 240)
     try:
         out = H.rate(run.samples, start)
     except RuntimeError as exc:
         raise RuntimeError(f'{exc}\n{run.tail()}') from None
     out['command'] = shlex.join(run.command())
     return out
+
+
+def _graph_train(env_id: str, s: dict[str, Any], device: str, executor: str,
+                 tmp: pathlib.Path) -> dict[str, Any]:
+    run = H.GraphRun(env_id, workdir=tmp / f'graph_{env_id}_{time.monotonic_ns()}',
+                     overrides=_graph_overrides(device, executor) + [
+                         f'policy.sac.learning_starts={s["learning_starts"]}'])
+    return _window_rate(run, lambda x: x.get('updates', 0) >= s['skip_updates'], s['window_s'])
 
 
 def bench_train(s: dict[str, Any], device: str, executor: str, envs: list[str],
@@ -173,14 +177,7 @@ def _graph_collect(env_id: str, n: int, mode: str, s: dict[str, Any], device: st
         sac.append(f'simulator.pipeline_groups={groups}')
     run = H.GraphRun(env_id, num_envs=n, workdir=tmp / f'collect_{n}_{mode}_{time.monotonic_ns()}',
                      overrides=_graph_overrides(device, executor) + sac)
-    start = lambda x: x.get('steps', 0) >= 200 * n  # noqa: E731
-    run.run(H.window_done(start, s['collect_window_s']), timeout_s=s['collect_window_s'] + 240)
-    try:
-        out = H.rate(run.samples, start)
-    except RuntimeError as exc:
-        raise RuntimeError(f'{exc}\n{run.tail()}') from None
-    out['command'] = shlex.join(run.command())
-    return out
+    return _window_rate(run, lambda x: x.get('steps', 0) >= 200 * n, s['collect_window_s'])
 
 
 def bench_collect(s: dict[str, Any], device: str, executor: str, env_id: str,
