@@ -281,7 +281,7 @@ def measure_rtt(env_id: str, executor: str, samples: int, warmup: int, device: s
 
         def _on_action(self, msg):
             t = time.perf_counter_ns()
-            if self.started and msg.seq == self.seq == self._tp[0]:
+            if self.started and msg.seq == self.seqs[0] == self._tp[0]:
                 self.rtt_ns.append(t - self._tp[1])
             super()._on_action(msg)
 

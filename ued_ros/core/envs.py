@@ -16,7 +16,7 @@ import numpy as np
 from ued_ros.core.levels import Level, LevelSpace, level_space
 
 __all__ = ['SlotLevel', 'EpisodeEnd', 'StepResult', 'LevelEnv', 'EnvSlots', 'make_gym_env',
-           'split_slots']
+           'flag_faults', 'split_slots']
 
 
 def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None):
@@ -112,13 +112,10 @@ class LevelEnv:
         unstable simulation) ends the episode as truncated with ``fault=True``.
         """
         obs, reward, terminated, truncated = self.step_raw(action)
-        fault = (not np.all(np.isfinite(obs)) or not np.isfinite(reward)
-                 or self.new_warning())
-        if fault:
-            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-            reward = 0.0 if not np.isfinite(reward) else reward
-            terminated, truncated = False, True
-        return obs, float(reward), bool(terminated), bool(truncated), bool(fault)
+        obs, reward = np.array(obs)[None], np.array([reward], np.float64)
+        term, trunc = np.array([terminated]), np.array([truncated])
+        fault = flag_faults(obs, reward, term, trunc, np.array([self.new_warning()]))
+        return obs[0], float(reward[0]), bool(term[0]), bool(trunc[0]), bool(fault[0])
 
     def close(self) -> None:
         """Close the underlying env."""
@@ -175,6 +172,22 @@ class StepResult:
     """Level id of the episode ``obs`` belongs to."""
     learn: np.ndarray
     ended: list[EpisodeEnd] = field(default_factory=list)
+
+
+def flag_faults(obs: np.ndarray, reward: np.ndarray, terminated: np.ndarray,
+                truncated: np.ndarray, warned: np.ndarray) -> np.ndarray:
+    """Flag numerical faults of n env steps in place; return the fault mask (n,).
+
+    A fault is NaN/Inf in a row of ``obs`` (n, obs_dim) or in ``reward``, or a new MuJoCo
+    warning (``warned``, e.g. an unstable simulation). Its observation row becomes finite
+    (nan_to_num to 0), a non-finite reward 0, and the episode ends as truncated, not terminated.
+    """
+    fault = ~(np.isfinite(obs).all(axis=1) & np.isfinite(reward)) | warned
+    if fault.any():
+        obs[fault] = np.nan_to_num(obs[fault], nan=0.0, posinf=0.0, neginf=0.0)
+        reward[fault & ~np.isfinite(reward)] = 0.0
+        terminated[fault], truncated[fault] = False, True
+    return fault
 
 
 def split_slots(num_envs: int, groups: int) -> list[range]:
@@ -280,14 +293,8 @@ class EnvSlots:
         raw_reward = np.empty(n)
         for k, i in enumerate(slots):
             final[k], raw_reward[k], term[k], trunc[k] = self.envs[i].step_raw(clipped[k])
-        # Numerical faults (the checks of LevelEnv.step, for all slots at once): NaN/Inf in an
-        # observation or reward, or a new MuJoCo warning. Such an episode ends as truncated.
-        fault[:] = ~(np.isfinite(final).all(axis=1) & np.isfinite(raw_reward))
-        fault |= [self.envs[i].new_warning() for i in slots]
-        if fault.any():
-            final[fault] = np.nan_to_num(final[fault], nan=0.0, posinf=0.0, neginf=0.0)
-            raw_reward[fault & ~np.isfinite(raw_reward)] = 0.0
-            term[fault], trunc[fault] = False, True
+        fault[:] = flag_faults(final, raw_reward, term, trunc,
+                               np.array([self.envs[i].new_warning() for i in slots]))
         reward[:] = raw_reward
         self._ret[slots.start:slots.stop] += raw_reward
         self._len[slots.start:slots.stop] += 1

@@ -149,7 +149,6 @@ class PolicyNode(Node):
         self.create_subscription(EpisodeResult, 'sim_episode', self._on_sim_episode, EVENT_QOS)
 
         self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot
-        self.last_seq = -1  # seq of the last answered state (any group; for the logs)
         self.episodes = [_Episode() for _ in range(self.num_envs)]
         self._scores: dict[tuple[int, int], dict] = {}
         self._raw: dict[tuple[int, int], object] = {}
@@ -314,7 +313,7 @@ class PolicyNode(Node):
                                 action=array.array('f', actions.tobytes()))
         self.action_pub.publish(out)
         self._last_action_t = time.monotonic()
-        self.last_seq, st.last_seq, st.last_action = seq, seq, out
+        st.last_seq, st.last_action = seq, out
         st.prev_obs, st.prev_act = obs, actions
         st.prev_learn = np.asarray(msg.learn, bool)
         # Gradient updates run after the action is out: the simulator steps the env while the
@@ -495,9 +494,10 @@ class PolicyNode(Node):
         waited = time.monotonic() - t
         if waited > self.state_timeout:
             self._silent = True
+            seqs = ', '.join(str(s.last_seq) for s in self.streams.values())
             self.get_logger().error(
                 f'no state from the simulator for {waited:.1f} s after action seq '
-                f'{self.last_seq} (dead or restarting?); waiting for it, the episodes in '
+                f'{seqs} (dead or restarting?); waiting for it, the episodes in '
                 'flight will be discarded if it restarts')
 
     def _publish_stats(self) -> None:

@@ -100,7 +100,7 @@ class SimulatorNode(Node):
         self.action_sub = self.create_subscription(ActionBatch, 'action', self._on_action,
                                                    LOCKSTEP_QOS)
 
-        self.seq = -1  # before the start: -1 / -2 (asking for levels); then group 0's seq
+        self._asked_levels = False  # before the start: level requests sent at least once
         self.seqs = [-1] * len(self.groups)
         self.started = False
         self.state_msgs: list = [None] * len(self.groups)
@@ -168,12 +168,12 @@ class SimulatorNode(Node):
                         f'no level for some slots after {waited:.1f} s: starting them on the '
                         'unmodified environment')
                 self._start()
-            elif not ready and (now - self._last_publish > 0.5 or self.seq == -1):
+            elif not ready and (now - self._last_publish > 0.5 or not self._asked_levels):
                 for i in range(self.num_envs):
                     if not usable[i]:
                         self._request_level(i, 0)
                 self._last_publish = now
-                self.seq = -2
+                self._asked_levels = True
             return
         # Republish the unanswered state when a (restarted) policy has just appeared, or as a
         # fallback after resend_period_s of silence. A live policy busy with a long update
@@ -191,7 +191,6 @@ class SimulatorNode(Node):
     def _start(self) -> None:
         self.started = True
         self._policies = self.action_sub.get_publisher_count()
-        self.seq = 0
         self.seqs = [0] * len(self.groups)
         self.slots.reset_all()
         for i in range(self.num_envs):
@@ -231,7 +230,6 @@ class SimulatorNode(Node):
             return
         result = self.slots.step(actions, slots)
         self.seqs[g] += 1
-        self.seq = self.seqs[0]
         self.counters['steps'] += 1
         for end in result.ended:
             self._publish_episode(end, self.seqs[g])

@@ -60,7 +60,8 @@ class _MLP:
         self.relu_last = relu_last
         kw = {'device': device, 'dtype': torch.float32}
         self.out = [torch.empty(batch, m.out_features, **kw) for m in layers]
-        self.grad = [torch.empty(batch, m.out_features, **kw) for m in layers]
+        # Gradients of the hidden outputs (the last layer's comes in as ``dout``).
+        self.grad = [torch.empty(batch, m.out_features, **kw) for m in layers[:-1]]
 
     def forward(self, x: torch.Tensor, weights: list[nn.Linear] | None = None) -> torch.Tensor:
         """Run ``x`` through the stack (``weights``: other layers of the same shapes)."""
@@ -121,6 +122,7 @@ class _AdamStep:
                        and not group.get('decoupled_weight_decay')
                        and not isinstance(group['lr'], torch.Tensor))
         self.lists: tuple[list[torch.Tensor], ...] | None = None
+        self.steps: torch.Tensor | None = None  # the step counts, one element per parameter
 
     def __call__(self) -> None:
         if not self.direct or self.lists is None:
