@@ -141,4 +141,15 @@ def test_lockstep_levels_and_rejection(graph):
             assert 6.867 - 1e-9 <= got['gravity'] <= 12.753 + 1e-9
             checked += 1
     assert checked >= 3
-    assert len({e.level.level_id for e in ran}) == len(ran), 'a level ran twice'
+    # A level runs on one slot only, and again only as the simulator's counted repeat: the same
+    # slot's next episode, when its next level had not arrived in time (README, "Levels").
+    uses = {}
+    for e in ran:
+        uses.setdefault(e.level.level_id, []).append((e.slot, e.episode_index, e.end_seq))
+    repeats = 0
+    for level_id, runs in uses.items():
+        assert len({slot for slot, _, _ in runs}) == 1, f'level {level_id} ran on two slots'
+        idx = sorted(i for _, i, _ in runs)
+        assert idx == list(range(idx[0], idx[0] + len(idx))), f'level {level_id} came back'
+        repeats += sum(end <= sim_stats['seq'] for _, _, end in runs[1:])
+    assert repeats <= sim_stats['level_repeats'], 'a level ran twice without being a repeat'
