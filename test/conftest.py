@@ -10,21 +10,36 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-# Domains 20..59 are for the test suite; a per-process offset keeps parallel runs apart.
-_DOMAINS = itertools.count(20 + (os.getpid() % 4) * 10)
+# Domains 20..99 are for the test suite. A test holds an flock on /tmp/ued_ros_domain_<id>.lock
+# for as long as it runs, so pytest processes running at the same time never share a domain.
+_DOMAIN_RANGE = range(20, 100)
+_DOMAINS = itertools.count(os.getpid() % len(_DOMAIN_RANGE))
 
 
-def _next_domain() -> int:
-    return 20 + (next(_DOMAINS) - 20) % 40
+def _next_domain():
+    """A free domain id and the open lock file that reserves it (closed at the test's end)."""
+    import fcntl
+
+    for _ in range(len(_DOMAIN_RANGE)):
+        domain = _DOMAIN_RANGE[next(_DOMAINS) % len(_DOMAIN_RANGE)]
+        lock = open(f'/tmp/ued_ros_domain_{domain}.lock', 'w')
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        return domain, lock
+    raise RuntimeError(f'every ROS domain in {_DOMAIN_RANGE} is held by another test')
 
 
 @pytest.fixture
-def ros_env(tmp_path, monkeypatch):
+def ros_env(tmp_path, monkeypatch, request):
     """Environment for a ROS test: unique ROS_DOMAIN_ID, LOCALHOST discovery, temp ROS_LOG_DIR.
 
     Returns the environment dict (also applied to this process) for subprocesses.
     """
-    domain = _next_domain()
+    domain, lock = _next_domain()
+    request.addfinalizer(lock.close)
     log_dir = tmp_path / 'ros_logs'
     log_dir.mkdir()
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))

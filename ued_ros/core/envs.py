@@ -19,16 +19,22 @@ __all__ = ['SlotLevel', 'EpisodeEnd', 'StepResult', 'LevelEnv', 'EnvSlots', 'mak
            'flag_faults', 'split_slots']
 
 
-def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None):
-    """``gymnasium.make`` with an optional shorter time limit; errors name the env id."""
+def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None, obs_mode: str = 'full'):
+    """``gymnasium.make`` with an optional shorter time limit; errors name the env id.
+
+    ``obs_mode`` 'proprioceptive' passes Gymnasium's options that leave out what a robot cannot
+    measure (:func:`ued_ros.core.obs_mapping.gym_kwargs`); 'full' is the env's default.
+    """
     import gymnasium as gym
+
+    from ued_ros.core.obs_mapping import gym_kwargs
 
     if env_id not in gym.registry:
         from ued_ros.core.errors import UnknownNameError
 
         level_space(env_id)  # raises UnknownNameError listing the MuJoCo envs
         raise UnknownNameError('environment', env_id, [])
-    kwargs = {}
+    kwargs: dict = dict(gym_kwargs(env_id, obs_mode))
     if max_episode_steps:
         kwargs['max_episode_steps'] = int(max_episode_steps)
     return gym.make(env_id, **kwargs)
@@ -38,10 +44,11 @@ class LevelEnv:
     """One Gymnasium MuJoCo env whose physics follow a level of its :class:`LevelSpace`."""
 
     def __init__(self, env_id: str, space: 'LevelSpace | None' = None,
-                 max_episode_steps: 'int | None' = None):
+                 max_episode_steps: 'int | None' = None, obs_mode: str = 'full'):
         """Create the env and capture the model's default physical parameters."""
         self.space = space or level_space(env_id)
-        self.env = make_gym_env(env_id, max_episode_steps)
+        self.obs_mode = obs_mode
+        self.env = make_gym_env(env_id, max_episode_steps, obs_mode)
         self.model = self.env.unwrapped.model
         self.data = self.env.unwrapped.data
         # A live view of the warning counters (the field lookup itself costs ~0.5 us a step).
@@ -202,13 +209,15 @@ class EnvSlots:
     """``num_envs`` level envs stepped in lockstep, each with a pending level for its reset."""
 
     def __init__(self, env_id: str, num_envs: int = 1, seed: int = 0,
-                 space: 'LevelSpace | None' = None, max_episode_steps: 'int | None' = None):
+                 space: 'LevelSpace | None' = None, max_episode_steps: 'int | None' = None,
+                 obs_mode: str = 'full'):
         """Create the slots; every slot starts on the default level until one is set."""
         if num_envs < 1:
             raise ValueError(f'num_envs must be >= 1; got {num_envs}')
         self.env_id = env_id
         self.space = space or level_space(env_id)
-        self.envs = [LevelEnv(env_id, self.space, max_episode_steps) for _ in range(num_envs)]
+        self.envs = [LevelEnv(env_id, self.space, max_episode_steps, obs_mode)
+                     for _ in range(num_envs)]
         self.num_envs = num_envs
         self.seed = seed
         self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
