@@ -32,6 +32,8 @@ setup(
             'curriculum = ued_ros.ros.curriculum_node:main',
             'teacher = ued_ros.ros.teacher_node:main',
             'recorder = ued_ros.ros.recorder_node:main',
+            'deploy = ued_ros.ros.deploy_node:main',
+            'robot = ued_ros.ros.robot_node:main',
             'ued-ros = ued_ros.cli.main:main',
         ],
     },
