@@ -1,6 +1,7 @@
 # A level for one episode of one env slot of one student.
-# Published by the teacher on level_assignment (the next level a slot must run) and echoed by
-# the simulator on level_started (the level a slot has just started; it asks for the next one).
+# Published by the teacher on level_assignment (the next level a slot must run) and by the
+# simulator on level_request (a slot needs a level for episode_index; level is the one the slot
+# has just started).
 builtin_interfaces/Time stamp
 # Student role: protagonist or antagonist.
 string role
