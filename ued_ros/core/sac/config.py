@@ -7,11 +7,14 @@ import math
 from dataclasses import dataclass
 
 from ued_ros.core.errors import ConfigError
+from ued_ros.core.validation import is_int, is_number
 
-__all__ = ['SACConfig', 'UPDATE_IMPLS']
+__all__ = ['SACConfig', 'UPDATE_IMPLS', 'VALUE_SCORE_TDS']
 
 UPDATE_IMPLS = ('fused', 'autograd')
 """Allowed values of :attr:`SACConfig.update_impl` (same arithmetic, see ``sac/fused.py``)."""
+VALUE_SCORE_TDS = ('soft', 'plain')
+"""Allowed values of :attr:`SACConfig.value_score_td` (see ``core/scores.py``)."""
 
 
 @dataclass
@@ -56,6 +59,8 @@ class SACConfig:
     """Normalised rewards are clipped to [-reward_clip, reward_clip]."""
     value_samples: int = 4
     """Policy action samples per state for the V(s) = E[min Q - alpha log pi] estimate."""
+    value_score_td: str = 'soft'
+    """TD error of the PLR scores: soft (r - alpha log pi(a|s) + gamma V' - V, mean 0) or plain."""
     torch_threads: int = 1
     """torch.set_num_threads value applied when the agent is built (process wide)."""
     device: str = 'cpu'
@@ -80,28 +85,27 @@ class SACConfig:
 
         sizes = self.hidden_sizes
         if (not isinstance(sizes, tuple) or not sizes
-                or not all(isinstance(h, int) and not isinstance(h, bool) and h > 0
-                           for h in sizes)):
+                or not all(is_int(h) and h > 0 for h in sizes)):
             raise bad('hidden_sizes', 'allowed: a non-empty list of positive integers')
         for name in ('actor_lr', 'critic_lr', 'alpha_lr', 'init_alpha', 'obs_clip',
                      'reward_clip'):
             value = getattr(self, name)
-            if not _is_number(value) or not value > 0 or not math.isfinite(value):
+            if not is_number(value) or not value > 0 or not math.isfinite(value):
                 raise bad(name, 'allowed: a finite number > 0')
         for name in ('batch_size', 'update_interval', 'value_samples', 'torch_threads'):
-            if not _is_int(getattr(self, name)) or getattr(self, name) <= 0:
+            if not is_int(getattr(self, name)) or getattr(self, name) <= 0:
                 raise bad(name, 'allowed: an integer > 0')
         for name in ('learning_starts', 'updates_per_interval'):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 0:
+            if not is_int(getattr(self, name)) or getattr(self, name) < 0:
                 raise bad(name, 'allowed: an integer >= 0')
-        if not _is_int(self.buffer_size) or self.buffer_size < 2:
+        if not is_int(self.buffer_size) or self.buffer_size < 2:
             raise bad('buffer_size', 'allowed: an integer >= 2 (>= 2 rows per env slot)')
-        if not _is_number(self.gamma) or not 0.0 <= self.gamma < 1.0:
+        if not is_number(self.gamma) or not 0.0 <= self.gamma < 1.0:
             raise bad('gamma', 'allowed: a number in [0, 1)')
-        if not _is_number(self.tau) or not 0.0 < self.tau <= 1.0:
+        if not is_number(self.tau) or not 0.0 < self.tau <= 1.0:
             raise bad('tau', 'allowed: a number in (0, 1]')
         if self.target_entropy is not None and (
-                not _is_number(self.target_entropy) or not math.isfinite(self.target_entropy)):
+                not is_number(self.target_entropy) or not math.isfinite(self.target_entropy)):
             raise bad('target_entropy', 'allowed: a finite number or null (= -act_dim)')
         for name in ('autotune_alpha', 'normalize_obs', 'normalize_reward', 'fused_adam'):
             if not isinstance(getattr(self, name), bool):
@@ -111,18 +115,12 @@ class SACConfig:
             raise bad('device', "allowed: 'cpu', 'cuda', 'cuda:N' (or another torch device)")
         if self.update_impl not in UPDATE_IMPLS:
             raise bad('update_impl', f'allowed: one of {", ".join(UPDATE_IMPLS)}')
-        if not _is_int(self.seed) or self.seed < 0:
+        if self.value_score_td not in VALUE_SCORE_TDS:
+            raise bad('value_score_td', f'allowed: one of {", ".join(VALUE_SCORE_TDS)}')
+        if not is_int(self.seed) or self.seed < 0:
             raise bad('seed', 'allowed: an integer >= 0')
         return self
 
     def replace(self, **changes: object) -> SACConfig:
         """Return a validated copy with ``changes`` applied."""
         return dataclasses.replace(self, **changes).validate()
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)

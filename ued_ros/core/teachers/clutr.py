@@ -30,6 +30,7 @@ from ued_ros.core.teachers.base import register
 from ued_ros.core.teachers.paired import PairedConfig, PairedTeacher
 from ued_ros.core.teachers.ppo import PPOConfig, PPOGenerator, config_error
 from ued_ros.core.teachers.vae import VAEConfig, load_or_train_vae
+from ued_ros.core.validation import is_number
 
 __all__ = ['ClutrConfig', 'ClutrTeacher']
 
@@ -53,8 +54,7 @@ class ClutrConfig(VAEConfig, PairedConfig):
         PairedConfig.validate(self)
         VAEConfig.validate(self)
         bound = self.latent_bound
-        if (not isinstance(bound, (int, float)) or isinstance(bound, bool)
-                or not 0.0 < bound <= 10.0 or not math.isfinite(bound)):
+        if not is_number(bound) or not 0.0 < bound <= 10.0 or not math.isfinite(bound):
             raise config_error(self, 'latent_bound', 'a number in (0, 10]')
         if not isinstance(self.cache_dir, str):
             raise config_error(self, 'cache_dir', "a directory path string ('' = no cache)")

@@ -34,6 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ued_ros.core.errors import CheckpointError, ConfigError
+from ued_ros.core.validation import is_int, is_number
 
 __all__ = [
     'SCORE_TRANSFORMS',
@@ -99,7 +100,7 @@ class LevelBufferConfig:
                 f'{type(self).__name__}.{name} = {getattr(self, name)!r} is not allowed; '
                 f'allowed: {allowed}')
 
-        if not _is_int(self.capacity) or self.capacity < 1:
+        if not is_int(self.capacity) or self.capacity < 1:
             raise bad('capacity', 'an integer >= 1')
         for name, transforms in (('score_transform', SCORE_TRANSFORMS),
                                  ('staleness_transform', SCORE_TRANSFORMS),
@@ -108,16 +109,16 @@ class LevelBufferConfig:
                 raise bad(name, ', '.join(transforms))
         for name in ('temperature', 'staleness_temperature'):
             value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value) or value <= 0.0:
+            if not is_number(value) or not math.isfinite(value) or value <= 0.0:
                 raise bad(name, 'a finite number > 0')
         for name in ('staleness_coef', 'replay_prob', 'min_fill_ratio'):
             value = getattr(self, name)
-            if not _is_number(value) or not 0.0 <= value <= 1.0:
+            if not is_number(value) or not 0.0 <= value <= 1.0:
                 raise bad(name, 'a number in [0, 1]')
-        if (not _is_number(self.duplicate_tolerance)
+        if (not is_number(self.duplicate_tolerance)
                 or not 0.0 <= self.duplicate_tolerance < 1.0):
             raise bad('duplicate_tolerance', 'a number in [0, 1) (0 disables the check)')
-        if not _is_number(self.score_alpha) or not 0.0 < self.score_alpha <= 1.0:
+        if not is_number(self.score_alpha) or not 0.0 < self.score_alpha <= 1.0:
             raise bad('score_alpha', 'a number in (0, 1]')
         return self
 
@@ -169,14 +170,6 @@ class BufferEvent:
     """Score of the removed level (nan unless 'replace')."""
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
 def _frozen(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
@@ -200,7 +193,7 @@ def _replace(state: LevelBufferState, **arrays: Any) -> LevelBufferState:
 def init(config: LevelBufferConfig, n_params: int) -> LevelBufferState:
     """Empty buffer of ``config.capacity`` rows for level vectors of length ``n_params``."""
     config.validate()
-    if not _is_int(n_params) or n_params < 1:
+    if not is_int(n_params) or n_params < 1:
         raise ValueError(f'n_params must be an integer >= 1; got {n_params!r}')
     n = config.capacity
     return _make(
@@ -355,7 +348,7 @@ def insert(state: LevelBufferState, config: LevelBufferConfig, level_vector: np.
     if v.shape != (state.n_params,):
         raise ValueError(
             f'a level vector of this buffer has {state.n_params} entries; got shape {v.shape}')
-    if not _is_int(level_id) or level_id < 1:
+    if not is_int(level_id) or level_id < 1:
         raise ValueError(f'level_id must be an integer >= 1; got {level_id!r}')
     if find(state, level_id) >= 0:
         raise ValueError(f'level id {level_id} is already stored in the level buffer')

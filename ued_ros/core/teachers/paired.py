@@ -33,6 +33,7 @@ from ued_ros.core.scores import flexible_regret, paired_regret
 from ued_ros.core.teachers.base import (
     ANTAGONIST, PROTAGONIST, EpisodeOutcome, Proposal, Teacher, TeacherEvent, register)
 from ued_ros.core.teachers.ppo import GeneratorSample, PPOConfig, PPOGenerator, config_error
+from ued_ros.core.validation import is_int
 
 __all__ = ['PairedConfig', 'PairedTeacher', 'Round', 'REGRET_ESTIMATORS']
 
@@ -59,8 +60,7 @@ class PairedConfig(PPOConfig):
         super().validate()
         if self.regret not in REGRET_ESTIMATORS:
             raise config_error(self, 'regret', ' or '.join(map(repr, REGRET_ESTIMATORS)))
-        if (not isinstance(self.stats_window, int) or isinstance(self.stats_window, bool)
-                or self.stats_window < 1):
+        if not is_int(self.stats_window) or self.stats_window < 1:
             raise config_error(self, 'stats_window', 'an integer >= 1')
         return self
 
@@ -141,7 +141,7 @@ class PairedTeacher(Teacher):
         """Level of the next episode of ``role`` on ``slot`` (the same for every role)."""
         if role not in self.roles:
             raise UnknownNameError(f'role of {self.name}', role, self.roles)
-        if isinstance(slot, bool) or not isinstance(slot, (int, np.integer)) or slot < 0:
+        if not is_int(slot) or slot < 0:
             raise UedError(f'slot must be an integer >= 0; got {slot!r}')
         slot = int(slot)
         k = self._next_episode[role].get(slot, 0)

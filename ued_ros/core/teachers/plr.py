@@ -38,6 +38,7 @@ from ued_ros.core.levels import LevelSpace
 from ued_ros.core.teachers import level_buffer as lb
 from ued_ros.core.teachers.base import EpisodeOutcome, Proposal, Teacher, TeacherEvent, register
 from ued_ros.core.teachers.level_buffer import LevelBufferConfig
+from ued_ros.core.validation import is_int, is_number
 
 __all__ = [
     'PLRConfig',
@@ -103,17 +104,13 @@ class ACCELConfig(RobustPLRConfig):
 
         for name in ('num_edits', 'children_per_replay'):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            if not is_int(value) or value < 1:
                 raise bad(name, 'an integer >= 1')
-        if not _is_number(self.edit_step) or not 0.0 < self.edit_step <= 1.0:
+        if not is_number(self.edit_step) or not 0.0 < self.edit_step <= 1.0:
             raise bad('edit_step', 'a number in (0, 1]')
-        if not _is_number(self.edit_prob) or not 0.0 <= self.edit_prob <= 1.0:
+        if not is_number(self.edit_prob) or not 0.0 <= self.edit_prob <= 1.0:
             raise bad('edit_prob', 'a number in [0, 1]')
         return self
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(eq=False)

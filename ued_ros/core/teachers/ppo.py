@@ -28,6 +28,7 @@ from torch import nn
 from torch.distributions import Normal
 
 from ued_ros.core.errors import CheckpointError, ConfigError
+from ued_ros.core.validation import is_int, is_number
 
 __all__ = ['PPOConfig', 'GeneratorSample', 'PPOGenerator', 'config_error', 'SQUASHES']
 
@@ -93,15 +94,15 @@ class PPOConfig:
     def validate(self) -> 'PPOConfig':
         """Raise :class:`ConfigError` naming the field, the bad value and what is allowed."""
         for name in ('lr', 'adam_eps', 'clip_coef', 'max_grad_norm'):
-            if not _is_number(getattr(self, name)) or not 0 < getattr(self, name) < math.inf:
+            if not is_number(getattr(self, name)) or not 0 < getattr(self, name) < math.inf:
                 raise config_error(self, name, 'a finite number > 0')
         for name in ('entropy_coef', 'value_coef'):
-            if not _is_number(getattr(self, name)) or not 0 <= getattr(self, name) < math.inf:
+            if not is_number(getattr(self, name)) or not 0 <= getattr(self, name) < math.inf:
                 raise config_error(self, name, 'a finite number >= 0')
         for name in ('epochs', 'minibatches'):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 raise config_error(self, name, 'an integer >= 1')
-        if not _is_int(self.rollout_size) or self.rollout_size < 2:
+        if not is_int(self.rollout_size) or self.rollout_size < 2:
             raise config_error(self, 'rollout_size', 'an integer >= 2')
         if self.minibatches > self.rollout_size:
             raise config_error(self, 'minibatches', f'an integer in [1, rollout_size = '
@@ -111,11 +112,11 @@ class PPOConfig:
                 raise config_error(self, name, 'true or false')
         sizes = self.hidden_sizes
         if (not isinstance(sizes, tuple) or not sizes
-                or not all(_is_int(h) and h > 0 for h in sizes)):
+                or not all(is_int(h) and h > 0 for h in sizes)):
             raise config_error(self, 'hidden_sizes', 'a non-empty list of positive integers')
-        if not _is_int(self.noise_dim) or self.noise_dim < 0:
+        if not is_int(self.noise_dim) or self.noise_dim < 0:
             raise config_error(self, 'noise_dim', 'an integer >= 0 (0 = no input)')
-        if not _is_number(self.init_log_std) or not LOG_STD_MIN <= self.init_log_std <= 2.0:
+        if not is_number(self.init_log_std) or not LOG_STD_MIN <= self.init_log_std <= 2.0:
             raise config_error(self, 'init_log_std', f'a number in [{LOG_STD_MIN:g}, 2]')
         if self.squash not in SQUASHES:
             raise config_error(self, 'squash', ' or '.join(repr(s) for s in SQUASHES))
@@ -130,14 +131,6 @@ def config_error(config: Any, name: str, allowed: str) -> ConfigError:
     """Error naming ``Class.field``, its bad value and what is allowed."""
     return ConfigError(f'{type(config).__name__}.{name} = {getattr(config, name)!r} is not '
                        f'allowed; allowed: {allowed}')
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 class GeneratorSample(NamedTuple):
@@ -234,7 +227,7 @@ class PPOGenerator:
                  low: float = 0.0, high: float = 1.0):
         """Build the policy and optimiser; all torch sampling uses a generator seeded ``seed``."""
         self.config = (config or PPOConfig()).validate()
-        if not _is_int(action_dim) or action_dim < 1:
+        if not is_int(action_dim) or action_dim < 1:
             raise ConfigError(f'PPOGenerator action_dim = {action_dim!r}; allowed: an int >= 1')
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ConfigError(f'PPOGenerator box [{low!r}, {high!r}]; allowed: finite low < high')

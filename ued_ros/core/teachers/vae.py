@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from ued_ros.core.teachers.ppo import config_error
+from ued_ros.core.validation import is_int, is_number
 
 __all__ = ['VAEConfig', 'LevelVAE', 'train_vae', 'load_or_train_vae', 'vae_cache_path']
 
@@ -64,32 +65,24 @@ class VAEConfig:
 
     def validate(self) -> 'VAEConfig':
         """Raise :class:`ConfigError` naming the field, the bad value and what is allowed."""
-        if not _is_int(self.vae_latent_dim) or not 0 <= self.vae_latent_dim <= 64:
+        if not is_int(self.vae_latent_dim) or not 0 <= self.vae_latent_dim <= 64:
             raise config_error(self, 'vae_latent_dim', 'an integer in [0, 64] (0 = auto)')
         sizes = self.vae_hidden_sizes
         if (not isinstance(sizes, tuple) or not sizes
-                or not all(_is_int(h) and h > 0 for h in sizes)):
+                or not all(is_int(h) and h > 0 for h in sizes)):
             raise config_error(self, 'vae_hidden_sizes', 'a non-empty list of positive integers')
         for name in ('vae_lr', 'vae_kl_weight'):
             value = getattr(self, name)
-            if not _is_number(value) or not 0 < value < math.inf:
+            if not is_number(value) or not 0 < value < math.inf:
                 raise config_error(self, name, 'a finite number > 0')
         for name in ('vae_steps', 'vae_batch_size'):
-            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 raise config_error(self, name, 'an integer >= 1')
         return self
 
     def vae_fields(self) -> dict[str, Any]:
         """Only the VAE hyperparameters (what, with the level space and seed, fixes the VAE)."""
         return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(VAEConfig)}
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _plain(value: Any) -> Any:
