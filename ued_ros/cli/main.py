@@ -23,6 +23,10 @@ def _add_train(sub) -> None:
                    help='protagonist env steps over all slots (default %(default)s)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--num-envs', type=int, default=1, help='env slots per simulator')
+    p.add_argument('--obs-mode', default='full', choices=('full', 'proprioceptive'),
+                   help="observation: 'full' (Gymnasium default) or 'proprioceptive' (joint "
+                        'positions and velocities only, no contact forces or body inertias: '
+                        'needed to deploy Ant-v5 and Humanoid-v5 with the deploy node)')
     p.add_argument('--scale', default='small',
                    help='preset params/scales/<scale>.yaml: small, smoke, cpu, paper')
     p.add_argument('--run-dir', default='', help='default runs/<env>_<algo>_s<seed>')
@@ -87,7 +91,7 @@ def main(argv: 'list[str] | None' = None) -> int:
             from ued_ros.cli.train import RunSpec, train
 
             spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
-                           num_envs=args.num_envs, scale=args.scale, run_dir=args.run_dir,
+                           num_envs=args.num_envs, obs_mode=args.obs_mode, scale=args.scale, run_dir=args.run_dir,
                            params_files=args.params_files, overrides=args.overrides,
                            record=args.record, composed=args.composed, resume=args.resume,
                            max_restarts=args.max_restarts)

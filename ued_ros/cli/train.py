@@ -69,6 +69,8 @@ class RunSpec:
     """Seed of every node (slot i of a simulator uses seed + i)."""
     num_envs: int = 1
     """Env slots per simulator."""
+    obs_mode: str = 'full'
+    """Observation: 'full' (Gymnasium default) or 'proprioceptive' (deployable Ant/Humanoid)."""
     scale: str = 'small'
     """Preset of params/scales/<scale>.yaml applied before user files."""
     run_dir: str = ''
@@ -138,8 +140,9 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     run = pathlib.Path(spec.run_dir).resolve()
     common = {'env': spec.env, 'seed': spec.seed}
     flags: NodeParams = {
-        node_key('simulator'): {**common, 'num_envs': spec.num_envs},
+        node_key('simulator'): {**common, 'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode},
         node_key('policy'): {'env': spec.env, 'num_envs': spec.num_envs, 'total_steps': spec.steps,
+                             'obs_mode': spec.obs_mode,
                              'sac.seed': spec.seed, 'log_dir': str(run / 'logs'),
                              'resume': True},
         node_key('teacher'): {**common, 'algo': spec.algo,
@@ -389,7 +392,7 @@ def _roles_of(algo: str) -> tuple[str, ...]:
     return REGISTRY[algo].roles
 
 
-_RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps')
+_RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps', 'obs_mode')
 
 
 def _resume_spec(spec: RunSpec, run: pathlib.Path) -> None:
@@ -439,6 +442,9 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
     if spec.resume:
         _resume_spec(spec, run)
     level_space(spec.env)
+    from ued_ros.core.obs_mapping import gym_kwargs
+
+    gym_kwargs(spec.env, spec.obs_mode)  # an unknown mode, or one the env has no rule for
     roles = _roles_of(spec.algo)
     if spec.steps < 1:
         raise ConfigError(f'--steps must be >= 1; got {spec.steps}')
@@ -493,7 +499,8 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     os.replace(tmp_params, params_file)
     info = {
         'env': spec.env, 'algo': spec.algo, 'seed': spec.seed, 'steps': spec.steps,
-        'num_envs': spec.num_envs, 'scale': spec.scale, 'roles': list(roles),
+        'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode, 'scale': spec.scale,
+        'roles': list(roles),
         'composed': spec.composed, 'params_files': spec.params_files,
         'overrides': spec.overrides}
     if spec.resume:

@@ -122,8 +122,13 @@ def gym_kwargs(env_id: str, obs_mode: str = 'full') -> dict[str, bool]:
 
 
 def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (w, x, y, z), as MuJoCo's ``mju_quat2Mat``."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
+    """Rotation matrix of quaternion (w, x, y, z), as MuJoCo's ``mju_quat2Mat``.
+
+    The quaternion is normalised first: MuJoCo's ``qpos`` right after a Gymnasium reset is the
+    initial pose plus uniform noise, not quite unit, and MuJoCo normalises it when it uses it.
+    """
+    q = np.asarray(quat_wxyz, np.float64)
+    w, x, y, z = (float(v) for v in q / np.linalg.norm(q))
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],

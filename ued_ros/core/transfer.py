@@ -45,6 +45,7 @@ __all__ = [
     'load_transfer',
     'named_levels',
     'parse_assignments',
+    'parse_level_spec',
     'resolve_levels',
     'run_max_episode_steps',
     'transfer_is_current',
@@ -66,6 +67,8 @@ class LoadedPolicy:
 
     env_id: str
     """Environment the checkpoint was trained on."""
+    obs_mode: str
+    """Observation mode it was trained with ('full' or 'proprioceptive')."""
     role: str
     """Student role of the checkpoint (protagonist or antagonist)."""
     steps: int
@@ -152,7 +155,8 @@ def load_policy(path: 'str | os.PathLike[str]') -> LoadedPolicy:
                      num_slots=num_slots)
     agent_state['replay'] = None
     agent.load_state_dict(agent_state)
-    return LoadedPolicy(env_id=env_id, role=str(state.get('role', PROTAGONIST)),
+    return LoadedPolicy(env_id=env_id, obs_mode=str(state.get('obs_mode', 'full')),
+                        role=str(state.get('role', PROTAGONIST)),
                         steps=int(state.get('steps', 0)),
                         updates_run=int(state.get('updates_run', 0)), checkpoint=path,
                         agent=agent)
@@ -215,6 +219,37 @@ def resolve_levels(space: LevelSpace, names: 'Sequence[str] | None' = None,
     return out
 
 
+def parse_level_spec(space: LevelSpace, text: str) -> tuple[str, Level]:
+    """One level from text: ``(name, level)``.
+
+    Accepted: a named level ('default', 'level1'..'level3', '1'..'3' for 'level<k>', Swimmer's
+    'level1_density'..), assignments ('gravity=12.0,gear_scale=0.6': named 'custom'), or a
+    named level first and assignments on top ('level2,gravity=12': 'level2+gravity=12').
+    Raises :class:`LevelError` for malformed text or a value outside the schema's allowed range,
+    :class:`UnknownNameError` for an unknown level or parameter name.
+    """
+    known = named_levels(space)
+    parts = [p.strip() for p in str(text).split(',')]
+    if not str(text).strip() or not all(parts):
+        raise LevelError(
+            f'level {text!r} has an empty item; allowed: a level name ({", ".join(known)}, or '
+            f'1-3), name=value assignments of {", ".join(space.names)}, or a name then '
+            'assignments, comma-separated')
+    names = [p for p in parts if '=' not in p]
+    if len(names) > 1 or (names and parts[0] != names[0]):
+        what = f'names {len(names)} levels' if len(names) > 1 else \
+            f'puts level {names[0]!r} after an assignment'
+        raise LevelError(
+            f'level {text!r} {what}; allowed: at most one level name ({", ".join(known)}), '
+            'first, then name=value assignments')
+    name = names[0] if names else None
+    if name is not None and f'level{name}' in known:
+        name = f'level{name}'
+    assignments = parse_assignments([p for p in parts if '=' in p], space)
+    ((key, level),) = resolve_levels(space, [name] if name else None, assignments).items()
+    return key, level
+
+
 def _summary(returns: Sequence[float]) -> dict[str, float]:
     r = np.asarray(returns, dtype=np.float64)
     return {'mean': float(r.mean()), 'std': float(r.std()), 'min': float(r.min()),
@@ -231,7 +266,7 @@ def evaluate_policy(policy: LoadedPolicy, levels: Mapping[str, Level],
     if int(episodes) < 1:
         raise LevelError(f'episodes must be >= 1; got {episodes!r}')
     space = level_space(policy.env_id)
-    env = LevelEnv(policy.env_id, space, max_episode_steps)
+    env = LevelEnv(policy.env_id, space, max_episode_steps, policy.obs_mode)
     obs_dim = int(np.prod(env.observation_space.shape))
     if obs_dim != policy.agent.obs_dim:
         env.close()
@@ -258,6 +293,7 @@ def evaluate_policy(policy: LoadedPolicy, levels: Mapping[str, Level],
     return {
         'format': TRANSFER_FORMAT,
         'env': policy.env_id,
+        'obs_mode': policy.obs_mode,
         'role': policy.role,
         'checkpoint': policy.checkpoint,
         'checkpoint_steps': policy.steps,

@@ -51,6 +51,10 @@ class SimulatorNode(Node):
                 description=description, read_only=read_only)).value
 
         self.env_id = declare('env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment id')
+        self.obs_mode = declare('obs_mode', 'full',
+                                'observation: full (Gymnasium default) or proprioceptive (no '
+                                'contact forces / body inertias: what a robot measures; needed '
+                                'to deploy Ant and Humanoid)')
         self.num_envs = declare('num_envs', 1, 'number of env slots stepped in lockstep')
         self.seed = declare('seed', 0, 'seed of slot 0 (slot i uses seed + i)')
         self.role = declare('role', 'protagonist', 'student role (protagonist or antagonist)')
@@ -81,7 +85,7 @@ class SimulatorNode(Node):
         self.groups = split_slots(self.num_envs, groups)
         self.space = level_space(self.env_id)
         self.slots = EnvSlots(self.env_id, self.num_envs, self.seed, self.space,
-                              max_steps or None)
+                              max_steps or None, self.obs_mode)
         declare_level_slots(self, self.space, self.num_envs)
         self.add_on_set_parameters_callback(
             lambda params: validate_level_params(self.space, params))
