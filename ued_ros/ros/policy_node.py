@@ -85,6 +85,9 @@ class PolicyNode(Node):
                 description=description, read_only=read_only)).value
 
         self.env_id = declare('env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment id')
+        self.obs_mode = declare('obs_mode', 'full',
+                                'observation: full or proprioceptive (as the simulator; '
+                                'recorded in checkpoints for the deploy node)')
         self.role = declare('role', 'protagonist', 'student role (protagonist or antagonist)')
         self.num_envs = declare('num_envs', 1, 'env slots of the simulator (replay sub-rings)')
         self.total_steps = declare('total_steps', 0,
@@ -119,7 +122,8 @@ class PolicyNode(Node):
         self.sac_config = read_sac()
 
         self.space = level_space(self.env_id)
-        probe = LevelEnv(self.env_id, self.space, self.max_episode_steps or None)
+        probe = LevelEnv(self.env_id, self.space, self.max_episode_steps or None,
+                         self.obs_mode)
         self.obs_dim = int(np.prod(probe.observation_space.shape))
         self.act_dim = int(np.prod(probe.action_space.shape))
         self.eval_env = probe
@@ -236,8 +240,8 @@ class PolicyNode(Node):
                 f'last good one stays at {self.checkpoint_path!r}')
             return
         ckpt.save(self.checkpoint_path, {
-            'env': self.env_id, 'role': self.role, 'steps': self.steps,
-            'updates_run': self.updates_run, 'next_eval': self.next_eval,
+            'env': self.env_id, 'obs_mode': self.obs_mode, 'role': self.role,
+            'steps': self.steps, 'updates_run': self.updates_run, 'next_eval': self.next_eval,
             'last_eval_step': self.last_eval_step,
             'logs': {name: log.offset() for name, log in self.logs.items()},
             'agent': self.agent.state_dict(include_replay=self.checkpoint_replay)})
