@@ -24,6 +24,24 @@ def test_running_mean_std_matches_numpy_over_uneven_batches():
     assert rms.count == len(data)
 
 
+def test_running_mean_std_prior_count_weighs_mean_0_var_1_as_pseudo_samples():
+    prior = 1e-4  # the PPO generator's reward statistics (SB3 / dcd)
+    rms = RunningMeanStd((), prior_count=prior)
+    x = np.random.default_rng(2).normal(3.0, 2.0, size=50)
+    rms.update(x[:20])
+    rms.update(x[20:])
+    n = len(x)
+    mean = x.sum() / (n + prior)  # the prior sample sits at 0 with variance 1
+    var = (prior * 1.0 + ((x - mean) ** 2).sum() + prior * mean ** 2) / (n + prior)
+    np.testing.assert_allclose([float(rms.mean), float(rms.var)], [mean, var], rtol=1e-12)
+    np.testing.assert_allclose(rms.std(1e-8), np.sqrt(var + 1e-8), rtol=1e-12)
+    state = rms.state_dict()
+    assert isinstance(state['count'], float) and state['count'] == n + prior
+    clone = RunningMeanStd(())
+    clone.load_state_dict(state)
+    assert clone.count == n + prior and float(clone.var) == float(rms.var)
+
+
 def test_obs_normalizer_normalises_clips_and_round_trips():
     rng = np.random.default_rng(1)
     norm = ObsNormalizer(4, clip=3.0)

@@ -13,15 +13,18 @@ __all__ = ['RunningMeanStd', 'ObsNormalizer', 'RewardNormalizer']
 class RunningMeanStd:
     """Running mean and (population) variance, merged batch by batch (Chan et al. 1979).
 
-    Before the first update the statistics are mean 0, var 1 and count 0, so normalising is
-    the identity; after updates they equal ``np.mean`` / ``np.var`` of all samples seen.
+    Before the first update the statistics are mean 0, var 1 and count ``prior_count``, so
+    normalising is the identity. With ``prior_count`` 0 (the SAC normalisers) the statistics
+    after updates equal ``np.mean`` / ``np.var`` of all samples seen; with ``prior_count`` > 0
+    (the PPO generator's 1e-4, as SB3 / dcd) the prior mean 0 / var 1 counts as that many
+    samples in the merge.
     """
 
-    def __init__(self, shape: tuple[int, ...] = ()):
+    def __init__(self, shape: tuple[int, ...] = (), prior_count: float = 0):
         self.shape = tuple(shape)
         self.mean = np.zeros(self.shape, np.float64)
         self.var = np.ones(self.shape, np.float64)
-        self.count = 0
+        self.count: float = prior_count
 
     def update(self, batch: np.ndarray) -> None:
         """Merge a batch of samples of shape ``(n, *shape)`` into the statistics."""
@@ -42,10 +45,10 @@ class RunningMeanStd:
         self.count = total
 
     def state_dict(self) -> dict[str, Any]:
-        """Return the statistics as tensors and a python int."""
+        """Return the statistics as tensors and a python count (int, or float with a prior)."""
         return {'mean': torch.from_numpy(np.array(self.mean, np.float64)),
                 'var': torch.from_numpy(np.array(self.var, np.float64)),
-                'count': int(self.count)}
+                'count': _plain_count(self.count)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore statistics written by :meth:`state_dict`."""
@@ -55,7 +58,16 @@ class RunningMeanStd:
                 f'RunningMeanStd shape {mean.shape} in the state does not match {self.shape}')
         self.mean = mean.copy()
         self.var = np.asarray(state['var'], np.float64).copy()
-        self.count = int(state['count'])
+        self.count = _plain_count(state['count'])
+
+    def std(self, eps: float = 0.0) -> np.ndarray:
+        """Return ``sqrt(var + eps)``."""
+        return np.sqrt(self.var + eps)
+
+
+def _plain_count(count: float) -> float:
+    """Return a sample count as a python int, or a float where a prior count makes it one."""
+    return int(count) if float(count).is_integer() else float(count)
 
 
 class ObsNormalizer:

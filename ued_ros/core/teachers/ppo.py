@@ -28,6 +28,7 @@ from torch import nn
 from torch.distributions import Normal
 
 from ued_ros.core.errors import CheckpointError, ConfigError
+from ued_ros.core.sac.normalize import RunningMeanStd
 from ued_ros.core.validation import is_int, is_number
 
 __all__ = ['PPOConfig', 'GeneratorSample', 'PPOGenerator', 'config_error', 'SQUASHES']
@@ -203,23 +204,6 @@ class _Policy(nn.Module):
         return Normal(mean, std), self.critic(obs).squeeze(-1)
 
 
-class _RunningStd:
-    """Running mean / variance of scalars (parallel update of Chan et al.; as SB3 / dcd)."""
-
-    def __init__(self) -> None:
-        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
-
-    def update(self, x: torch.Tensor) -> None:
-        b_mean, b_var, b_count = float(x.mean()), float(x.var(unbiased=False)), x.numel()
-        delta, total = b_mean - self.mean, self.count + b_count
-        m2 = self.var * self.count + b_var * b_count + delta ** 2 * self.count * b_count / total
-        self.mean, self.var, self.count = self.mean + delta * b_count / total, m2 / total, total
-
-    @property
-    def std(self) -> float:
-        return math.sqrt(self.var + 1e-8)
-
-
 class PPOGenerator:
     """One-step PPO generator of actions in the box ``[low, high]^action_dim``."""
 
@@ -239,7 +223,7 @@ class PPOGenerator:
             self.policy = _Policy(self.config.noise_dim, action_dim, self.config)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=self.config.lr,
                                           eps=self.config.adam_eps)
-        self.reward_stats = _RunningStd()
+        self.reward_stats = RunningMeanStd((), prior_count=1e-4)  # as SB3 / dcd
         self.updates = 0
         self._rollout: list[tuple[GeneratorSample, float]] = []
         probe_rng = torch.Generator().manual_seed(PROBE_SEED)
@@ -306,8 +290,8 @@ class PPOGenerator:
         rewards = torch.tensor([r for _, r in batch])
         targets = rewards
         if cfg.normalize_rewards:
-            self.reward_stats.update(rewards)
-            targets = rewards / self.reward_stats.std
+            self.reward_stats.update(rewards.numpy())
+            targets = rewards / float(self.reward_stats.std(1e-8))
         advantages = targets - old_value  # GAE of a one-step episode
         if cfg.normalize_advantages:
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
@@ -358,8 +342,8 @@ class PPOGenerator:
             'policy': dict(self.policy.state_dict()),
             'optimizer': self.optimizer.state_dict(),
             'torch_rng': self.torch_rng.get_state(),
-            'reward_stats': [self.reward_stats.mean, self.reward_stats.var,
-                             self.reward_stats.count],
+            'reward_stats': [float(self.reward_stats.mean), float(self.reward_stats.var),
+                             float(self.reward_stats.count)],
             'updates': self.updates,
             'rollout': [dict(s.to_dict(), reward=r) for s, r in self._rollout],
         }
@@ -377,7 +361,8 @@ class PPOGenerator:
         self.optimizer.load_state_dict(state['optimizer'])
         self.torch_rng.set_state(state['torch_rng'])
         mean, var, count = state['reward_stats']
-        self.reward_stats.mean, self.reward_stats.var = float(mean), float(var)
+        self.reward_stats.mean = np.asarray(float(mean), np.float64)
+        self.reward_stats.var = np.asarray(float(var), np.float64)
         self.reward_stats.count = float(count)
         self.updates = int(state['updates'])
         self._rollout = [(GeneratorSample.from_dict(d), float(d['reward']))
