@@ -126,6 +126,17 @@ def test_dr_samples_the_training_box_and_learns():
     assert teacher.stats()['proposals_dr'] == 50.0
 
 
+def test_skip_level_ids_moves_the_next_id_only_forward():
+    teacher = make_teacher('dr', SPACE, seed=1)
+    assert teacher.new_level_id() == 1
+    assert teacher.skip_level_ids(9)
+    assert teacher.new_level_id() == 10
+    assert not teacher.skip_level_ids(4)  # already past 4: ids are never reused
+    assert teacher.new_level_id() == 11
+    teacher.load_state_dict(teacher.state_dict())
+    assert teacher.new_level_id() == 12
+
+
 # -- learning flags and replay -----------------------------------------------------------------
 
 def test_plr_learns_on_new_and_replayed_levels():

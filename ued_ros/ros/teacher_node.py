@@ -95,11 +95,10 @@ class TeacherNode(Node):
         if resume and 'levels' in self.logs:
             ids = [int(r['level_id']) for r in read_rows(self.logs['levels'].path)
                    if str(r.get('level_id', '')).isdigit()]
-            if ids and max(ids) >= self.teacher._next_id:
+            if ids and self.teacher.skip_level_ids(max(ids)):
                 self.get_logger().info(
                     f'level ids continue at {max(ids) + 1} (ids up to {max(ids)} were handed '
                     'out before the restart)')
-                self.teacher._next_id = max(ids) + 1
 
         from ued_ros_msgs.msg import EpisodeResult, LevelAssignment, Metrics, TeacherEvent
 

@@ -131,6 +131,16 @@ class Teacher(abc.ABC):
         self._next_id += 1
         return i
 
+    def skip_level_ids(self, used: int) -> bool:
+        """Never allocate an id <= ``used`` (ids handed out before a restart, e.g. in a log).
+
+        Returns whether the next id moved (False where it was past ``used`` already).
+        """
+        if used < self._next_id:
+            return False
+        self._next_id = int(used) + 1
+        return True
+
     @abc.abstractmethod
     def propose(self, role: str, slot: int) -> Proposal:
         """Level for the next episode of ``role`` on ``slot``."""
