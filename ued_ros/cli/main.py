@@ -46,30 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='ued-ros', description=__doc__)
     sub = parser.add_subparsers(dest='command', required=True)
     _add_train(sub)
-    try:
-        from ued_ros.cli import evaluate as ev
+    # No try/except: a subcommand module that fails to import is a bug to show as it is (its
+    # real ImportError), not a subcommand that silently goes missing.
+    from ued_ros.cli import bench, deploy_eval, evaluate, report, sweep
 
-        ev.add_parser(sub)
-    except ImportError:
-        pass
-    try:
-        from ued_ros.cli import report as rp
-
-        rp.add_parser(sub)
-    except ImportError:
-        pass
-    try:
-        from ued_ros.cli import sweep as sw
-
-        sw.add_parser(sub)
-    except ImportError:
-        pass
-    try:
-        from ued_ros.cli import bench as bn
-
-        bn.add_parser(sub)
-    except ImportError:
-        pass
+    for module in (evaluate, deploy_eval, report, sweep, bench):
+        module.add_parser(sub)
     return parser
 
 
@@ -91,7 +73,8 @@ def main(argv: 'list[str] | None' = None) -> int:
             from ued_ros.cli.train import RunSpec, train
 
             spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
-                           num_envs=args.num_envs, obs_mode=args.obs_mode, scale=args.scale, run_dir=args.run_dir,
+                           num_envs=args.num_envs, obs_mode=args.obs_mode, scale=args.scale,
+                           run_dir=args.run_dir,
                            params_files=args.params_files, overrides=args.overrides,
                            record=args.record, composed=args.composed, resume=args.resume,
                            max_restarts=args.max_restarts)

@@ -1,0 +1,370 @@
+"""``ued-ros deploy-eval``: a trained student on the robot stand-in in real time, beside its
+lockstep evaluation.
+
+Examples::
+
+    ued-ros deploy-eval runs/Hopper-v5_dr_s0                           # default + level1-3
+    ued-ros deploy-eval runs/Hopper-v5_dr_s0 --level default --latency-ms 0,10,20 --noise 0,0.01
+    ued-ros deploy-eval runs/x --level gravity=12.0,gear_scale=0.6 --episodes 5
+
+It starts three processes in a private namespace ``/deploy_eval_<pid>``: ``robot`` (the MuJoCo
+stand-in, free-running on the wall clock), ``deploy`` (the policy on ``joint_states`` ->
+``effort_controller/commands``) and ``recorder`` (a bag of both topics and the episode results
+in ``<run>/deploy_eval_bag``). For each cell (level x latency x noise) it sets the robot's
+parameters, calls its ``reset`` service and collects ``--episodes`` real-time episodes, seeded
+as the lockstep evaluation of the same checkpoint (same levels, seeds and time limit), and reads
+the deploy node's control-period statistics and safe-command count from ``/diagnostics``.
+Writes ``<run>/deploy_eval.json`` and ``deploy_eval.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import time
+from typing import Any
+
+__all__ = ['add_parser', 'run']
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Register the ``deploy-eval`` subcommand on ``sub``."""
+    from ued_ros.core.transfer import DEFAULT_EPISODES, DEFAULT_SEED
+
+    p = sub.add_parser(
+        'deploy-eval', help='real-time deployment (deploy node -> robot stand-in) vs lockstep',
+        description='Run a checkpoint through the deploy node against the real-time robot '
+                    'stand-in on levels x latencies x noise levels, beside the lockstep '
+                    'evaluation of the same checkpoint on the same levels and seeds.')
+    p.add_argument('target', metavar='RUN_DIR|CHECKPOINT',
+                   help='a run directory or a checkpoints/policy_<role>.pt file')
+    p.add_argument('--level', action='append', default=[], dest='levels', metavar='LEVEL',
+                   help='default, 1, 2, 3 (Table 3; also level1..), or gravity=..,gear_scale=.. '
+                        '(repeatable; default: default and levels 1-3)')
+    p.add_argument('--latency-ms', default='0',
+                   help='comma-separated actuation latencies in ms (default %(default)s)')
+    p.add_argument('--noise', default='0',
+                   help='comma-separated observation-noise stds, absolute in joint units '
+                        '(default %(default)s)')
+    p.add_argument('--drop-prob', type=float, default=0.0,
+                   help='probability that a command is lost (default %(default)s)')
+    p.add_argument('--episodes', type=int, default=DEFAULT_EPISODES,
+                   help='real-time episodes per cell (default %(default)s)')
+    p.add_argument('--role', default='protagonist', help='student role (default %(default)s)')
+    p.add_argument('--seed', type=int, default=DEFAULT_SEED,
+                   help='seed of episode 0, episode j uses seed + j (default %(default)s)')
+    p.add_argument('--max-episode-steps', type=int, default=None,
+                   help="episode time limit (default: the run's own, else the env's)")
+    p.add_argument('--trigger', default='timer', choices=('timer', 'state'),
+                   help="deploy node trigger: act on the newest state at each tick of its "
+                        "timer (default), or as soon as a state arrives")
+    p.add_argument('--no-bag', action='store_false', dest='bag', help='record no bag')
+    p.add_argument('--out', default='', help='result file (default <run>/deploy_eval.json)')
+    p.set_defaults(func=run)
+    return p
+
+
+def _resolve(args: argparse.Namespace):
+    from ued_ros.core.errors import CheckpointError
+    from ued_ros.core.transfer import checkpoint_path, find_run_dir
+
+    target = pathlib.Path(args.target)
+    if not target.exists():
+        raise CheckpointError(f'{str(target)!r} does not exist; allowed: a run directory or a '
+                              'policy checkpoint file')
+    run_dir = find_run_dir(target)
+    if target.is_dir():
+        if run_dir is None:
+            raise CheckpointError(f'{str(target)!r} is not a run directory (no run.json)')
+        ckpt = checkpoint_path(run_dir, args.role)
+        if not ckpt.is_file():
+            raise CheckpointError(f'run {str(run_dir)!r} has no checkpoint {ckpt.name!r}')
+    else:
+        ckpt = target
+    return run_dir, ckpt.resolve()
+
+
+def run(args: argparse.Namespace, out=None) -> int:
+    """Execute ``ued-ros deploy-eval``; return the exit code."""
+    import json
+
+    from ued_ros.core.deploy_eval import (DEPLOY_EVAL_FORMAT, deploy_eval_path, format_table,
+                                          parse_number_list, plan_cells, summarize_cell,
+                                          write_result)
+    from ued_ros.core.errors import ConfigError
+    from ued_ros.core.levels import level_space
+    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.core.transfer import (evaluate_policy, load_policy, named_levels,
+                                       parse_level_spec, run_max_episode_steps)
+
+    out = out or sys.stdout
+    if args.episodes < 1:
+        raise ConfigError(f'--episodes {args.episodes}; allowed: >= 1')
+    if not 0.0 <= args.drop_prob <= 1.0:
+        raise ConfigError(f'--drop-prob {args.drop_prob:g}; allowed: a number in [0, 1]')
+    latencies = parse_number_list(args.latency_ms, '--latency-ms', 0.0, 10_000.0)
+    noises = parse_number_list(args.noise, '--noise', 0.0, 1e6)
+    run_dir, ckpt = _resolve(args)
+    policy = load_policy(ckpt)
+    iface = robot_interface(policy.env_id, policy.obs_mode)  # refuses non-deployable ones
+    space = level_space(policy.env_id)
+    if args.levels:
+        levels = dict(parse_level_spec(space, text) for text in args.levels)
+    else:
+        levels = {k: v for k, v in named_levels(space).items() if 'density' not in k}
+    limit = args.max_episode_steps
+    if limit is None and run_dir is not None:
+        limit = run_max_episode_steps(run_dir)
+    if args.out:
+        path = pathlib.Path(args.out)
+    elif run_dir is not None:
+        path = deploy_eval_path(run_dir, args.role)
+    else:
+        raise ConfigError(f'{str(ckpt)!r} is not inside a run directory: give --out FILE')
+    cells = plan_cells(levels, latencies, noises)
+    steps = limit or 1000
+    print(f'{policy.env_id} ({policy.obs_mode}) checkpoint at {policy.steps} steps: '
+          f'{len(cells)} cell(s) x {args.episodes} real-time episode(s) of up to {steps} steps '
+          f'at {iface.rate_hz:g} Hz (<= {len(cells) * args.episodes * steps * iface.dt / 60:.1f}'
+          ' min)', file=out, flush=True)
+
+    t0 = time.monotonic()
+    lockstep = evaluate_policy(policy, levels, args.episodes, args.seed, limit)
+    print(f'lockstep evaluation: {time.monotonic() - t0:.1f} s', file=out, flush=True)
+
+    base = path.parent if run_dir is None else run_dir
+    with _DeployGraph(policy, ckpt, args, limit, base) as graph:
+        rows = []
+        for cell in cells:
+            got = graph.run_cell(cell, args.episodes)
+            row = summarize_cell(cell, got['returns'], got['lengths'], got['fell'],
+                                 lockstep['levels'][cell.level_name]['returns'],
+                                 {k: v for k, v in got.items()
+                                  if k not in ('returns', 'lengths', 'fell')})
+            rows.append(row)
+            print(f'  {cell.key}: real-time {row["mean"]:.1f} vs lockstep '
+                  f'{row["lockstep_mean"]:.1f} (ratio {row["ratio"]:.2f}), period p50/p99 '
+                  f'{row.get("period_p50_ms", float("nan")):.2f}/'
+                  f'{row.get("period_p99_ms", float("nan")):.2f} ms, safe commands '
+                  f'{row.get("safe_commands")}', file=out, flush=True)
+        bag = str(graph.bag_path) if graph.bag_path else None
+    info = {}
+    if run_dir is not None and (run_dir / 'run.json').is_file():
+        info = json.loads((run_dir / 'run.json').read_text())
+    result = {
+        'format': DEPLOY_EVAL_FORMAT, 'env': policy.env_id, 'obs_mode': policy.obs_mode,
+        'algo': info.get('algo'), 'run_seed': info.get('seed'), 'role': policy.role,
+        'run_dir': str(run_dir) if run_dir else None, 'checkpoint': str(ckpt),
+        'checkpoint_steps': policy.steps, 'episodes': args.episodes, 'eval_seed': args.seed,
+        'max_episode_steps': limit, 'rate_hz': iface.rate_hz, 'trigger': args.trigger,
+        'drop_prob': args.drop_prob, 'bag': bag, 'created': time.time(),
+        'seconds': time.monotonic() - t0, 'command': ' '.join(sys.argv), 'cells': rows}
+    write_result(path, result)
+    print(format_table(result), file=out)
+    print(f'wrote {path} and {path.with_suffix(".md")}', file=out)
+    return 0
+
+
+class _DeployGraph:
+    """The robot, deploy and recorder processes and an in-process evaluator node."""
+
+    def __init__(self, policy, ckpt: pathlib.Path, args: argparse.Namespace,
+                 limit: 'int | None', base: pathlib.Path):
+        self.policy, self.ckpt, self.args, self.limit, self.base = policy, ckpt, args, limit, base
+        self.ns = f'/deploy_eval_{os.getpid()}'
+        self.procs: list = []
+        self.bag_path: 'pathlib.Path | None' = None
+        self.node = None
+        self.executor = None
+
+    # -- processes -------------------------------------------------------------------------
+    def _start(self, name: str, module: str, params: list[str]) -> None:
+        from ued_ros.cli.train import _Proc, _ros_env
+
+        logs = self.base / 'deploy_eval_logs'
+        logs.mkdir(parents=True, exist_ok=True)
+        env = _ros_env(self.base)
+        env['ROS_LOG_DIR'] = str(logs / 'ros')
+        argv = [sys.executable, '-m', f'ued_ros.ros.{module}', '--ros-args', '-r',
+                f'__ns:={self.ns}', *[a for p in params for a in ('-p', p)]]
+        self.procs.append(_Proc(name, argv, env, logs / f'{name}.log'))
+
+    def __enter__(self) -> '_DeployGraph':
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter_client import AsyncParameterClient
+        from std_srvs.srv import Trigger
+        from ued_ros_msgs.msg import EpisodeResult
+
+        from ued_ros.cli.train import _free_bag_path
+        from ued_ros.ros.common import EVENT_QOS, configure_ros_environment
+
+        p, a = self.policy, self.args
+        env_p = [f'env:={p.env_id}', f'obs_mode:={p.obs_mode}']
+        self._start('robot', 'robot_node', [*env_p, f'seed:={a.seed}', 'paused:=true',
+                                            f'max_episode_steps:={self.limit or 0}'])
+        self._start('deploy', 'deploy_node', [*env_p, f'checkpoint:={self.ckpt}',
+                                              f'trigger:={a.trigger}'])
+        if a.bag:
+            self.bag_path = _free_bag_path(self.base).with_name('deploy_eval_bag')
+            k = 1
+            while self.bag_path.exists():
+                self.bag_path = self.base / f'deploy_eval_bag_{k}'
+                k += 1
+            topics = ['joint_states', 'effort_controller/commands', 'robot_episode']
+            from ued_ros.core.obs_mapping import robot_interface
+
+            if robot_interface(p.env_id, p.obs_mode).free_joint:
+                topics.append('odom')
+            self._start('recorder', 'recorder_node', [
+                f'bag_path:={self.bag_path}', 'topics:=[' + ','.join(topics) + ']'])
+        configure_ros_environment()
+        self.context = rclpy.Context()
+        rclpy.init(args=[], context=self.context)
+        self.node = rclpy.create_node('deploy_eval', namespace=self.ns, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.episodes: list = []
+        self.diag: dict[str, Any] = {}
+        self.node.create_subscription(EpisodeResult, 'robot_episode', self.episodes.append,
+                                      EVENT_QOS)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.params = AsyncParameterClient(self.node, f'{self.ns}/robot')
+        self.reset = self.node.create_client(Trigger, f'{self.ns}/reset')
+        self._wait_ready()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        import rclpy
+
+        if self.node is not None:
+            self.node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+        for proc in self.procs:
+            proc.stop(signal.SIGINT)
+        for proc in self.procs:
+            if proc.wait(10.0) is None:
+                proc.stop(signal.SIGKILL)
+                proc.wait(5.0)
+
+    def _check_alive(self) -> None:
+        from ued_ros.core.errors import UedError
+
+        for proc in self.procs:
+            code = proc.poll()
+            if code is not None:
+                raise UedError(f'the {proc.name} process exited with code {code}:\n'
+                               f'{proc.tail(8)}')
+
+    def _spin_until(self, done, timeout: float, what: str) -> None:
+        from ued_ros.core.errors import UedError
+
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline:
+                raise UedError(f'deploy-eval: timed out after {timeout:g} s waiting for {what}')
+            self._check_alive()
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _on_diag(self, msg) -> None:
+        for status in msg.status:
+            self.diag[status.name] = (time.monotonic(), status)
+
+    def _status(self, node: str) -> 'Any | None':
+        prefix = f'{self.ns}/{node}'
+        for name, (_, status) in self.diag.items():
+            if name.startswith(prefix):
+                return status
+        return None
+
+    def _wait_ready(self) -> None:
+        n = self.node
+        self._spin_until(lambda: self.params.services_are_ready() and self.reset.service_is_ready(),
+                         60.0, 'the robot node')
+        # The deploy node is up when it commands and listens; the recorder when it listens.
+        listeners = 2 if self.args.bag else 1
+        self._spin_until(lambda: n.count_publishers(f'{self.ns}/effort_controller/commands') >= 1
+                         and n.count_subscribers(f'{self.ns}/joint_states') >= listeners
+                         and self._status('deploy') is not None, 60.0, 'the deploy node')
+        if self.args.bag:
+            self._spin_until(lambda: n.count_subscribers(
+                f'{self.ns}/effort_controller/commands') >= 1, 30.0, 'the recorder')
+        settle = time.monotonic() + 1.0
+        self._spin_until(lambda: time.monotonic() > settle, 5.0, 'settling')
+
+    # -- cells -----------------------------------------------------------------------------
+    def _call(self, future, what: str):
+        self._spin_until(future.done, 10.0, what)
+        return future.result()
+
+    def _deploy_values(self) -> dict[str, float]:
+        status = self._status('deploy')
+        out = {}
+        for kv in (status.values if status is not None else []):
+            try:
+                out[kv.key] = float(kv.value)
+            except ValueError:
+                pass
+        return out
+
+    def run_cell(self, cell, episodes: int) -> dict[str, Any]:
+        """Run ``episodes`` real-time episodes of ``cell``; returns, lengths and figures."""
+        from rclpy.parameter import Parameter
+        from std_srvs.srv import Trigger
+
+        from ued_ros.core.errors import UedError
+
+        level = ','.join(f'{k}={v:.12g}' for k, v in cell.level.as_dict().items())
+        result = self._call(self.params.set_parameters_atomically([
+            Parameter('level', value=level),
+            Parameter('latency_ms', value=float(cell.latency_ms)),
+            Parameter('obs_noise_std', value=float(cell.noise)),
+            Parameter('drop_prob', value=float(self.args.drop_prob)),
+            Parameter('paused', value=False)]), 'the robot parameters')
+        if not result.result.successful:
+            raise UedError(f'robot refused cell {cell.key}: {result.result.reason}')
+        before = self._deploy_values()
+        t_reset = self.node.get_clock().now().nanoseconds
+        self.episodes.clear()
+        answer = self._call(self.reset.call_async(Trigger.Request()), 'the robot reset')
+        if not answer.success:
+            raise UedError(f'robot reset failed: {answer.message}')
+        steps = self.limit or 1000
+        mine = []
+
+        def collected() -> bool:
+            mine[:] = [m for m in self.episodes
+                       if m.stamp.sec * 10**9 + m.stamp.nanosec > t_reset]
+            return len(mine) >= episodes
+
+        self._spin_until(collected, episodes * steps * self.policy_dt() * 1.5 + 20.0,
+                         f'{episodes} episode(s) of {cell.key}')
+        # The diagnostics of the cell's last window, not of the next cell's first one.
+        stop_at = time.monotonic() + 1.2
+        self._spin_until(lambda: time.monotonic() > stop_at, 5.0, 'diagnostics')
+        self._call(self.params.set_parameters([Parameter('paused', value=True)]),
+                   'pausing the robot')
+        after = self._deploy_values()
+        mine.sort(key=lambda m: m.episode_index)
+        mine = mine[:episodes]
+        return {
+            'returns': [float(m.episode_return) for m in mine],
+            'lengths': [int(m.length) for m in mine],
+            'fell': [bool(m.terminated) for m in mine],
+            'episode_index': [int(m.episode_index) for m in mine],
+            'period_p50_ms': after.get('period_p50_ms', float('nan')),
+            'period_p99_ms': after.get('period_p99_ms', float('nan')),
+            'achieved_rate_hz': after.get('achieved_rate_hz', float('nan')),
+            'safe_commands': int(after.get('safe_commands', 0)
+                                 - before.get('safe_commands', 0)),
+        }
+
+    def policy_dt(self) -> float:
+        from ued_ros.core.obs_mapping import robot_interface
+
+        return robot_interface(self.policy.env_id, self.policy.obs_mode).dt

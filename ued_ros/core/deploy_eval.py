@@ -1,0 +1,166 @@
+"""The real-time deployment evaluation: its grid of cells, their statistics and the table (no
+rclpy; ``ued-ros deploy-eval`` in :mod:`ued_ros.cli.deploy_eval` runs the processes).
+
+A *cell* is one level (named or user), one actuation latency and one observation-noise std.
+In each cell the ``deploy`` node drives the ``robot`` stand-in for ``episodes`` real-time
+episodes, seeded ``seed + j`` as the lockstep evaluation of the same checkpoint on the same
+level (:func:`ued_ros.core.transfer.evaluate_policy`), so the ratio real-time / lockstep
+isolates what real time, latency and noise cost. The result is ``<run>/deploy_eval.json``
+(format :data:`DEPLOY_EVAL_FORMAT`) and ``<run>/deploy_eval.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pathlib
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ued_ros.core.errors import ConfigError
+from ued_ros.core.levels import Level
+
+__all__ = ['DEPLOY_EVAL_FORMAT', 'Cell', 'plan_cells', 'parse_number_list', 'summarize_cell',
+           'deploy_eval_path', 'write_result', 'load_result', 'format_table']
+
+DEPLOY_EVAL_FORMAT = 'ued_ros.deploy_eval/1'
+"""Value of ``deploy_eval.json['format']``."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One level x latency x noise combination."""
+
+    level_name: str
+    level: Level
+    latency_ms: float
+    noise: float
+
+    @property
+    def key(self) -> str:
+        """Stable identifier, e.g. ``level2|latency=10|noise=0.01``."""
+        return f'{self.level_name}|latency={self.latency_ms:g}|noise={self.noise:g}'
+
+
+def parse_number_list(text: 'str | Sequence[float]', what: str, low: float = 0.0,
+                      high: float = math.inf) -> list[float]:
+    """``'0,10,20'`` (or a list) to floats in [low, high]; errors name the bad item."""
+    items = text.split(',') if isinstance(text, str) else list(text)
+    out = []
+    for item in items:
+        try:
+            v = float(str(item).strip())
+        except ValueError:
+            raise ConfigError(f'{what} {item!r} is not a number; allowed: comma-separated '
+                              f'numbers in [{low:g}, {high:g}]') from None
+        if not math.isfinite(v) or not low <= v <= high:
+            raise ConfigError(f'{what} {v:g} is outside [{low:g}, {high:g}]; allowed: '
+                              f'comma-separated numbers in that range')
+        out.append(v)
+    if not out:
+        raise ConfigError(f'{what}: empty list; allowed: one or more numbers')
+    return out
+
+
+def plan_cells(levels: Mapping[str, Level], latencies_ms: Sequence[float],
+               noises: Sequence[float]) -> list[Cell]:
+    """Every level x latency x noise, levels outermost (the robot changes level least)."""
+    return [Cell(name, level, float(lat), float(noise)) for name, level in levels.items()
+            for lat in latencies_ms for noise in noises]
+
+
+def summarize_cell(cell: Cell, returns: Sequence[float], lengths: Sequence[int],
+                   fell: Sequence[bool], lockstep_returns: Sequence[float],
+                   extra: 'Mapping[str, Any] | None' = None) -> dict[str, Any]:
+    """JSON-ready statistics of one cell: mean [95 % bootstrap CI], ratio to lockstep."""
+    from ued_ros.core.report import cell_stats
+
+    stats = cell_stats([returns])
+    lock = float(np.mean(lockstep_returns)) if len(lockstep_returns) else math.nan
+    mean = stats.mean if stats else math.nan
+    return {
+        'level': cell.level_name,
+        'params': cell.level.as_dict(),
+        'latency_ms': cell.latency_ms,
+        'noise': cell.noise,
+        'returns': [float(r) for r in returns],
+        'lengths': [int(n) for n in lengths],
+        'fell': [bool(f) for f in fell],
+        'mean': mean,
+        'ci_low': stats.mean_lo if stats else math.nan,
+        'ci_high': stats.mean_hi if stats else math.nan,
+        'lockstep_returns': [float(r) for r in lockstep_returns],
+        'lockstep_mean': lock,
+        # Signed ratio of means; undefined when the lockstep mean is ~0.
+        'ratio': mean / lock if abs(lock) > 1e-9 else math.nan,
+        **dict(extra or {}),
+    }
+
+
+def deploy_eval_path(run_dir: 'str | os.PathLike[str]', role: str = 'protagonist'
+                     ) -> pathlib.Path:
+    """``<run>/deploy_eval.json`` for the protagonist, ``deploy_eval_<role>.json`` otherwise."""
+    name = 'deploy_eval.json' if role == 'protagonist' else f'deploy_eval_{role}.json'
+    return pathlib.Path(run_dir) / name
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def write_result(path: 'str | os.PathLike[str]', result: Mapping[str, Any]) -> None:
+    """Write ``result`` as JSON atomically, and its table beside it (``.md``)."""
+    path = pathlib.Path(path)
+    tmp = path.with_suffix('.json.tmp')
+    tmp.write_text(json.dumps(_json_safe(dict(result)), indent=1))
+    os.replace(tmp, path)
+    path.with_suffix('.md').write_text(format_table(result) + '\n')
+
+
+def load_result(run_dir: 'str | os.PathLike[str]', role: str = 'protagonist'
+                ) -> 'dict[str, Any] | None':
+    """The run's deploy_eval.json, or None when there is none or it has another format."""
+    path = deploy_eval_path(run_dir, role)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get('format') == DEPLOY_EVAL_FORMAT else None
+
+
+def _f(v: Any, digits: int = 1) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return '–'
+    return f'{v:.{digits}f}'
+
+
+def format_table(result: Mapping[str, Any]) -> str:
+    """Markdown table of a deploy-eval result, one row per cell."""
+    head = (f'Real-time deployment of {result.get("env")} {result.get("algo") or ""} '
+            f'({result.get("role")}, checkpoint at {result.get("checkpoint_steps")} steps): '
+            f'deploy node -> robot stand-in at {_f(result.get("rate_hz"))} Hz, '
+            f'{result.get("episodes")} episodes per cell, trigger {result.get("trigger")}; '
+            'lockstep = the same checkpoint, levels and seeds without ROS').replace('  ', ' ')
+    rows = ['| level | latency ms | noise | real-time return [95 % CI] | lockstep | ratio | '
+            'fell | period p50 / p99 ms | safe cmds |',
+            '|---|---|---|---|---|---|---|---|---|']
+    for c in result.get('cells', []):
+        fell = c.get('fell') or []
+        rows.append(
+            f'| {c["level"]} | {c["latency_ms"]:g} | {c["noise"]:g} | {_f(c.get("mean"))} '
+            f'[{_f(c.get("ci_low"))}, {_f(c.get("ci_high"))}] | {_f(c.get("lockstep_mean"))} | '
+            f'{_f(c.get("ratio"), 2)} | {sum(bool(f) for f in fell)}/{len(fell)} | '
+            f'{_f(c.get("period_p50_ms"), 2)} / {_f(c.get("period_p99_ms"), 2)} | '
+            f'{c.get("safe_commands", "–")} |')
+    return '\n'.join([head, '', *rows])
