@@ -164,3 +164,60 @@ def format_table(result: Mapping[str, Any]) -> str:
             f'{_f(c.get("period_p50_ms"), 2)} / {_f(c.get("period_p99_ms"), 2)} | '
             f'{c.get("safe_commands", "–")} |')
     return '\n'.join([head, '', *rows])
+
+
+def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
+                   role: str = 'protagonist') -> tuple[list[str], list[dict[str, Any]]]:
+    """Markdown lines and CSV rows of the deploy-eval results of ``(env, algo, run_dir)``.
+
+    Cells of the same env, algorithm, level, latency and noise are pooled over runs (seeds):
+    real-time mean [95 % bootstrap CI, over seeds when there are two or more], the lockstep mean
+    and their ratio. Returns ``([], [])`` when no run has a deploy_eval.json.
+    """
+    from ued_ros.core.report import cell_stats
+
+    pooled: dict[tuple, dict[str, Any]] = {}
+    for env, algo, run_dir in run_dirs:
+        result = load_result(run_dir, role)
+        if result is None:
+            continue
+        for c in result.get('cells', []):
+            key = (env, algo, c['level'], float(c['latency_ms']), float(c['noise']))
+            p = pooled.setdefault(key, {'real': [], 'lock': [], 'p99': [], 'safe': 0,
+                                        'fell': 0, 'n': 0, 'trigger': result.get('trigger')})
+            p['real'].append([r for r in c.get('returns', []) if r is not None])
+            p['lock'] += [r for r in c.get('lockstep_returns', []) if r is not None]
+            p['p99'].append(c.get('period_p99_ms') or math.nan)
+            p['safe'] += int(c.get('safe_commands') or 0)
+            p['fell'] += sum(bool(f) for f in c.get('fell', []))
+            p['n'] += len(c.get('returns', []))
+    if not pooled:
+        return [], []
+    rows = []
+    for (env, algo, level, lat, noise), p in sorted(pooled.items()):
+        stats = cell_stats(p['real'])
+        lock = float(np.mean(p['lock'])) if p['lock'] else math.nan
+        mean = stats.mean if stats else math.nan
+        rows.append({'env': env, 'algo': algo, 'level': level, 'latency_ms': lat,
+                     'noise': noise, 'seeds': len(p['real']), 'episodes': p['n'],
+                     'mean': mean, 'ci_low': stats.mean_lo if stats else math.nan,
+                     'ci_high': stats.mean_hi if stats else math.nan,
+                     'ci_over': stats.ci_over if stats else 'none', 'lockstep_mean': lock,
+                     'ratio': mean / lock if abs(lock) > 1e-9 else math.nan,
+                     'fell': p['fell'], 'period_p99_ms': float(np.nanmax(p['p99']))
+                     if not all(math.isnan(x) for x in p['p99']) else math.nan,
+                     'safe_commands': p['safe'], 'trigger': p['trigger']})
+    lines = ['## Real-time deployment (`ued-ros deploy-eval`)', '',
+             'The deploy node drives the real-time robot stand-in through `joint_states` -> '
+             '`effort_controller/commands`; lockstep = the same checkpoints on the same levels '
+             'and seeds without ROS. Ratio = real-time mean / lockstep mean.', '',
+             '| env | algo | level | latency ms | noise | seeds | real-time [95 % CI] | '
+             'lockstep | ratio | fell | p99 period ms | safe cmds |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append(
+            f'| {r["env"]} | {r["algo"]} | {r["level"]} | {r["latency_ms"]:g} | {r["noise"]:g} | '
+            f'{r["seeds"]} | {_f(r["mean"])} [{_f(r["ci_low"])}, {_f(r["ci_high"])}] | '
+            f'{_f(r["lockstep_mean"])} | {_f(r["ratio"], 2)} | {r["fell"]}/{r["episodes"]} | '
+            f'{_f(r["period_p99_ms"], 2)} | {r["safe_commands"]} |')
+    return lines + [''], rows
