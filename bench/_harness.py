@@ -181,6 +181,7 @@ class GraphRun:
         from rclpy.executors import SingleThreadedExecutor
         from ued_ros_msgs.msg import Metrics
 
+        from ued_ros.core.procs import stop_groups
         from ued_ros.ros.common import EVENT_QOS
 
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -221,15 +222,7 @@ class GraphRun:
             else:
                 log(f'graph run timed out after {timeout_s:.0f} s')
         finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGINT)
-            for proc in procs:
-                try:
-                    proc.wait(40)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait(10)
+            stop_groups(procs, signal.SIGINT, timeout_s=40.0, kill_timeout_s=10.0)
             self.returncode = main.returncode
             fh.close()
             executor.shutdown()

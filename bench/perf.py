@@ -262,11 +262,13 @@ def measure_rtt(env_id: str, executor: str, samples: int, warmup: int, device: s
     whole state handling (transition intake, episode bookkeeping and value scores, numpy-actor
     action) and dispatch. The policy acts with its untrained policy and runs no updates.
     """
+    import signal
     import subprocess
 
     import rclpy
     from rclpy.parameter import Parameter
 
+    from ued_ros.core.procs import stop_groups
     from ued_ros.ros.simulator_node import SimulatorNode
 
     class TimedSimulator(SimulatorNode):
@@ -317,12 +319,7 @@ def measure_rtt(env_id: str, executor: str, samples: int, warmup: int, device: s
                     sim.count_publishers(f'{ns}/action') > 0:
                 sim._start()
     finally:
-        proc.send_signal(2)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_groups([proc], signal.SIGINT, timeout_s=20.0, kill_timeout_s=10.0)
         fh.close()
         exe.shutdown()
         sim.close()

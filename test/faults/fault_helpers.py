@@ -12,6 +12,8 @@ import time
 
 import pytest
 
+from ued_ros.core.procs import stop_groups
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 INJECT = pathlib.Path(__file__).resolve().parent / 'inject'
 FAULT_SEED = int(os.environ.get('UED_FAULT_SEED', '20240613'))
@@ -69,17 +71,7 @@ class Procs:
         return self.spawn(argv + (extra or []), env, name)
 
     def kill_all(self) -> None:
-        for p, _ in self.started:
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-        for p, _ in self.started:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                pass
+        stop_groups([p for p, _ in self.started], signal.SIGKILL, timeout_s=10.0)
 
 
 def read_csv(path) -> list[dict]:

@@ -6,11 +6,14 @@ the level set through ROS parameters is the one the MuJoCo model ran under, and 
 out-of-range level set is rejected with its reason.
 """
 
+import signal
 import subprocess
 import sys
 import time
 
 import pytest
+
+from ued_ros.core.procs import stop_groups
 
 rclpy = pytest.importorskip('rclpy')
 msgs = pytest.importorskip('ued_ros_msgs.msg')
@@ -43,13 +46,7 @@ def graph(ros_env, tmp_path, request):
         _spawn('teacher_node', '/ued', ros_env, log, 'algo:=dr', 'env:=Hopper-v5', 'seed:=5'),
     ]
     yield procs, tmp_path / 'nodes.log', request.param
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
+    stop_groups(procs, signal.SIGTERM, timeout_s=10.0)
     log.close()
 
 

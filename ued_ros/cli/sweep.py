@@ -52,6 +52,8 @@ import time
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Sequence
 
+from ued_ros.core.procs import stop_groups
+
 __all__ = ['SCALES', 'Scale', 'RunPlan', 'add_parser', 'plan_runs', 'run', 'main']
 
 
@@ -473,17 +475,7 @@ class _Sweep:
 
 def _stop(proc: subprocess.Popen) -> None:
     """SIGINT to the run's process group (train shuts its nodes down), then SIGKILL."""
-    for sig, wait in ((signal.SIGINT, 30.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
-            return
-        try:
-            os.killpg(proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            return
-        try:
-            proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
+    stop_groups([proc], signal.SIGINT, timeout_s=30.0, kill_timeout_s=5.0)
 
 
 def _tail(path: pathlib.Path) -> str:

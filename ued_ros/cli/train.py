@@ -30,6 +30,7 @@ from typing import Any
 
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.params_files import NodeParams, dump_params, load_params_file, merge
+from ued_ros.core.procs import stop_groups
 
 __all__ = ['RunSpec', 'build_params', 'train', 'params_dir', 'node_key', 'NODES']
 
@@ -626,13 +627,11 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        by_popen = {p.popen: p for p in procs.values() if p.popen is not None}
+        stop_groups(by_popen, signal.SIGINT, timeout_s=10.0, kill_timeout_s=5.0,
+                    on_kill=lambda popen: print(f'{by_popen[popen].name} did not stop within '
+                                                '10 s of SIGINT; sending SIGKILL', file=out))
         for p in procs.values():
-            p.stop(signal.SIGINT)
-        for p in procs.values():
-            if p.wait(10.0) is None:
-                print(f'{p.name} did not stop within 10 s of SIGINT; sending SIGKILL', file=out)
-                p.stop(signal.SIGKILL)
-                p.wait(5.0)
             if p.fh is not None:
                 p.fh.close()
     repair_bags(run, out)
