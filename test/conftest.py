@@ -9,6 +9,10 @@ import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / 'test'))  # ued_test_helpers
+
+# In CI (CI=true) a test that skips for a missing rclpy / ued_ros_msgs fails instead.
+from ci_required import pytest_make_collect_report, pytest_runtest_makereport  # noqa: E402,F401
 
 # Domains 20..99 are for the test suite. A test holds an flock on /tmp/ued_ros_domain_<id>.lock
 # for as long as it runs, so pytest processes running at the same time never share a domain.

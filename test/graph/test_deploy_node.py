@@ -21,28 +21,14 @@ rclpy = pytest.importorskip('rclpy')
 
 pytestmark = pytest.mark.graph
 
+from ued_test_helpers import write_policy_checkpoint  # noqa: E402
+
 DEPLOY = str(pathlib.Path(sys.executable).with_name('deploy'))
 MAX_AGE = 0.1
 """max_state_age_s of the test (3 control periods, 24 ms, is too tight on a shared 2-core CI)."""
 MARGIN = 0.4
 """Slack on top of MAX_AGE for detection (scheduling on a loaded machine)."""
 START_TIMEOUT = 60.0
-
-
-def write_checkpoint(path, env_id='Hopper-v5', seed=1):
-    """An untrained policy checkpoint in the policy node's layout, normaliser fed."""
-    from ued_ros.core import checkpoint
-    from ued_ros.core.obs_mapping import robot_interface
-    from ued_ros.core.sac.agent import SACAgent
-    from ued_ros.core.sac.config import SACConfig
-
-    iface = robot_interface(env_id)
-    agent = SACAgent(iface.obs_dim, iface.ctrl_low, iface.ctrl_high,
-                     SACConfig(hidden_sizes=(32, 32), buffer_size=64, seed=seed))
-    agent.obs_norm.update(np.random.default_rng(seed).normal(1.0, 2.0, (200, iface.obs_dim)))
-    checkpoint.save(path, {'env': env_id, 'role': 'protagonist', 'steps': 0, 'updates_run': 0,
-                           'agent': agent.state_dict()})
-    return path
 
 
 def start_deploy(env, tmp_path, name, *params):
@@ -145,7 +131,7 @@ def expected_command(ckpt, names, pos, vel):
 
 @pytest.fixture
 def hopper_ckpt(tmp_path):
-    return write_checkpoint(tmp_path / 'checkpoints' / 'policy_protagonist.pt')
+    return write_policy_checkpoint(tmp_path / 'checkpoints' / 'policy_protagonist.pt')
 
 
 def test_deploy_node_commands_watchdog_and_diagnostics(ros_env, tmp_path, hopper_ckpt):

@@ -7,28 +7,10 @@ from ued_ros.core import checkpoint
 from ued_ros.core.deploy import (LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SAFE_REASONS,
                                  DeployController, load_deploy_policy)
 from ued_ros.core.errors import CheckpointError, UedError
-from ued_ros.core.obs_mapping import DeployError, JointStateMapper, robot_interface, robot_state
+from ued_ros.core.obs_mapping import DeployError, JointStateMapper, robot_state
 from ued_ros.core.sac.agent import SACAgent
-from ued_ros.core.sac.config import SACConfig
 from ued_ros.core.sac.networks import NumpyActor
-
-
-def write_policy_checkpoint(path, env_id='Hopper-v5', obs_mode=None, seed=1, obs_dim=None,
-                            act_low=None, act_high=None):
-    """A policy checkpoint in the layout the policy node writes (untrained, normaliser fed)."""
-    if obs_dim is None:
-        iface = robot_interface(env_id, obs_mode or 'full')
-        obs_dim, act_low, act_high = iface.obs_dim, iface.ctrl_low, iface.ctrl_high
-    agent = SACAgent(obs_dim, act_low, act_high,
-                     SACConfig(hidden_sizes=(32, 32), buffer_size=64, seed=seed))
-    rng = np.random.default_rng(seed)
-    agent.obs_norm.update(rng.normal(1.0, 2.0, size=(200, obs_dim)))
-    state = {'env': env_id, 'role': 'protagonist', 'steps': 1234, 'updates_run': 0,
-             'next_eval': 0, 'last_eval_step': 0, 'logs': {}, 'agent': agent.state_dict()}
-    if obs_mode is not None:
-        state['obs_mode'] = obs_mode
-    checkpoint.save(path, state)
-    return path
+from ued_test_helpers import write_policy_checkpoint
 
 
 @pytest.fixture(scope='module')

@@ -29,11 +29,13 @@ __all__ = [
     'LOCKSTEP_QOS',
     'EVENT_QOS',
     'declare_config',
+    'declare_param',
     'declare_level_slots',
     'level_to_msg',
     'msg_to_level',
     'now_msg',
     'run_node',
+    'spin_nodes',
     'make_executor',
 ]
 
@@ -108,6 +110,16 @@ def _from_ros(value: Any, tp: Any) -> Any:
             return None
         return value
     return value
+
+
+def declare_param(node: Node, name: str, default: Any, description: str,
+                  read_only: bool = True) -> Any:
+    """Declare one described ROS parameter (read-only unless told) and return its value.
+
+    Nodes bind it as ``declare = functools.partial(declare_param, self)``.
+    """
+    return node.declare_parameter(name, default, ParameterDescriptor(
+        description=description, read_only=read_only)).value
 
 
 def declare_config(node: Node, prefix: str, config: Any,
@@ -321,32 +333,51 @@ def run_node(node_factory: Callable[[], Node], args: 'list[str] | None' = None) 
     line naming the bad value), the node's ``exit_code`` when it set ``done``, and 130 when a
     node that has a ``done`` flag (the policy) was stopped from outside before it was done.
     """
+    argv = sys.argv if args is None else args
+    return spin_nodes(lambda: [node_factory()], argv, _params_files(argv))
+
+
+def spin_nodes(make_nodes: Callable[[], list[Node]], argv: Sequence[str], overrides_from: str,
+               executor_kind: 'str | None' = None,
+               main_node: Callable[[list[Node]], Node] = lambda nodes: nodes[0]) -> int:
+    """Init rclpy from ``argv``, spin the nodes of ``make_nodes()`` until shutdown, tear down.
+
+    One executor spins them all (``executor_kind``, default the main node's ``executor_kind``
+    or 'single') until the main node sets ``done``. ``overrides_from`` names where the
+    parameter overrides came from in :func:`check_overrides` errors. Exit codes as
+    :func:`run_node`, with the main node's ``done`` and ``exit_code``. Teardown: every node's
+    ``close()``, then destroy and shutdown under a hard-exit timer (:func:`exit_after`).
+    """
     configure_ros_environment()
-    error = init_ros(sys.argv if args is None else args)
+    error = init_ros(argv)
     if error is not None:
         print(f'error: {error}', file=sys.stderr)
         return 2
-    node = None
+    nodes: list[Node] = []
+    main = None
     code = 0
     try:
-        node = node_factory()
-        check_overrides(node, _params_files(sys.argv if args is None else args))
-        executor = make_executor(getattr(node, 'executor_kind', 'single'))
-        executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'done', False):
+        nodes = list(make_nodes())
+        main = main_node(nodes)
+        for node in nodes:
+            check_overrides(node, overrides_from)
+        executor = make_executor(executor_kind or getattr(main, 'executor_kind', 'single'))
+        for node in nodes:
+            executor.add_node(node)
+        while rclpy.ok() and not getattr(main, 'done', False):
             executor.spin_once(timeout_sec=0.1)
-        code = int(getattr(node, 'exit_code', 0)) if getattr(node, 'done', True) else 130
+        code = int(getattr(main, 'exit_code', 0)) if getattr(main, 'done', True) else 130
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130 if node is None or not getattr(node, 'done', True) else 0
+        code = 130 if main is None or not getattr(main, 'done', True) else 0
     except (UedError, ParameterException) as exc:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     except Exception:  # noqa: BLE001 - a callback racing a SIGTERM publishes on a dead context
         if rclpy.ok():
             raise
-        code = 130 if node is None or not getattr(node, 'done', True) else 0
+        code = 130 if main is None or not getattr(main, 'done', True) else 0
     finally:
-        if node is not None:
+        for node in nodes:
             closer = getattr(node, 'close', None)
             if closer is not None:
                 closer()
@@ -354,7 +385,7 @@ def run_node(node_factory: Callable[[], Node], args: 'list[str] | None' = None) 
         # a signal, with peers dying at the same time). Without a supervisor to SIGKILL us,
         # never linger: exit hard after a bounded wait.
         exit_after(SHUTDOWN_GRACE_S, code)
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return code

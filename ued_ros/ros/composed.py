@@ -11,14 +11,10 @@ import argparse
 import os
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 
-from ued_ros.core.errors import UedError
-from ued_ros.ros.common import (SHUTDOWN_GRACE_S, check_overrides, configure_ros_environment,
-                                exit_after, init_ros, make_executor)
+from ued_ros.ros.common import spin_nodes
 
 NAMESPACE = '/ued'
 
@@ -65,44 +61,12 @@ def main(argv: 'list[str] | None' = None) -> int:
                         'bag_path parameter)')
     parser.add_argument('--executor', default='single')
     args = parser.parse_args(remove_ros_args(argv)[1:])
-    configure_ros_environment()
-    error = init_ros(argv)
-    if error is not None:
-        print(f'error: {error}', file=sys.stderr)
-        return 2
-    nodes = []
-    code = 0
-    try:
-        nodes = build_nodes([r for r in args.roles.split(',') if r], args.run_dir, args.record,
-                            args.bag_path)
-        for node in nodes:
-            check_overrides(node, 'composed params')
-        executor = make_executor(args.executor)
-        for node in nodes:
-            executor.add_node(node)
-        policies = [n for n in nodes if type(n).__name__ == 'PolicyNode']
-        while rclpy.ok() and not policies[0].done:
-            executor.spin_once(timeout_sec=0.1)
-        code = int(policies[0].exit_code) if policies[0].done else 130
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130  # stopped from outside before the protagonist was done
-    except (UedError, rclpy.exceptions.ParameterException) as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        code = 2
-    except Exception:  # noqa: BLE001 - a callback racing a SIGTERM publishes on a dead context
-        if rclpy.ok():
-            raise
-        code = 130
-    finally:
-        for node in nodes:
-            closer = getattr(node, 'close', None)
-            if closer is not None:
-                closer()
-        exit_after(SHUTDOWN_GRACE_S, code)  # never hang in DDS teardown (see run_node)
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    # The protagonist's policy is the main node: the process ends when it is done.
+    return spin_nodes(
+        lambda: build_nodes([r for r in args.roles.split(',') if r], args.run_dir, args.record,
+                            args.bag_path),
+        argv, 'composed params', executor_kind=args.executor,
+        main_node=lambda nodes: [n for n in nodes if type(n).__name__ == 'PolicyNode'][0])
 
 
 if __name__ == '__main__':

@@ -18,14 +18,14 @@ set that gets no answer within ``set_timeout_s`` is logged and given up.
 
 from __future__ import annotations
 
+import functools
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
-from ued_ros.ros.common import EVENT_QOS, now_msg, run_node, slot_param
+from ued_ros.ros.common import EVENT_QOS, declare_param, now_msg, run_node, slot_param
 
 __all__ = ['CurriculumNode', 'main']
 
@@ -37,9 +37,7 @@ class CurriculumNode(Node):
         """Declare parameters and subscribe to assignments."""
         super().__init__('curriculum', **kwargs)
 
-        def declare(name, default, description):
-            return self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=True)).value
+        declare = functools.partial(declare_param, self)
 
         self.roles = list(declare('roles', ['protagonist'],
                                   'student roles whose simulators this node drives'))

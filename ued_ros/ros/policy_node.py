@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import array
 import collections
+import functools
 import json
 import os
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
@@ -41,7 +41,8 @@ from ued_ros.core.levels import level_space
 from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
 from ued_ros.core.scores import episode_scores
-from ued_ros.ros.common import EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config, now_msg, run_node
+from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config, declare_param,
+                                now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog
 
 __all__ = ['PolicyNode', 'main']
@@ -80,9 +81,7 @@ class PolicyNode(Node):
         """Declare parameters, build the agent (optionally resumed), subscribe."""
         super().__init__('policy', **kwargs)
 
-        def declare(name, default, description, read_only=True):
-            return self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=read_only)).value
+        declare = functools.partial(declare_param, self)
 
         self.env_id = declare('env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment id')
         self.obs_mode = declare('obs_mode', 'full',

@@ -16,16 +16,16 @@ timer tick or message, after the parameters were checked: a rejected start write
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from ued_ros.bag import STORAGES, BagWriter
 from ued_ros.core.errors import ConfigError, UnknownNameError
-from ued_ros.ros.common import EVENT_QOS, run_node
+from ued_ros.ros.common import EVENT_QOS, declare_param, run_node
 
 __all__ = ['RecorderNode', 'main']
 
@@ -42,9 +42,7 @@ class RecorderNode(Node):
         """Declare parameters, open the bag, start discovering topics."""
         super().__init__('recorder', **kwargs)
 
-        def declare(name, default, description):
-            return self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=True)).value
+        declare = functools.partial(declare_param, self)
 
         topics = declare('topics', ['teacher_events', 'teacher_state', 'level_assignment'],
                          'topics to record (relative names resolve in this namespace)')

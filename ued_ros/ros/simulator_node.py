@@ -20,18 +20,19 @@ slot is still stepped exactly once per action of its group.
 from __future__ import annotations
 
 import array
+import functools
 import random
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from ued_ros.core.envs import EnvSlots, SlotLevel, StepResult, split_slots
 from ued_ros.core.errors import UedError
 from ued_ros.core.levels import level_space
-from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, level_to_msg,
-                                now_msg, run_node, slot_param, validate_level_params)
+from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, declare_param,
+                                level_to_msg, now_msg, run_node, slot_param,
+                                validate_level_params)
 
 __all__ = ['SimulatorNode', 'main']
 
@@ -46,9 +47,7 @@ class SimulatorNode(Node):
         """Declare parameters, build the env slots, start asking for levels."""
         super().__init__('simulator', **kwargs)
 
-        def declare(name, default, description, read_only=True):
-            return self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=read_only)).value
+        declare = functools.partial(declare_param, self)
 
         self.env_id = declare('env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment id')
         self.obs_mode = declare('obs_mode', 'full',

@@ -18,19 +18,19 @@ levels), and ``teacher_events.csv`` is cut back to the checkpoint, whose state i
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.levels import level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
-from ued_ros.ros.common import (EVENT_QOS, declare_config, level_to_msg, msg_to_level, now_msg,
-                                run_node)
+from ued_ros.ros.common import (EVENT_QOS, declare_config, declare_param, level_to_msg,
+                                msg_to_level, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog, read_rows
 
 __all__ = ['TeacherNode', 'main']
@@ -43,9 +43,7 @@ class TeacherNode(Node):
         """Declare parameters, build the algorithm, subscribe to every role it needs."""
         super().__init__('teacher', **kwargs)
 
-        def declare(name, default, description, read_only=True):
-            return self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=read_only)).value
+        declare = functools.partial(declare_param, self)
 
         algos = algorithm_names()
         self.algo = declare('algo', 'dr', f'curriculum algorithm: one of {", ".join(algos)}')

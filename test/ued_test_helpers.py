@@ -1,0 +1,62 @@
+"""Helpers shared by tests in several folders (importable: test/conftest.py puts test/ on the
+path): a policy checkpoint in the policy node's layout, and node processes started and stopped
+the way the tests do it."""
+
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+
+BIN = pathlib.Path(sys.executable).parent
+"""The venv's bin/ (console scripts: robot, deploy, ued-ros, ...)."""
+
+
+def write_policy_checkpoint(path, env_id='Hopper-v5', obs_mode=None, seed=1, obs_dim=None,
+                            act_low=None, act_high=None):
+    """An untrained policy checkpoint in the layout the policy node writes (normaliser fed).
+
+    ``obs_mode`` None writes no ``obs_mode`` key (a checkpoint from before it existed).
+    """
+    from ued_ros.core import checkpoint
+    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.core.sac.agent import SACAgent
+    from ued_ros.core.sac.config import SACConfig
+
+    path = pathlib.Path(path)
+    if obs_dim is None:
+        iface = robot_interface(env_id, obs_mode or 'full')
+        obs_dim, act_low, act_high = iface.obs_dim, iface.ctrl_low, iface.ctrl_high
+    agent = SACAgent(obs_dim, act_low, act_high,
+                     SACConfig(hidden_sizes=(32, 32), buffer_size=64, seed=seed))
+    rng = np.random.default_rng(seed)
+    agent.obs_norm.update(rng.normal(1.0, 2.0, size=(200, obs_dim)))
+    state = {'env': env_id, 'role': 'protagonist', 'steps': 1234, 'updates_run': 0,
+             'next_eval': 0, 'last_eval_step': 0, 'logs': {}, 'agent': agent.state_dict()}
+    if obs_mode is not None:
+        state['obs_mode'] = obs_mode
+    checkpoint.save(path, state)
+    return path
+
+
+def start_node(executable, env, log_path, *params, ros_args=()):
+    """Start console script ``executable`` with ``-p`` ``params`` in its own process group."""
+    argv = [str(BIN / executable), '--ros-args', *ros_args]
+    for p in params:
+        argv += ['-p', p]
+    with open(log_path, 'w') as log:
+        proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    proc.log = pathlib.Path(log_path)
+    return proc
+
+
+def stop_node(proc, timeout=15.0):
+    """SIGTERM, wait, SIGKILL if it lingers."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
