@@ -57,9 +57,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                    help='seed of episode 0, episode j uses seed + j (default %(default)s)')
     p.add_argument('--max-episode-steps', type=int, default=None,
                    help="episode time limit (default: the run's own, else the env's)")
-    p.add_argument('--trigger', default='timer', choices=('timer', 'state'),
-                   help="deploy node trigger: act on the newest state at each tick of its "
-                        "timer (default), or as soon as a state arrives")
+    p.add_argument('--trigger', default='state', choices=('timer', 'state'),
+                   help='deploy node trigger: act as soon as a robot state arrives (default: '
+                        'the stand-in publishes at the control rate, as a ros2_control loop '
+                        'whose controller runs right after read()), or on the newest state at '
+                        'each tick of its own timer (up to one control period of phase lag)')
     p.add_argument('--no-bag', action='store_false', dest='bag', help='record no bag')
     p.add_argument('--out', default='', help='result file (default <run>/deploy_eval.json)')
     p.set_defaults(func=run)
@@ -238,19 +240,14 @@ class _DeployGraph:
         return self
 
     def __exit__(self, *exc) -> None:
-        import signal
-
         import rclpy
+
+        from ued_ros.core.procs import stop_groups
 
         if self.node is not None:
             self.node.destroy_node()
             rclpy.try_shutdown(context=self.context)
-        for proc in self.procs:
-            proc.stop(signal.SIGINT)
-        for proc in self.procs:
-            if proc.wait(10.0) is None:
-                proc.stop(signal.SIGKILL)
-                proc.wait(5.0)
+        stop_groups([p.popen for p in self.procs if p.popen is not None])
 
     def _check_alive(self) -> None:
         from ued_ros.core.errors import UedError
