@@ -13,10 +13,17 @@
       staleness_transform: power      # P_C(i) ~ (c - C_i); dcd default
       staleness_temperature: 1.0
       replay_prob: 0.9                # dcd bipedal_accel.json
+      replay_schedule: fixed          # default; P(replay) = replay_prob once warm (jaxued). The
+                                      # paper does not say; dcd defaults to "proportionate",
+                                      # min(fill, replay_prob): at the paper budget (~5,760
+                                      # episodes, 10,000 rows, fill <= 0.44) that replays ~24 %
+                                      # of episodes instead of ~82 % (scripted estimate)
       min_fill_ratio: 0.05            # dcd's "rho" (minimum fill before replay); see scales/paper.yaml
       duplicate_tolerance: 0.0        # continuous levels: exact duplicates do not occur
       score_alpha: 1.0                # dcd level_replay_alpha: new score replaces the old
-      eviction: score                 # replace the lowest score, only by a higher one
+      eviction: weight                # replace the lowest replay weight P(i), staleness included
+                                      # (jaxued _get_next_idx, dcd replay_support), and only by
+                                      # a higher score; "score": the lowest score instead
       num_edits: 1                    # parameters edited per child (2 varied parameters here)
       edit_step: 0.1                  # max step, fraction of the training-box width
       edit_prob: 1.0                  # dcd level_editor_prob

@@ -6,6 +6,10 @@
     algo: paired
     algo_config:
       regret: paired                  # or flexible (flexible PAIRED, dcd)
+      episodes_per_round: 1           # episodes per student on a level before its regret; dcd
+                                      # plays a num_steps budget (2048 bipedal, 256 minigrid),
+                                      # so N >= 1 varies. 1: the paper does not say, and every
+                                      # extra episode on a level costs new-level throughput
       lr: 0.0003                      # dcd adversary / paper Table 2
       adam_eps: 0.00001               # dcd / CleanRL
       clip_coef: 0.2                  # PPO paper / dcd

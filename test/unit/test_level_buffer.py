@@ -45,7 +45,8 @@ def test_defaults_validate():
     ('min_fill_ratio', -0.1, '[0, 1]'),
     ('score_transform', 'linear', 'rank'),
     ('staleness_transform', 'fresh', 'power'),
-    ('eviction', 'oldest', 'score'),
+    ('eviction', 'oldest', 'weight, score'),
+    ('replay_schedule', 'linear', 'fixed, proportionate'),
     ('duplicate_tolerance', 1.0, '[0, 1)'),
     ('score_alpha', 0.0, '(0, 1]'),
 ])
@@ -177,7 +178,7 @@ def test_staleness_rescues_a_low_score_level():
 # -- insertion ---------------------------------------------------------------------------------
 
 def test_insert_fills_free_rows_then_replaces_only_with_a_higher_score():
-    cfg = LevelBufferConfig(capacity=3)
+    cfg = LevelBufferConfig(capacity=3, eviction='score')
     state = _filled(cfg, [1.0, 0.5, 2.0])
     assert lb.size(state) == 3 and state.episode_count == 3
     low, ev = lb.insert(state, cfg, [0.1, 0.1], 10, 0.2)
@@ -192,11 +193,47 @@ def test_insert_fills_free_rows_then_replaces_only_with_a_higher_score():
     assert high.last_sampled[1] == high.episode_count
 
 
-def test_eviction_tie_removes_the_entry_ranked_last():
-    cfg = LevelBufferConfig(capacity=3)
+def test_default_eviction_is_the_lowest_replay_weight():
+    # jaxued LevelSampler._get_next_idx: level_weights(sampler).argmin(); dcd
+    # LevelSampler._next_buffer_index with seed_buffer_priority='replay_support' (its default).
+    assert LevelBufferConfig().eviction == 'weight'
+    cfg = LevelBufferConfig(capacity=3, temperature=1.0, staleness_coef=0.5)
+    state = _filled(cfg, [1.0, 2.0, 3.0])          # ids 1, 2, 3 in rows 0, 1, 2
+    state = dataclasses.replace(state, last_sampled=np.array([9, 10, 2]), episode_count=10)
+    # ranks (highest score first): row 2 -> 1, row 1 -> 2, row 0 -> 3
+    # P_S = (1/3, 1/2, 1) / (11/6) = (2/11, 3/11, 6/11)
+    # staleness c - C_i = (1, 0, 8): P_C = (1/9, 0, 8/9)
+    # P = P_S / 2 + P_C / 2 = (29/198, 27/198, 142/198) -> argmin row 1 (level 2)
+    np.testing.assert_allclose(lb.sample_probs(state, cfg),
+                               [29 / 198, 27 / 198, 142 / 198], rtol=1e-12)
+    _, ev = lb.insert(state, cfg, [0.0, 0.0], 9, 2.5)
+    assert ev.kind == 'replace' and ev.index == 1 and ev.evicted_level_id == 2
+    # the newcomer must beat the evicted row's score (jaxued _insert_new: scores[idx] < score):
+    # 1.5 would beat the lowest score (1.0) but not level 2's 2.0
+    _, ev = lb.insert(state, cfg, [0.0, 0.0], 9, 1.5)
+    assert ev.kind == 'reject'
+    # the 'score' rule (dcd's other seed_buffer_priority: seed_scores.argmin()) evicts level 1
+    by_score = dataclasses.replace(cfg, eviction='score')
+    _, ev = lb.insert(state, by_score, [0.0, 0.0], 9, 1.5)
+    assert ev.kind == 'replace' and ev.index == 0 and ev.evicted_level_id == 1
+
+
+def test_weight_eviction_tie_goes_to_the_lowest_row():
+    cfg = LevelBufferConfig(capacity=3, staleness_coef=1.0)
+    state = _filled(cfg, [1.0, 1.0, 1.0], ids=[3, 4, 9])
+    state = dataclasses.replace(state, last_sampled=np.array([5, 2, 5]), episode_count=6)
+    # P = P_C: staleness (1, 4, 1) / 6 = (1/6, 4/6, 1/6); rows 0 and 2 tie, argmin -> row 0
+    np.testing.assert_allclose(lb.sample_probs(state, cfg), [1 / 6, 4 / 6, 1 / 6], rtol=1e-12)
+    _, ev = lb.insert(state, cfg, [0.0, 0.0], 10, 1.5)
+    assert ev.index == 0 and ev.evicted_level_id == 3
+
+
+def test_score_eviction_tie_goes_to_the_lowest_row():
+    cfg = LevelBufferConfig(capacity=3, eviction='score')
     state = _filled(cfg, [1.0, 1.0, 2.0], ids=[4, 7, 5])
+    # scores (1.0, 1.0, 2.0): np.argmin -> row 0, the first of the two lowest (level 4)
     _, ev = lb.insert(state, cfg, [0.0, 0.0], 8, 1.5)
-    assert ev.evicted_level_id == 7              # the newer of the two lowest scores
+    assert ev.index == 0 and ev.evicted_level_id == 4
 
 
 def test_eviction_by_weight_removes_the_least_likely_level():
@@ -295,6 +332,36 @@ def test_replay_rate_after_warmup():
     cfg = LevelBufferConfig(capacity=4, min_fill_ratio=0.5, replay_prob=0.3)
     state = _filled(cfg, [1.0, 2.0])
     rng = np.random.default_rng(0)
+    rate = np.mean([lb.should_replay(state, cfg, rng) for _ in range(4000)])
+    assert rate == pytest.approx(0.3, abs=0.03)
+
+
+@pytest.mark.parametrize('schedule, expected', [
+    # capacity 10, min_fill_ratio 0.2 (2 levels), replay_prob 0.5; sizes 1, 2, 4, 6, 10
+    ('fixed', [0.0, 0.5, 0.5, 0.5, 0.5]),                  # jaxued: replay_prob once warm
+    ('proportionate', [0.0, 0.2, 0.4, 0.5, 0.5]),          # dcd: min(n / 10, 0.5) once warm
+])
+def test_replay_probability_schedules(schedule, expected):
+    cfg = LevelBufferConfig(capacity=10, min_fill_ratio=0.2, replay_prob=0.5,
+                            replay_schedule=schedule)
+    got = [lb.replay_probability(_filled(cfg, [1.0] * n), cfg) for n in (1, 2, 4, 6, 10)]
+    assert got == pytest.approx(expected, abs=1e-12)
+
+
+def test_proportionate_schedule_with_replay_prob_one_is_the_fill_ratio():
+    # dcd's finite-seed branch: replay iff rand < proportion_seen (no replay_prob cap)
+    cfg = LevelBufferConfig(capacity=8, min_fill_ratio=0.25, replay_prob=1.0,
+                            replay_schedule='proportionate')
+    assert lb.replay_probability(_filled(cfg, [1.0] * 3), cfg) == pytest.approx(3 / 8)
+
+
+def test_proportionate_decision_draws_one_uniform_against_the_fill():
+    cfg = LevelBufferConfig(capacity=10, min_fill_ratio=0.2, replay_prob=0.9,
+                            replay_schedule='proportionate')
+    state = _filled(cfg, [1.0, 2.0, 3.0])                  # p = min(3 / 10, 0.9) = 0.3
+    rng, ref = np.random.default_rng(11), np.random.default_rng(11)
+    for _ in range(200):
+        assert lb.should_replay(state, cfg, rng) == (ref.random() < 0.3)
     rate = np.mean([lb.should_replay(state, cfg, rng) for _ in range(4000)])
     assert rate == pytest.approx(0.3, abs=0.03)
 

@@ -96,7 +96,7 @@ def test_policy_scores_episodes_only_for_value_scored_algorithms(tmp_path):
     from ued_ros.core.teachers import REGISTRY
 
     assert {n for n, cls in REGISTRY.items() if cls.needs_value_scores} == {
-        'plr', 'plr_robust', 'accel'}
+        'plr', 'plr_robust', 'accel', 'repaired'}
     for algo, cls in REGISTRY.items():
         spec = RunSpec(algo=algo, scale='smoke', run_dir=str(tmp_path / algo))
         policy = build_params(spec, cls.roles)[node_key('policy')]

@@ -44,9 +44,13 @@ def make(vae_cache):
     return factory
 
 
-def outcome(p: Proposal, role: str, slot: int, ret: float) -> EpisodeOutcome:
+def outcome(p: Proposal, role: str, slot: int, ret: float,
+            mean_value: float | None = None) -> EpisodeOutcome:
+    """A scored episode; V(s_t) averages 0.3 x the return unless ``mean_value`` is given."""
+    mean_value = 0.3 * float(ret) if mean_value is None else mean_value
     return EpisodeOutcome(level_id=p.level_id, level=p.level, role=role, slot=slot,
-                          episode_return=float(ret), length=100, terminated=False, learn=p.learn)
+                          episode_return=float(ret), length=100, terminated=False, learn=p.learn,
+                          mean_value=float(mean_value))
 
 
 def returns(p: Proposal, role: str) -> float:
@@ -100,9 +104,10 @@ def test_registered_with_two_roles(make):
         assert type(teacher) is cls and teacher.roles == (PROTAGONIST, ANTAGONIST)
 
 
-@pytest.mark.parametrize('name', ALGOS)
-def test_both_roles_receive_the_same_level_for_each_slot_and_episode(make, name):
-    teacher = make(name)
+@pytest.mark.parametrize('name, changes', [
+    ('paired', {}), ('clutr', {}), ('repaired', {'score_function': 'round_regret'})])
+def test_both_roles_receive_the_same_level_for_each_slot_and_episode(make, name, changes):
+    teacher = make(name, **changes)
     seen, _ = play_interleaved(teacher, calls=80, seed=0)
     for slot in range(3):
         prot, ant = seen[(PROTAGONIST, slot)], seen[(ANTAGONIST, slot)]
@@ -205,8 +210,8 @@ def test_paired_and_clutr_students_learn_on_every_level(make):
 
 # -- REPAIRED -------------------------------------------------------------------------------------
 
-def test_repaired_trains_only_on_replayed_levels(make):
-    teacher = make('repaired')
+def test_repaired_round_regret_trains_only_on_replayed_levels(make):
+    teacher = make('repaired', score_function='round_regret')
     by_origin = {'new': [], 'replay': []}
     for i in range(40):
         stored = {int(x) for x in teacher.buffer.level_ids[teacher.buffer.valid]}
@@ -233,9 +238,116 @@ def test_repaired_trains_only_on_replayed_levels(make):
 
 
 def test_repaired_first_levels_are_new_until_the_buffer_is_warm(make):
-    teacher = make('repaired', replay_prob=1.0)
+    teacher = make('repaired', replay_prob=1.0, score_function='round_regret')
     origins = [play_round(teacher)[0].origin for _ in range(5)]
     assert origins == ['new', 'new', 'replay', 'replay', 'replay']
+
+
+def _episode(teacher, role, ret, mean_value, slot=0):
+    p = teacher.propose(role, slot)
+    return p, teacher.observe(outcome(p, role, slot, ret, mean_value))
+
+
+def test_repaired_default_scores_one_buffer_per_student_with_grounded_value_loss(make):
+    # dcd: two level samplers (adversarial_runner.py), each updated from its own student with
+    # grounded_signed_value_loss = mean_t (G - V(s_t)), G = best return of that student on the
+    # level (level_sampler.py _average_grounded_signed_value_loss); here max_mc per role.
+    teacher = make('repaired', replay_prob=1.0)
+    assert teacher.config.score_function == 'max_mc' and RepairedTeacher.needs_value_scores
+    assert set(teacher.buffers) == {PROTAGONIST, ANTAGONIST}
+    # round 1 (new level a): protagonist return 2.0, mean V 0.5 -> G - mean V = 2.0 - 0.5 = 1.5
+    #                        antagonist return 5.0, mean V 1.0 -> 5.0 - 1.0 = 4.0
+    a, ev = _episode(teacher, PROTAGONIST, 2.0, 0.5)
+    assert a.origin == 'new' and [(e.kind, e.value) for e in ev] == [('insert', 1.5)]
+    assert teacher.propose(ANTAGONIST, 0) == a
+    ev = teacher.observe(outcome(a, ANTAGONIST, 0, 5.0, 1.0))
+    # the generator's reward stays the PAIRED regret max(5.0 - 2.0, 0) = 3.0 ...
+    assert [(e.kind, e.value) for e in ev] == [('insert', 4.0), ('regret', 3.0)]
+    # ... but the buffers hold the per-student scores, not 3.0 (the round_regret rule)
+    prot, ant = teacher.buffers[PROTAGONIST], teacher.buffers[ANTAGONIST]
+    assert prot.scores[lb.find(prot, a.level_id)] == pytest.approx(1.5)
+    assert ant.scores[lb.find(ant, a.level_id)] == pytest.approx(4.0)
+    # round 2 (new level b): protagonist 1.0 - 0.9 = 0.1, antagonist 3.0 - 2.0 = 1.0
+    b, _ = _episode(teacher, PROTAGONIST, 1.0, 0.9)
+    _episode(teacher, ANTAGONIST, 3.0, 2.0)
+    # round 3: capacity 4 x min_fill_ratio 0.5 = 2 levels stored -> replay; each student draws
+    # from its own buffer. G is the best return *this* student had on the level: protagonist
+    # a: max(2.0, 0.5) - 1.0 = 1.0, b: max(1.0, 0.5) - 1.0 = 0.0; antagonist a: max(5.0, 0.5)
+    # - 1.0 = 4.0, b: max(3.0, 0.5) - 1.0 = 2.0
+    expected = {PROTAGONIST: {a.level_id: 1.0, b.level_id: 0.0},
+                ANTAGONIST: {a.level_id: 4.0, b.level_id: 2.0}}
+    played = {}
+    for role in (PROTAGONIST, ANTAGONIST):
+        p, ev = _episode(teacher, role, 0.5, 1.0)
+        assert p.origin == 'replay' and p.learn
+        played[role] = p.level_id
+        assert (ev[0].kind, ev[0].detail) == ('replay_scored', role)
+        assert ev[0].value == pytest.approx(expected[role][p.level_id])
+        buf = teacher.buffers[role]
+        assert buf.scores[lb.find(buf, p.level_id)] == pytest.approx(expected[role][p.level_id])
+    if played[PROTAGONIST] != played[ANTAGONIST]:
+        assert all(e.kind != 'regret' for e in ev)  # no regret across two different levels
+    stats = teacher.stats()
+    assert stats['buffer_size'] == 2.0 and stats['antagonist_buffer_size'] == 2.0
+
+
+def test_repaired_per_student_replays_draw_from_each_students_buffer(make):
+    teacher = make('repaired', replay_prob=0.7, capacity=6)
+    seen, _ = play_interleaved(teacher, calls=200, seed=5)
+    different = 0
+    for slot in range(3):
+        prot, ant = seen[(PROTAGONIST, slot)], seen[(ANTAGONIST, slot)]
+        for p, q in zip(prot, ant):
+            assert p.origin == q.origin
+            if p.origin == 'new':
+                assert p == q  # a generated level is evaluated by both students
+            else:
+                different += p.level_id != q.level_id
+    assert different > 0
+    stats = teacher.stats()
+    assert stats['proposals_replay'] > 0 and stats['antagonist_buffer_size'] > 0
+
+
+def test_repaired_unscored_episodes_keep_the_regret_but_skip_the_buffer(make):
+    teacher = make('repaired')
+    p, ev = _episode(teacher, PROTAGONIST, 2.0, float('nan'))
+    assert [e.kind for e in ev] == ['unscored']
+    ev = teacher.observe(outcome(teacher.propose(ANTAGONIST, 0), ANTAGONIST, 0, 5.0, 1.0))
+    assert [e.kind for e in ev] == ['insert', 'regret'] and ev[1].value == pytest.approx(3.0)
+    assert lb.size(teacher.buffers[PROTAGONIST]) == 0
+    assert lb.size(teacher.buffers[ANTAGONIST]) == 1
+
+
+def test_repaired_checkpoint_of_the_other_buffer_layout_is_rejected(make):
+    state = reload(make('repaired', score_function='round_regret').state_dict())
+    with pytest.raises(CheckpointError, match='antagonist'):
+        make('repaired').load_state_dict(state)
+
+
+# -- PAIRED rounds of several episodes --------------------------------------------------------------
+
+@pytest.mark.parametrize('n, levels, regrets', [
+    # protagonist returns 2, 4, antagonist 1, 9 on slot 0, in that order
+    (1, 2, [0.0, 5.0]),   # two rounds: max(1 - 2, 0) = 0 and 9 - 4 = 5
+    (2, 1, [6.0]),        # one round: max(1, 9) - mean(2, 4) = 9 - 3 = 6
+])
+def test_paired_episodes_per_round(make, n, levels, regrets):
+    teacher = make('paired', episodes_per_round=n)
+    prot = [teacher.propose(PROTAGONIST, 0) for _ in range(2)]
+    ant = [teacher.propose(ANTAGONIST, 0) for _ in range(2)]
+    assert prot == ant and len({p.level_id for p in prot}) == levels
+    events = []
+    for p, r in zip(prot, (2.0, 4.0)):
+        events += teacher.observe(outcome(p, PROTAGONIST, 0, r))
+    for p, r in zip(ant, (1.0, 9.0)):
+        events += teacher.observe(outcome(p, ANTAGONIST, 0, r))
+    assert [e.value for e in events if e.kind == 'regret'] == pytest.approx(regrets)
+    assert teacher.stats()['levels_scored'] == float(len(regrets))
+    assert teacher.propose(PROTAGONIST, 0).level_id not in {p.level_id for p in prot}
+
+
+def test_paired_default_is_one_episode_per_round():
+    assert PairedConfig().episodes_per_round == 1
 
 
 # -- CLUTR ----------------------------------------------------------------------------------------
@@ -295,6 +407,8 @@ def test_stats_are_finite_numbers(make, name):
     ('paired', 'regret', 'minimax', "'paired' or 'flexible'"),
     ('paired', 'clip_coef', 0.0, 'finite number > 0'),
     ('paired', 'stats_window', 0, '>= 1'),
+    ('paired', 'episodes_per_round', 0, '>= 1'),
+    ('repaired', 'score_function', 'paired_regret', 'max_mc'),
     ('repaired', 'rollout_size', 1, '>= 2'),
     ('repaired', 'replay_prob', 1.5, '[0, 1]'),
     ('repaired', 'capacity', 0, '>= 1'),

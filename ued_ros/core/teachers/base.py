@@ -5,7 +5,8 @@ teacher node only moves messages between ROS topics and these methods.
 
 Roles: single-student algorithms use the role ``'protagonist'`` only; the PAIRED family also
 uses ``'antagonist'``. For PAIRED-style teachers every role plays the same sequence of levels on
-a slot: the k-th episode of slot i is the same level for every role.
+a slot: the k-th episode of slot i is the same level for every role (except REPAIRED's replays
+under its default per-student scores, where each role replays a level of its own buffer).
 """
 
 from __future__ import annotations

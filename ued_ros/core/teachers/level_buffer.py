@@ -20,6 +20,25 @@ Replay distribution (Jiang et al. 2021a, eq. 6-7 of the paper in dcd's normalise
 - Distributions that are all zero (e.g. every level just played) fall back to uniform over the
   stored levels.
 
+Which rule follows which reference:
+
+- Replay decision (:func:`should_replay`, :attr:`LevelBufferConfig.replay_schedule`):
+  'fixed' is jaxued ``LevelSampler.sample_replay_decision`` (src/jaxued/level_sampler.py):
+  replay with probability ``replay_prob`` once size / capacity >= ``min_fill_ratio``.
+  'proportionate' is dcd ``LevelSampler.sample_replay_decision`` (level_replay/level_sampler.py,
+  the ``sample_full_distribution`` branch that dcd's UED runs take): replay with probability
+  min(size / capacity, ``replay_prob``) once size / capacity >= ``rho``. dcd's ``rho``
+  (``--level_replay_rho``) is this buffer's ``min_fill_ratio``, the *minimum* fill before any
+  replay, not the replay probability.
+- Eviction (:func:`insert` on a full buffer, :attr:`LevelBufferConfig.eviction`): 'weight'
+  (default) offers the row of the lowest replay weight P(i), staleness included: jaxued
+  ``LevelSampler._get_next_idx`` (``level_weights(sampler).argmin()``) and dcd
+  ``LevelSampler._next_buffer_index`` with ``seed_buffer_priority='replay_support'``
+  (``sample_weights().argmin()``, dcd's default). 'score' offers the row of the lowest score S_i
+  (dcd's other ``seed_buffer_priority``, ``seed_scores.argmin()``). Ties go to the lowest row
+  index, as ``argmin`` does in both references. The newcomer replaces that row only if its
+  score is strictly higher than the row's score (jaxued ``_insert_new``: ``scores[idx] < score``).
+
 Every function returns a new state and never modifies its input (state arrays are read-only).
 Randomness comes only from the ``np.random.Generator`` passed in, so a seed fixes everything.
 """
@@ -39,6 +58,7 @@ from ued_ros.core.validation import is_int, is_number
 __all__ = [
     'SCORE_TRANSFORMS',
     'EVICTION_RULES',
+    'REPLAY_SCHEDULES',
     'LevelBufferConfig',
     'LevelBufferState',
     'BufferEvent',
@@ -49,6 +69,7 @@ __all__ = [
     'score_weights',
     'staleness_weights',
     'sample_probs',
+    'replay_probability',
     'should_replay',
     'sample_replay',
     'insert',
@@ -62,8 +83,11 @@ SCORE_TRANSFORMS: tuple[str, ...] = ('rank', 'power', 'proportional', 'softmax')
 """h_i: 'rank' 1/rank, 'power' max(x, 0), 'proportional' max(x, 0) ignoring the temperature,
 'softmax' exp(x / T); rank and power weights are h^(1/T)."""
 
-EVICTION_RULES: tuple[str, ...] = ('score', 'weight')
-"""Which entry a full buffer offers for replacement: lowest score or lowest replay weight."""
+EVICTION_RULES: tuple[str, ...] = ('weight', 'score')
+"""Which entry a full buffer offers for replacement: lowest replay weight or lowest score."""
+
+REPLAY_SCHEDULES: tuple[str, ...] = ('fixed', 'proportionate')
+"""Replay probability once warm: ``replay_prob`` (jaxued) or min(fill ratio, replay_prob) (dcd)."""
 
 
 @dataclass
@@ -84,14 +108,16 @@ class LevelBufferConfig:
     """Temperature of the staleness transform (dcd staleness_temperature default)."""
     replay_prob: float = 0.5
     """Probability of a replay decision once the buffer is warm (dcd level_replay_prob)."""
+    replay_schedule: str = 'fixed'
+    """Replay chance once warm: fixed replay_prob (jaxued) or proportionate min(fill, it) (dcd)."""
     min_fill_ratio: float = 0.5
     """Replay only once size >= ratio x capacity (dcd level_replay_rho in its PLR configs)."""
     duplicate_tolerance: float = 0.0
     """A new level within this L-inf distance of a stored one updates it instead; 0 disables."""
     score_alpha: float = 1.0
     """Score update S <- (1 - a) S + a s of a stored level; 1 replaces (dcd level_replay_alpha)."""
-    eviction: str = 'score'
-    """Entry a full buffer replaces: lowest score ('score', jaxued) or weight ('weight')."""
+    eviction: str = 'weight'
+    """Row a full buffer replaces: lowest replay weight (weight; jaxued, dcd) or lowest score."""
 
     def validate(self) -> 'LevelBufferConfig':
         """Raise :class:`ConfigError` naming the field, the bad value and the allowed range."""
@@ -104,7 +130,8 @@ class LevelBufferConfig:
             raise bad('capacity', 'an integer >= 1')
         for name, transforms in (('score_transform', SCORE_TRANSFORMS),
                                  ('staleness_transform', SCORE_TRANSFORMS),
-                                 ('eviction', EVICTION_RULES)):
+                                 ('eviction', EVICTION_RULES),
+                                 ('replay_schedule', REPLAY_SCHEDULES)):
             if getattr(self, name) not in transforms:
                 raise bad(name, ', '.join(transforms))
         for name in ('temperature', 'staleness_temperature'):
@@ -281,16 +308,32 @@ def sample_probs(state: LevelBufferState, config: LevelBufferConfig) -> np.ndarr
     return p / total if total > 0.0 else p
 
 
+def replay_probability(state: LevelBufferState, config: LevelBufferConfig) -> float:
+    """Probability that the next decision is a replay (0 until :func:`min_fill_count` levels).
+
+    - 'fixed' (jaxued ``LevelSampler.sample_replay_decision``): ``replay_prob``.
+    - 'proportionate' (dcd ``LevelSampler.sample_replay_decision``, ``sample_full_distribution``
+      branch): min(size / capacity, ``replay_prob``); with ``replay_prob`` = 1 it is dcd's
+      finite-seed rule, the fill ratio itself.
+    """
+    n = size(state)
+    if n < min_fill_count(config):
+        return 0.0
+    if config.replay_schedule == 'proportionate':
+        return min(n / state.capacity, float(config.replay_prob))
+    return float(config.replay_prob)
+
+
 def should_replay(state: LevelBufferState, config: LevelBufferConfig,
                   rng: np.random.Generator) -> bool:
-    """False until :func:`min_fill_count` levels are stored, then Bernoulli(replay_prob).
+    """False until :func:`min_fill_count` levels are stored, then a Bernoulli draw.
 
-    The random draw is made only once the buffer is warm, so a cold buffer consumes no
-    randomness.
+    The draw succeeds with probability :func:`replay_probability`; it is made only once the
+    buffer is warm, so a cold buffer consumes no randomness.
     """
     if size(state) < min_fill_count(config):
         return False
-    return bool(rng.random() < config.replay_prob)
+    return bool(rng.random() < replay_probability(state, config))
 
 
 def sample_replay(state: LevelBufferState, config: LevelBufferConfig,
@@ -318,13 +361,14 @@ def _check_score(score: float) -> float:
 
 
 def _eviction_row(state: LevelBufferState, config: LevelBufferConfig) -> int:
-    """Row a full buffer offers for replacement (ties: the entry ranked last)."""
-    if config.eviction == 'weight':
-        key = sample_probs(state, config)
-    else:
-        key = state.scores
-    ranks = _ranks(state, key)
-    return int(np.argmax(ranks))
+    """Row a full buffer offers for replacement: argmin of the eviction key, lowest row on ties.
+
+    'weight': the replay distribution :func:`sample_probs` (jaxued ``_get_next_idx``, dcd
+    ``_next_buffer_index`` with ``replay_support``); 'score': S_i (dcd ``seed_scores.argmin()``).
+    """
+    key = sample_probs(state, config) if config.eviction == 'weight' else state.scores
+    rows = np.flatnonzero(state.valid)
+    return int(rows[np.argmin(key[rows])])
 
 
 def insert(state: LevelBufferState, config: LevelBufferConfig, level_vector: np.ndarray,
@@ -336,9 +380,9 @@ def insert(state: LevelBufferState, config: LevelBufferConfig, level_vector: np.
       the nearest, ties by lower row): that entry's score is updated as in
       :func:`update_score`, its best return raised to ``max_return`` and its C_i set to c.
     - Not full: stored in the lowest free row with C_i = c.
-    - Full: replaces the :attr:`LevelBufferConfig.eviction` candidate (lowest score, ties the
-      entry ranked last) only if ``score`` is strictly higher than that entry's score, else
-      rejected.
+    - Full: replaces the :attr:`LevelBufferConfig.eviction` candidate (lowest replay weight or
+      lowest score, ties the lowest row) only if ``score`` is strictly higher than that entry's
+      score (jaxued ``_insert_new``), else rejected.
 
     Raises:
         ValueError: wrong vector length, a non-finite score, ``level_id`` < 1 or already stored.

@@ -2,15 +2,20 @@
 
 Two SAC students play the same levels: the k-th episode of slot i is the same level for the
 protagonist and the antagonist. The first role that asks for episode k on slot i makes the
-teacher decide a level (a *round*); the other role receives the same proposal. When both
-students' returns of a round have arrived, the regret
+teacher decide a level (a *round*); the other role receives the same proposal. A round lasts
+``episodes_per_round`` = N consecutive episodes of each role on the slot (episodes k with the
+same k // N). When all N returns of both students have arrived, the regret
 
     regret = max(antagonist returns) - mean(protagonist returns), clipped at 0
 
 (:func:`ued_ros.core.scores.paired_regret`; 'flexible' lets the better student play the
 antagonist, :func:`ued_ros.core.scores.flexible_regret`) is the generator's reward, and the
 generator takes a PPO update whenever ``rollout_size`` rewards are collected. Students learn on
-every level (``learn=True``).
+every level (``learn=True``). With N = 1 the regret is a plain difference of two returns; dcd
+(``envs/runners/adversarial_runner.py``: ``agent_rollout`` then ``_compute_env_return``) takes
+the max / mean over every episode each student finishes in its ``num_steps`` rollout on the
+level (a step budget, so N varies there: 2048 steps in bipedal_paired.json, 256 in
+mg_25b_paired.json).
 
 :class:`PairedTeacher` is also the base of REPAIRED (replay of generated levels) and CLUTR
 (generation in a pretrained VAE latent space): they override the small hooks
@@ -54,6 +59,8 @@ class PairedConfig(PPOConfig):
     """'paired': max antagonist - mean protagonist (Dennis et al.); 'flexible': dcd's variant."""
     stats_window: int = 100
     """Number of recent levels behind the regret and level statistics."""
+    episodes_per_round: int = 1
+    """Episodes each student plays on a round's level before the regret (dcd: one rollout's)."""
 
     def validate(self) -> 'PairedConfig':
         """Raise :class:`ConfigError` naming the field, the bad value and what is allowed."""
@@ -62,6 +69,8 @@ class PairedConfig(PPOConfig):
             raise config_error(self, 'regret', ' or '.join(map(repr, REGRET_ESTIMATORS)))
         if not is_int(self.stats_window) or self.stats_window < 1:
             raise config_error(self, 'stats_window', 'an integer >= 1')
+        if not is_int(self.episodes_per_round) or self.episodes_per_round < 1:
+            raise config_error(self, 'episodes_per_round', 'an integer >= 1')
         return self
 
 
@@ -77,9 +86,21 @@ class Round:
     returns: dict[str, list[float]]
     taken: set[str] = field(default_factory=set)
     """Roles that already received the proposal."""
+    episodes: int = 1
+    """Returns each role owes the round (``episodes_per_round``)."""
+    role_proposals: dict[str, Proposal] = field(default_factory=dict)
+    """Per-role levels where the roles play different ones (REPAIRED's per-student replays)."""
+
+    def proposal_for(self, role: str) -> Proposal:
+        """The level ``role`` plays in this round."""
+        return self.role_proposals.get(role, self.proposal)
+
+    def shared_level(self) -> bool:
+        """Whether every role plays the same level (the regret compares like with like)."""
+        return len({self.proposal_for(role).level_id for role in self.returns}) == 1
 
     def complete(self) -> bool:
-        return all(self.returns.values())
+        return all(len(r) >= self.episodes for r in self.returns.values())
 
     def to_dict(self, k: int) -> dict[str, Any]:
         p = self.proposal
@@ -88,7 +109,14 @@ class Round:
                 'score': p.score,
                 'sample': self.sample.to_dict() if self.sample is not None else None,
                 'returns': {role: list(r) for role, r in self.returns.items()},
-                'taken': sorted(self.taken)}
+                'taken': sorted(self.taken), 'episodes': self.episodes,
+                'role_proposals': {role: _proposal_to_dict(q)
+                                   for role, q in self.role_proposals.items()}}
+
+
+def _proposal_to_dict(p: Proposal) -> dict[str, Any]:
+    return {'level_id': p.level_id, 'values': list(p.level.values), 'learn': p.learn,
+            'origin': p.origin, 'score': p.score}
 
 
 @register
@@ -146,16 +174,18 @@ class PairedTeacher(Teacher):
         slot = int(slot)
         k = self._next_episode[role].get(slot, 0)
         self._next_episode[role][slot] = k + 1
-        entry = self._rounds.get((slot, k))
+        index = k // self.config.episodes_per_round
+        entry = self._rounds.get((slot, index))
         if entry is None:
-            entry = self._new_round(slot, k)
+            entry = self._new_round(slot, index)
         entry.taken.add(role)
-        return entry.proposal
+        return entry.proposal_for(role)
 
     def _new_round(self, slot: int, k: int) -> Round:
+        """Round ``k`` of ``slot`` (it covers episodes k N .. k N + N - 1 of each role)."""
         proposal, sample = self._next_proposal(slot)
         entry = Round(proposal.level_id, slot, proposal, sample,
-                       {role: [] for role in self.roles})
+                      {role: [] for role in self.roles}, episodes=self.config.episodes_per_round)
         self._rounds[(slot, k)] = entry
         if len(self._rounds) > self.max_rounds:
             del self._rounds[next(iter(self._rounds))]
@@ -182,26 +212,36 @@ class PairedTeacher(Teacher):
             return [_ignored(outcome, f'non-finite return {outcome.episode_return!r}')]
         entry = self._rounds[key]
         entry.returns[outcome.role].append(float(outcome.episode_return))
+        events = self._on_episode(entry, outcome)
         if not entry.complete():
-            return []
+            return events
         del self._rounds[key]
+        if not entry.shared_level():
+            return events + self._on_round_done(entry, math.nan)
         regret = self.regret(entry.returns[PROTAGONIST], entry.returns[ANTAGONIST])
         self._recent_regrets.append(regret)
         self.levels_scored += 1
         detail = (f'{entry.proposal.origin}: protagonist '
                   f'{np.mean(entry.returns[PROTAGONIST]):.6g}, antagonist '
                   f'{np.max(entry.returns[ANTAGONIST]):.6g}')
-        events = [TeacherEvent('regret', entry.level_id, regret, detail)]
+        events.append(TeacherEvent('regret', entry.level_id, regret, detail))
         return events + self._on_round_done(entry, regret)
 
+    def _on_episode(self, entry: Round, outcome: EpisodeOutcome) -> list[TeacherEvent]:
+        """Use one student's episode as it arrives (PAIRED: only the round's regret counts)."""
+        return []
+
     def _find_round(self, outcome: EpisodeOutcome) -> tuple[int, int] | None:
-        """Oldest round of the outcome's level still missing this role (same slot first).
+        """Oldest round of the outcome's level still owed a return of this role (same slot first).
 
         A replayed level can be in several rounds at once; each role plays its episodes of a
-        slot in order, so the oldest round without this role's return is the one it finished.
+        slot in order, so the oldest round still missing this role's returns is the one it
+        finished an episode of.
         """
+        role = outcome.role
         candidates = [key for key, r in self._rounds.items()
-                      if r.level_id == outcome.level_id and not r.returns[outcome.role]]
+                      if r.proposal_for(role).level_id == outcome.level_id
+                      and len(r.returns[role]) < r.episodes]
         same_slot = [key for key in candidates if key[0] == outcome.slot]
         return (same_slot or candidates or [None])[0]
 
@@ -283,8 +323,14 @@ class PairedTeacher(Teacher):
                             float(d['score']))
         sample = GeneratorSample.from_dict(d['sample']) if d['sample'] is not None else None
         returns = {role: [float(x) for x in d['returns'][role]] for role in self.roles}
+        role_proposals = {role: self._proposal_from_dict(q)
+                          for role, q in d.get('role_proposals', {}).items()}
         return Round(proposal.level_id, int(d['slot']), proposal, sample, returns,
-                      set(d['taken']))
+                     set(d['taken']), int(d.get('episodes', 1)), role_proposals)
+
+    def _proposal_from_dict(self, d: dict[str, Any]) -> Proposal:
+        return Proposal(int(d['level_id']), self.space.make(d['values']), bool(d['learn']),
+                        str(d['origin']), float(d['score']))
 
 
 def _ignored(outcome: EpisodeOutcome, why: str) -> TeacherEvent:
