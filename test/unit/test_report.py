@@ -1,6 +1,7 @@
 """Report statistics (normalisation, IQM, bootstrap CIs, smoothing), tables and transfer levels."""
 
 import csv
+import io
 import json
 
 import numpy as np
@@ -289,13 +290,15 @@ def _write_csv(path, header, rows):
         w.writerows(rows)
 
 
-def _synthetic_run(root, algo, seed, finished=True, rng=None):
+def _synthetic_run(root, algo, seed, finished=True, rng=None, commit='c' * 40):
     run = root / f'Hopper-v5_{algo}_s{seed}'
     (run / 'checkpoints').mkdir(parents=True)
     (run / 'checkpoints' / 'policy_protagonist.pt').write_bytes(b'x')
+    prov = {'git': {'commit': commit, 'dirty': False}, 'packages': {'torch': '2.13.0'},
+            'host': {'cpu': 'Test CPU', 'cpu_count': 2}}
     (run / 'run.json').write_text(json.dumps({'env': 'Hopper-v5', 'algo': algo, 'seed': seed,
                                               'steps': 4000, 'scale': 'smoke',
-                                              'roles': ['protagonist']}))
+                                              'roles': ['protagonist'], 'provenance': prov}))
     (run / 'params.yaml').write_text('/**/policy:\n  ros__parameters:\n    eval_interval: 100\n')
     if finished:
         (run / 'status.json').write_text(json.dumps({'exit_code': 0, 'seconds': 12.0}))
@@ -325,7 +328,8 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
     runs_dir = tmp_path / 'runs'
     for algo in ('dr', 'accel'):
         for seed in (0, 1):
-            _synthetic_run(runs_dir, algo, seed, rng=rng)
+            _synthetic_run(runs_dir, algo, seed, rng=rng,
+                           commit='d' * 40 if (algo, seed) == ('dr', 1) else 'c' * 40)
     _synthetic_run(runs_dir, 'plr', 0, finished=False, rng=rng)
     runs = [R.load_run(p) for p in R.find_runs([tmp_path])]
     assert len(runs) == 5
@@ -345,6 +349,22 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
         assert len(list(csv.DictReader(f))) == len(R.TABLE_LEVELS) * 3
     manifest = json.loads((out / 'manifest.json').read_text())
     assert {r['name'] for r in manifest['runs']} == {r.name for r in runs}
+    by_name = {r['name']: r for r in manifest['runs']}
+    assert by_name['Hopper-v5_dr_s1']['provenance']['git']['commit'] == 'd' * 40
+    assert by_name['Hopper-v5_dr_s0']['commits'] == ['c' * 40]
+    assert manifest['report_provenance']['packages']['torch']
+    # One of the runs in the tables comes from another commit: warned in all three places.
+    assert len(rep.warnings) == 1 and '2 different commits' in rep.warnings[0]
+    assert 'dddddddddddd: Hopper-v5_dr_s1' in rep.warnings[0]
+    assert manifest['warnings'] == rep.warnings
+    assert '## Provenance' in md and f'**warning:** {rep.warnings[0]}' in md
+    assert rep.provenance[0].startswith('Hopper-v5_accel_s0: commit cccccccccccc')
+    from ued_ros.cli.report import print_provenance
+
+    buf = io.StringIO()
+    print_provenance(rep, buf)
+    assert 'warning: the runs of these tables come from 2 different commits' in buf.getvalue()
+    assert 'Hopper-v5_dr_s1: commit dddddddddddd, torch 2.13.0; Test CPU x2' in buf.getvalue()
     assert (out / 'configs' / 'Hopper-v5_dr_s0.run.json').is_file()
     assert (out / 'configs' / 'Hopper-v5_dr_s0.params.yaml').is_file()
     with open(out / 'level_trends.csv') as f:

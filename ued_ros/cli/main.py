@@ -65,8 +65,10 @@ def main(argv: 'list[str] | None' = None) -> int:
 
         argv = rclpy.utilities.remove_ros_args(sys.argv if argv is None else ['ued-ros', *argv])
         argv = argv[1:]
-    except ImportError:
-        argv = sys.argv[1:] if argv is None else argv
+    except ModuleNotFoundError as exc:
+        if exc.name != 'rclpy':
+            raise  # rclpy is there but broken: show that, not a half-working command
+        argv = sys.argv[1:] if argv is None else argv  # no ROS: evaluate / report still work
     args = build_parser().parse_args(argv)
     try:
         if args.command == 'train':

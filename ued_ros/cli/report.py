@@ -17,7 +17,7 @@ import pathlib
 import sys
 from typing import Any, Sequence
 
-__all__ = ['add_parser', 'run', 'ensure_transfer', 'default_out']
+__all__ = ['add_parser', 'run', 'ensure_transfer', 'default_out', 'print_provenance']
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -122,7 +122,19 @@ def run(args: argparse.Namespace, out=None) -> int:
     print(f'report of {len(report.runs)} run(s) ({len(report.skipped)} note(s)) in '
           f'{report.out_dir}: {", ".join(p.name for p in report.files[:6])}'
           f'{", ..." if len(report.files) > 6 else ""}', file=out)
+    print_provenance(report, out)
     return 0
+
+
+def print_provenance(report: Any, out=None) -> None:
+    """Print each run's provenance line and every provenance warning of ``report``."""
+    out = out or sys.stdout
+    if report.provenance:
+        print('provenance:', file=out)
+        for line in report.provenance:
+            print(f'  {line}', file=out)
+    for w in report.warnings:
+        print(f'warning: {w}', file=out)
 
 
 def main(argv: 'list[str] | None' = None) -> int:

@@ -488,6 +488,7 @@ def _tail(path: pathlib.Path) -> str:
 
 def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros sweep``; return 0 (all runs finished), 1 (some failed) or 130."""
+    from ued_ros.core import provenance
     from ued_ros.core.errors import ConfigError
 
     stream = out or sys.stdout
@@ -527,7 +528,8 @@ def run(args: argparse.Namespace, out=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     config = {'scale': asdict(scale), 'algos': list(algos), 'jobs': jobs,
               'domain_base': args.domain_base, 'params_files': args.params_files,
-              'argv': sys.argv, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z')}
+              'argv': sys.argv, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+              'provenance': provenance.collect()}
     (out_dir / 'sweep.json').write_text(json.dumps(config, indent=2, default=str))
     sweep = _Sweep(plans, scale, out_dir, jobs, args.domain_base, args.run_timeout, stream)
     # Explicit handlers: a sweep started in the background of a script inherits an ignored
@@ -568,7 +570,7 @@ def _raise_interrupt(signum, frame) -> None:
 def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],
             out_dir: pathlib.Path, jobs: int, wall: float, config: dict[str, Any],
             stream) -> None:
-    from ued_ros.cli.report import ensure_transfer
+    from ued_ros.cli.report import ensure_transfer, print_provenance
     from ued_ros.core.report import build_report, load_run
 
     runs = [load_run(p.run_dir) for p in plans if (p.run_dir / 'run.json').is_file()]
@@ -584,6 +586,7 @@ def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],
                        title=f'ued_ros sweep "{scale.name}"', extra=extra)
     print(f'report: {rep.out_dir / "report.md"} ({len(rep.files)} files, '
           f'{time.time() - t:.0f} s)', file=stream)
+    print_provenance(rep, stream)
 
 
 def main(argv: 'list[str] | None' = None) -> int:

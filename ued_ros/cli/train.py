@@ -485,6 +485,8 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     """Run the graph until the protagonist reaches ``spec.steps``; return an exit code."""
     import tempfile
 
+    from ued_ros.core import provenance
+
     run, params, roles = prepare(spec)
     with tempfile.TemporaryDirectory() as tmp:
         probe = pathlib.Path(tmp) / 'params.yaml'
@@ -503,10 +505,13 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
         'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode, 'scale': spec.scale,
         'roles': list(roles),
         'composed': spec.composed, 'params_files': spec.params_files,
-        'overrides': spec.overrides}
+        'overrides': spec.overrides, 'provenance': provenance.collect(), 'params': params}
     if spec.resume:
         old = json.loads((run / 'run.json').read_text())
-        info = {**old, 'steps': spec.steps, 'resumes': int(old.get('resumes', 0)) + 1}
+        # The run keeps the provenance it started with; each resume adds its own.
+        info = {**old, 'steps': spec.steps, 'resumes': int(old.get('resumes', 0)) + 1,
+                'params': params,
+                'resume_provenance': [*old.get('resume_provenance', []), info['provenance']]}
         repair_bags(run, out)
     tmp_json = run / 'run.json.tmp'
     tmp_json.write_text(json.dumps(info, indent=2))

@@ -45,6 +45,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ued_ros.core import provenance as prov
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.levels import TRANSFER_LEVELS
 
@@ -68,6 +69,7 @@ __all__ = [
     'iqm',
     'load_run',
     'normalisers',
+    'provenance_lines',
     'read_eval_curve',
     'read_level_trace',
     'savgol_window',
@@ -280,6 +282,51 @@ class RunRecord:
     def policy_param(self, name: str, default: Any = None) -> Any:
         """A policy-node parameter from the run's params.yaml (``default`` if absent)."""
         return _node_param(self.path, 'policy', name, default)
+
+    @property
+    def provenance(self) -> 'dict[str, Any] | None':
+        """What started the run (run.json ``provenance``); None for runs written before it."""
+        p = self.info.get('provenance')
+        return p if isinstance(p, dict) else None
+
+    @property
+    def commits(self) -> tuple[str, ...]:
+        """Commits of the start and of every resume (``<sha>+dirty``, ``'unknown'``), unique."""
+        resumes = self.info.get('resume_provenance')
+        every = [self.provenance] + (list(resumes) if isinstance(resumes, list) else [])
+        return tuple(dict.fromkeys(prov.commit_of(p if isinstance(p, dict) else None)
+                                   for p in every))
+
+
+def provenance_lines(runs: Sequence[RunRecord]) -> tuple[list[str], list[str]]:
+    """One line per run (commit, packages, CPU) and the warnings about mixed provenance.
+
+    A warning is given when the runs (which share every table and figure of a report) come
+    from more than one commit (a resume from another commit counts), when a commit is unknown
+    and when a checkout was dirty.
+    """
+    lines = []
+    for r in runs:
+        text = prov.summary(r.provenance)
+        if len(r.commits) > 1:
+            text += f'; resumed across commits {", ".join(c[:12] for c in r.commits)}'
+        lines.append(f'{r.name}: {text}')
+    warnings_: list[str] = []
+    by_commit: dict[str, list[str]] = {}
+    for r in runs:
+        for c in r.commits:
+            by_commit.setdefault(c.removesuffix('+dirty'), []).append(r.name)
+    if len(by_commit) > 1:
+        parts = '; '.join(f'{c[:12]}: {", ".join(sorted(set(names)))}'
+                          for c, names in sorted(by_commit.items()))
+        warnings_.append(f'the runs of these tables come from {len(by_commit)} different '
+                         f'commits ({parts}); their scores may not be comparable')
+    dirty = sorted({r.name for r in runs if any(c.endswith('+dirty') for c in r.commits)})
+    if dirty:
+        warnings_.append(f'{len(dirty)} run(s) started from a checkout with uncommitted '
+                         f'changes (dirty), so their commit does not pin their code: '
+                         f'{", ".join(dirty)}')
+    return lines, warnings_
 
 
 def _node_param(run: pathlib.Path, node: str, name: str, default: Any = None) -> Any:
@@ -850,6 +897,10 @@ class Report:
     """Runs that entered the tables and figures."""
     skipped: list[tuple[RunRecord, str]]
     """Runs left out, with the reason."""
+    provenance: list[str] = field(default_factory=list)
+    """One line per run of :attr:`runs`: commit, package versions, CPU."""
+    warnings: list[str] = field(default_factory=list)
+    """Provenance warnings (runs from different commits, dirty checkouts)."""
 
 
 def _varied_params(run: RunRecord, space: Any) -> list[str]:
@@ -925,7 +976,10 @@ def _copy_configs(runs: Sequence[RunRecord], out: pathlib.Path) -> list[dict[str
         entries.append({'name': r.name, 'path': str(r.path), 'env': r.env, 'algo': r.algo,
                         'seed': r.seed, 'steps': r.steps, 'scale': r.scale,
                         'num_envs': r.num_envs, 'roles': list(r.roles), 'state': r.state,
-                        'seconds': (r.status or {}).get('seconds'), 'copies': copied})
+                        'seconds': (r.status or {}).get('seconds'),
+                        'provenance': r.provenance, 'commits': list(r.commits),
+                        'resume_provenance': r.info.get('resume_provenance', []),
+                        'copies': copied})
     return entries
 
 
@@ -1029,8 +1083,10 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
                          'transfer_default_mean': t_default, 'path': str(r.path)})
     files.append(_write_rows(out / 'runs.csv', run_rows, tuple(run_rows[0]) if run_rows
                              else ('name',)))
+    prov_lines, prov_warnings = provenance_lines(used)
     manifest = {'created': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'role': role,
                 'confidence': confidence, 'n_resamples': n_resamples,
+                'report_provenance': prov.collect(), 'warnings': prov_warnings,
                 'runs': _copy_configs(list(used) + [s for s, _ in skipped if s not in used], out),
                 'skipped': [{'name': r.name, 'path': str(r.path), 'reason': why}
                             for r, why in skipped], **dict(extra or {})}
@@ -1039,9 +1095,17 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
 
     md = _report_markdown(title, tables, used, skipped, run_rows, fig1, trend_figs, out,
                           extra)
+    from ued_ros.core.deploy_eval import report_section
+
+    deploy_md, deploy_rows = report_section([(r.env, r.algo, r.path) for r in used], role)
+    if deploy_rows:
+        md += '\n'.join(['', *deploy_md])
+        files.append(_write_rows(out / 'deploy_eval.csv', deploy_rows, tuple(deploy_rows[0])))
+    md += '\n'.join(['', '## Provenance', ''] + [f'- **warning:** {w}' for w in prov_warnings]
+                     + [f'- `{line}`' for line in prov_lines] + [''])
     (out / 'report.md').write_text(md)
     files.insert(0, out / 'report.md')
-    return Report(out, files, tables, used, skipped)
+    return Report(out, files, tables, used, skipped, prov_lines, prov_warnings)
 
 
 def _json_safe(obj: Any) -> Any:

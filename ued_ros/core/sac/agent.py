@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from ued_ros.core.errors import CheckpointError, ConfigError
 from ued_ros.core.sac.config import SACConfig
-from ued_ros.core.sac.fused import FusedUpdate
+from ued_ros.core.sac.fused import FusedUpdate, has_foreach_lerp, has_fused_adam, lerp_all_
 from ued_ros.core.sac.networks import Actor, NumpyActor, TwinQ
 from ued_ros.core.sac.normalize import ObsNormalizer, RewardNormalizer
 from ued_ros.core.sac.replay import Batch, ReplayBuffer
@@ -105,12 +105,14 @@ class UpdateSchedule:
 
 
 def _make_adam(params: list[torch.Tensor], lr: float, fused: bool) -> torch.optim.Adam:
-    if fused:
+    """Adam, fused where asked and this torch has the kernel; else the public for-loop one."""
+    if fused and has_fused_adam():
         try:
             return torch.optim.Adam(params, lr=lr, fused=True)
         except (RuntimeError, ValueError, TypeError):
             pass
-    return torch.optim.Adam(params, lr=lr)
+    # Without the private multi-tensor ops the foreach implementation would fail too.
+    return torch.optim.Adam(params, lr=lr, foreach=None if has_foreach_lerp() else False)
 
 
 class SACAgent:
@@ -313,7 +315,7 @@ class SACAgent:
             step(b, sums)
             with torch.no_grad():
                 # One multi-tensor op instead of one lerp_ per parameter (same arithmetic).
-                torch._foreach_lerp_(self._target_params, self._critic_params, self.config.tau)
+                lerp_all_(self._target_params, self._critic_params, self.config.tau)
             sums['train/alpha'] += self.alpha
             self.num_updates += 1
         self.numpy_actor.sync(self.actor)

@@ -25,26 +25,162 @@ Maths (per sample; B = batch size; u = tanh(x) the unit action, x = mean + std *
   ``dL_a/dlog_std = dL_a/dx * std * eps - alpha / B``, then through
   ``log_std = MIN + (MAX - MIN) (tanh(s) + 1) / 2``: ``ds = dlog_std (MAX - MIN) (1 - t^2) / 2``;
 - temperature loss ``L_alpha = -mean(log_alpha (log pi + H))``: ``dL/dlog_alpha = -mean(log pi + H)``.
+
+The backward passes are only right for the networks of :mod:`ued_ros.core.sac.networks`
+(exactly :class:`Actor` and :class:`TwinQ` built of Linear/ReLU stacks): :class:`FusedUpdate`
+checks that at construction and refuses anything else (``update_impl: autograd`` takes any).
+
+Private torch calls: ``torch._fused_adam_`` (the fused Adam kernel),
+``torch.ops.aten.threshold_backward`` (ReLU backward) and ``torch._foreach_lerp_`` (target
+update) are each wrapped in one function with a public fallback used where this torch lacks
+them (a plain ``torch.optim.Adam(fused=False).step()``, ``Tensor.masked_fill_``, a loop of
+``Tensor.lerp_``); ``test_sac_fused.py`` removes them and checks the same results.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import torch
 from torch import nn
 
-from ued_ros.core.sac.networks import LOG_STD_MAX, LOG_STD_MIN
+from ued_ros.core.errors import ConfigError
+from ued_ros.core.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinQ
 
 if TYPE_CHECKING:  # pragma: no cover
     from ued_ros.core.sac.agent import SACAgent
 
-__all__ = ['FusedUpdate']
+__all__ = ['FusedUpdate', 'check_networks', 'has_foreach_lerp', 'has_fused_adam', 'lerp_all_',
+           'relu_backward_fn']
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _LOG2 = math.log(2.0)
 _STD_SPAN = 0.5 * (LOG_STD_MAX - LOG_STD_MIN)
+
+
+# ------------------------------------------------------------- private torch calls, fallbacks
+def _private(owner: Any, name: str) -> Any:
+    """``owner.name`` where this torch has it (and it is not None), else None."""
+    try:
+        return getattr(owner, name, None)
+    except (AttributeError, RuntimeError):
+        return None
+
+
+def has_fused_adam() -> bool:
+    """Whether ``torch._fused_adam_`` (the kernel of ``Adam(fused=True)``) exists."""
+    return _private(torch, '_fused_adam_') is not None
+
+
+def has_foreach_lerp() -> bool:
+    """Whether ``torch._foreach_lerp_`` exists."""
+    return _private(torch, '_foreach_lerp_') is not None
+
+
+def lerp_all_(targets: Sequence[torch.Tensor], sources: Sequence[torch.Tensor],
+              weight: float) -> None:
+    """``t.lerp_(s, weight)`` for every pair: one ``torch._foreach_lerp_``, else a loop."""
+    op = _private(torch, '_foreach_lerp_')
+    if op is not None:
+        op(targets, sources, weight)
+        return
+    for t, s in zip(targets, sources, strict=True):
+        t.lerp_(s, weight)
+
+
+def _relu_backward_public(grad: torch.Tensor, out: torch.Tensor) -> None:
+    # threshold_backward(grad, out, 0): grad where out > 0, else 0 (a nan output keeps grad).
+    grad.masked_fill_(out <= 0.0, 0.0)
+
+
+def relu_backward_fn() -> Callable[[torch.Tensor, torch.Tensor], None]:
+    """``f(grad, out)``: zero ``grad`` in place where the ReLU output ``out`` is 0.
+
+    ``aten.threshold_backward`` (no temporary) where this torch has it, else
+    ``Tensor.masked_fill_`` (public; allocates the mask).
+    """
+    op = _private(torch.ops.aten, 'threshold_backward')
+    if op is None:
+        return _relu_backward_public
+    grad_input = op.grad_input
+
+    def private(grad: torch.Tensor, out: torch.Tensor) -> None:
+        grad_input(grad, out, 0.0, grad_input=grad)
+
+    return private
+
+
+# ------------------------------------------------------------- what the backward passes assume
+def _refuse(where: str, what: str) -> ConfigError:
+    return ConfigError(
+        f"update_impl 'fused': {where} is {what}; allowed: exactly the networks of "
+        'ued_ros.core.sac.networks (Actor, TwinQ: nn.Sequential of nn.Linear with bias and '
+        "nn.ReLU, float32), which it differentiates by hand; use update_impl 'autograd' for "
+        'any other network')
+
+
+def _linear(m: Any, where: str, in_dim: int, out_dim: 'int | None' = None) -> nn.Linear:
+    if type(m) is not nn.Linear:
+        raise _refuse(where, f'{m!r}, not nn.Linear')
+    if m.bias is None:
+        raise _refuse(where, f'{m!r} without bias')
+    if m.in_features != in_dim or (out_dim is not None and m.out_features != out_dim):
+        expected = f'in_features={in_dim}' + (f', out_features={out_dim}' if out_dim else '')
+        raise _refuse(where, f'{m!r}, expected {expected}')
+    if m.weight.dtype != torch.float32 or m.bias.dtype != torch.float32:
+        raise _refuse(where, f'{m!r} of dtype {m.weight.dtype}, not torch.float32')
+    return m
+
+
+def _stack(seq: Any, where: str, in_dim: int, out_dim: 'int | None',
+           relu_last: bool) -> list[nn.Linear]:
+    """The Linears of ``seq`` if it is exactly Linear, ReLU, ..., Linear[, ReLU]; else raise."""
+    if type(seq) is not nn.Sequential:
+        raise _refuse(where, f'a {type(seq).__name__}, not an nn.Sequential')
+    mods = list(seq)
+    if not mods or (len(mods) % 2 == 0) != relu_last:
+        names = ', '.join(type(m).__name__ for m in mods) or 'no modules'
+        end = 'nn.ReLU' if relu_last else 'nn.Linear'
+        raise _refuse(where, f'[{names}], not alternating nn.Linear, nn.ReLU ending with {end}')
+    layers: list[nn.Linear] = []
+    width = in_dim
+    for i, m in enumerate(mods):
+        if i % 2 == 1:
+            if type(m) is not nn.ReLU:
+                raise _refuse(f'{where}[{i}]', f'{m!r}, not nn.ReLU')
+            continue
+        layers.append(_linear(m, f'{where}[{i}]', width))
+        width = m.out_features
+    if out_dim is not None and width != out_dim:
+        raise _refuse(where, f'a stack with {width} outputs, not {out_dim}')
+    return layers
+
+
+def check_networks(agent: SACAgent) -> None:
+    """Raise :class:`ConfigError` unless the agent's networks are those fused differentiates.
+
+    That is: ``actor`` exactly an :class:`Actor` (Linear/ReLU trunk, Linear mean and log-std
+    heads), ``critic`` and ``critic_target`` exactly :class:`TwinQ` of Linear/ReLU stacks with
+    one output, all float32 with biases, and the target shaped as the critic.
+    """
+    od, ad = agent.obs_dim, agent.act_dim
+    actor, critic, target = agent.actor, agent.critic, agent.critic_target
+    if type(actor) is not Actor:
+        raise _refuse('agent.actor', f'a {type(actor).__name__}, not an Actor')
+    trunk = _stack(actor.trunk, 'actor.trunk', od, None, relu_last=True)
+    hidden = trunk[-1].out_features
+    _linear(actor.mean_head, 'actor.mean_head', hidden, ad)
+    _linear(actor.log_std_head, 'actor.log_std_head', hidden, ad)
+    for name, net in (('critic', critic), ('critic_target', target)):
+        if type(net) is not TwinQ:
+            raise _refuse(f'agent.{name}', f'a {type(net).__name__}, not a TwinQ')
+        for q in ('q1', 'q2'):
+            _stack(getattr(net, q), f'{name}.{q}', od + ad, 1, relu_last=False)
+    for q in ('q1', 'q2'):
+        shapes = [tuple(p.shape) for p in getattr(critic, q).parameters()]
+        if shapes != [tuple(p.shape) for p in getattr(target, q).parameters()]:
+            raise _refuse(f'critic_target.{q}', f'shaped unlike critic.{q} ({shapes})')
 
 
 def _linears(seq: nn.Sequential) -> list[nn.Linear]:
@@ -58,6 +194,7 @@ class _MLP:
                  device: torch.device):
         self.layers = layers
         self.relu_last = relu_last
+        self.relu_backward = relu_backward_fn()
         kw = {'device': device, 'dtype': torch.float32}
         self.out = [torch.empty(batch, m.out_features, **kw) for m in layers]
         # Gradients of the hidden outputs (the last layer's comes in as ``dout``).
@@ -89,8 +226,7 @@ class _MLP:
             m = self.layers[i]
             if i < last or self.relu_last:
                 # ReLU backward in place: zero where the output was clamped to 0.
-                torch.ops.aten.threshold_backward.grad_input(dz, self.out[i], 0.0,
-                                                             grad_input=dz)
+                self.relu_backward(dz, self.out[i])
             h_prev = self.out[i - 1] if i > 0 else x
             if weight_grads:
                 torch.mm(dz.t(), h_prev, out=m.weight.grad)
@@ -110,13 +246,15 @@ class _AdamStep:
     it runs (``_fused_adam_``) on lists gathered once, after one increment of the step counts
     (made views into one tensor), reading lr, betas, eps and weight decay from the
     param group every time.
-    Optimisers that are not fused (or have options this does not cover) always use ``step()``.
+    Optimisers that are not fused (or have options this does not cover), and every optimiser
+    where this torch has no ``torch._fused_adam_``, always use ``step()``.
     """
 
     def __init__(self, opt: torch.optim.Optimizer):
         self.opt = opt
         group = opt.param_groups[0]
-        self.direct = (len(opt.param_groups) == 1 and bool(group.get('fused'))
+        self.direct = (has_fused_adam() and len(opt.param_groups) == 1
+                       and bool(group.get('fused'))
                        and not group.get('amsgrad') and not group.get('maximize')
                        and not group.get('capturable') and not group.get('differentiable')
                        and not group.get('decoupled_weight_decay')
@@ -151,6 +289,7 @@ class FusedUpdate:
     """Buffers and hand-written backward passes for one agent at one batch size."""
 
     def __init__(self, agent: SACAgent, batch: int):
+        check_networks(agent)
         self.agent = agent
         self.batch = batch
         dev = agent.device

@@ -1,13 +1,11 @@
 """Curriculum algorithms (teachers); importing this package registers every built-in one.
 
-Registered here: 'dr', 'plr', 'plr_robust', 'accel'; 'paired', 'repaired' and 'clutr' where
-their modules exist.
+Registered here, unconditionally: 'dr', 'plr', 'plr_robust', 'accel', 'paired', 'repaired' and
+'clutr'. A teacher module that fails to import fails this import with its real error (a teacher
+never silently goes missing from the registry).
 """
 
-import importlib
-import importlib.util
-
-from ued_ros.core.teachers import level_buffer
+from ued_ros.core.teachers import clutr, level_buffer, paired, repaired
 from ued_ros.core.teachers.base import (
     ANTAGONIST,
     EpisodeOutcome,
@@ -42,6 +40,9 @@ __all__ = [
     'make_teacher',
     'register',
     'level_buffer',
+    'paired',
+    'repaired',
+    'clutr',
     'DomainRandomization',
     'PLR',
     'PLRConfig',
@@ -50,9 +51,3 @@ __all__ = [
     'ACCEL',
     'ACCELConfig',
 ]
-
-# Modules written separately; imported (and so registered) only where they exist.
-for _module in ('paired', 'repaired', 'clutr'):
-    if importlib.util.find_spec(f'{__name__}.{_module}') is not None:
-        importlib.import_module(f'{__name__}.{_module}')
-del _module

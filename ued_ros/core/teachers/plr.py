@@ -232,10 +232,9 @@ class PLR(Teacher):
     def _score_outcome(self, outcome: EpisodeOutcome, row: int) -> float:
         best = float(self.buffer.max_returns[row]) if row >= 0 else float('nan')
         ctx = score_lib.ScoreContext(max_return=best)
-        try:
-            return float(self._score(outcome, ctx))
-        except (TypeError, ValueError):
-            return float('nan')
+        # An exception of the score function propagates: only a nan *value* (an unscored
+        # outcome) is ignored, never a failing score.
+        return float(self._score(outcome, ctx))
 
     def _insert(self, entry: _Pending, score: float, ret: float,
                 detail: str) -> list[TeacherEvent]:

@@ -1,0 +1,122 @@
+"""Provenance: git commit and dirty flag, package versions, host CPU; report warnings."""
+
+import json
+import shutil
+import subprocess
+
+import pytest
+
+from ued_ros.core import provenance as P
+from ued_ros.core import report as R
+
+needs_git = pytest.mark.skipif(shutil.which('git') is None, reason='no git on PATH')
+
+
+def _git(repo, *args):
+    subprocess.run(['git', '-C', str(repo), *args], check=True, capture_output=True)
+
+
+@needs_git
+def test_git_info_of_a_checkout_clean_and_dirty(tmp_path):
+    repo = tmp_path / 'repo'
+    repo.mkdir()
+    _git(repo, 'init', '-q')
+    (repo / 'a.py').write_text('x = 1\n')
+    _git(repo, 'add', 'a.py')
+    _git(repo, '-c', 'user.name=t', '-c', 'user.email=t@example.invalid', 'commit', '-qm', 'c')
+    head = subprocess.run(['git', '-C', str(repo), 'rev-parse', 'HEAD'], check=True,
+                          capture_output=True, text=True).stdout.strip()
+    info = P.git_info(repo)
+    assert info['commit'] == head and info['dirty'] is False and 'error' not in info
+    (repo / 'untracked.txt').write_text('run output\n')       # untracked: still clean
+    assert P.git_info(repo)['dirty'] is False
+    (repo / 'a.py').write_text('x = 2\n')
+    info = P.git_info(repo)
+    assert info['dirty'] is True and info['commit'] == head
+    assert P.commit_of({'git': info}) == f'{head}+dirty'
+    # A directory inside the checkout is not its top: unknown, with the reason.
+    (repo / 'sub').mkdir()
+    inner = P.git_info(repo / 'sub')
+    assert inner['commit'] == P.UNKNOWN and 'not the top of a git checkout' in inner['error']
+
+
+def test_git_info_outside_a_checkout_is_unknown_with_a_reason(tmp_path):
+    info = P.git_info(tmp_path)
+    assert info['commit'] == P.UNKNOWN and info['dirty'] == P.UNKNOWN and info['error']
+    assert P.commit_of({'git': info}) == P.UNKNOWN
+
+
+def test_collect_has_versions_cpu_and_is_json():
+    prov = P.collect()
+    assert set(prov) == {'created', 'git', 'packages', 'host'}
+    assert set(P.PACKAGES) == set(prov['packages'])
+    assert {'torch', 'mujoco', 'gymnasium', 'rclpy', 'numpy', 'rosbags'} <= set(P.PACKAGES)
+    import numpy
+
+    assert prov['packages']['numpy'] == numpy.__version__
+    assert prov['host']['cpu'] and prov['host']['cpu_count'] >= 1
+    assert json.loads(json.dumps(prov)) == prov
+    assert P.package_versions(['no-such-dist-for-ued-ros']) == {
+        'no-such-dist-for-ued-ros': 'not installed'}
+
+
+def test_summary_line():
+    prov = {'git': {'commit': 'a' * 40, 'dirty': True}, 'packages': {'torch': '2.13.0'},
+            'host': {'cpu': 'Some CPU', 'cpu_count': 2}}
+    assert P.summary(prov) == 'commit aaaaaaaaaaaa (dirty), torch 2.13.0; Some CPU x2'
+    assert P.summary(None) == 'no provenance recorded'
+
+
+def _run(root, name, commit, dirty=False, resumed=None):
+    run = root / name
+    run.mkdir(parents=True)
+    info = {'env': 'Hopper-v5', 'algo': name, 'seed': 0, 'steps': 10, 'roles': ['protagonist']}
+    if commit is not None:
+        info['provenance'] = {'git': {'commit': commit, 'dirty': dirty},
+                              'packages': {'torch': '2.13.0'}, 'host': {'cpu': 'X'}}
+    if resumed:
+        info['resume_provenance'] = [{'git': {'commit': resumed, 'dirty': False}}]
+    (run / 'run.json').write_text(json.dumps(info))
+    return R.load_run(run)
+
+
+def test_report_warns_when_runs_come_from_different_commits(tmp_path):
+    a, b = 'a' * 40, 'b' * 40
+    same = [_run(tmp_path / 's', 'dr', a), _run(tmp_path / 's', 'plr', a)]
+    lines, warnings = R.provenance_lines(same)
+    assert warnings == [] and lines[0].startswith('Hopper-v5_dr_s0: commit aaaaaaaaaaaa')
+    mixed = same + [_run(tmp_path / 'm', 'accel', b)]
+    _, warnings = R.provenance_lines(mixed)
+    assert len(warnings) == 1 and '2 different commits' in warnings[0]
+    assert 'bbbbbbbbbbbb: Hopper-v5_accel_s0' in warnings[0]
+    # A resume from another commit, a run without provenance, a dirty checkout.
+    resumed = _run(tmp_path / 'r', 'dr', a, resumed=b)
+    assert resumed.commits == (a, b)
+    assert '2 different commits' in R.provenance_lines([resumed])[1][0]
+    legacy = _run(tmp_path / 'l', 'dr', None)
+    assert legacy.commits == ('unknown',)
+    assert 'unknown: Hopper-v5_dr_s0' in R.provenance_lines([same[0], legacy])[1][0]
+    dirty = _run(tmp_path / 'd', 'plr', a, dirty=True)
+    _, warnings = R.provenance_lines([same[0], dirty])
+    assert len(warnings) == 1 and 'dirty' in warnings[0] and 'Hopper-v5_plr_s0' in warnings[0]
+
+
+def test_train_run_json_records_provenance_and_params(tmp_path, monkeypatch):
+    """The run.json that ``train`` writes (launch stubbed out) has provenance and params."""
+    from ued_ros.cli import train as T
+
+    monkeypatch.setattr(T, 'preflight', lambda *a, **k: None)
+    monkeypatch.setattr(T, '_launch', lambda *a, **k: {})
+    monkeypatch.setattr(T, '_supervise', lambda *a, **k: 0)
+    run = tmp_path / 'run'
+    spec = T.RunSpec(env='InvertedPendulum-v5', algo='dr', steps=50, scale='smoke',
+                     run_dir=str(run), record=False)
+    assert T.train(spec) == 0
+    info = json.loads((run / 'run.json').read_text())
+    assert info['provenance']['git']['commit'] == P.git_info()['commit']
+    assert info['provenance']['packages'] == P.package_versions()
+    assert info['params'] == json.loads(json.dumps(T.load_params_file(run / 'params.yaml')))
+    assert T.train(T.RunSpec(run_dir=str(run), resume=True, steps=80)) == 0
+    info2 = json.loads((run / 'run.json').read_text())
+    assert info2['provenance'] == info['provenance'] and len(info2['resume_provenance']) == 1
+    assert info2['resumes'] == 1
