@@ -140,7 +140,7 @@ class SlotLevel:
     learn: bool = True
     """Whether students learn from episodes on it."""
     origin: str = 'fixed'
-    """What produced it (dr, new, replay, edit, generator, latent, fixed)."""
+    """What produced it: one of ``levels.ORIGINS`` (a teacher's, or 'manual')."""
     episode_index: int = -1
     """The slot episode this level is meant for (-1: whichever episode starts next)."""
 

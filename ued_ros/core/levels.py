@@ -37,11 +37,24 @@ __all__ = [
     'TRANSFER_LEVELS',
     'level_space',
     'transfer_level',
+    'TEACHER_ORIGINS',
+    'MANUAL_ORIGIN',
+    'ORIGINS',
+    'MANUAL_LEVEL_ID_BASE',
 ]
 
 TRAIN_FRACTION = 0.30
 ALLOWED_LOW_FACTOR = 0.5
 ALLOWED_HIGH_FACTOR = 1.5
+
+TEACHER_ORIGINS = ('dr', 'new', 'replay', 'edit', 'generator', 'latent', 'fixed')
+"""What kind of teacher decision produced a level (``Proposal.origin``, the ``Level`` message)."""
+MANUAL_ORIGIN = 'manual'
+"""Origin of a level set on a simulator from outside the curriculum (never a teacher's)."""
+ORIGINS = TEACHER_ORIGINS + (MANUAL_ORIGIN,)
+"""Every origin a level may carry."""
+MANUAL_LEVEL_ID_BASE = 2 ** 61
+"""Level ids of manual levels start here; teacher level ids stay below it."""
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,8 @@ from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReli
 
 from ued_ros.core.config_io import field_docs
 from ued_ros.core.errors import UedError
-from ued_ros.core.levels import Level, LevelSpace
+from ued_ros.core.levels import (Level, LevelSpace, MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN,
+                                 ORIGINS, TEACHER_ORIGINS)
 
 __all__ = [
     'configure_ros_environment',
@@ -31,6 +32,8 @@ __all__ = [
     'declare_config',
     'declare_param',
     'declare_level_slots',
+    'label_outside_level_sets',
+    'validate_level_params',
     'level_to_msg',
     'msg_to_level',
     'now_msg',
@@ -123,12 +126,14 @@ def declare_param(node: Node, name: str, default: Any, description: str,
 
 
 def declare_config(node: Node, prefix: str, config: Any,
-                   read_only: Sequence[str] = ()) -> Callable[[], Any]:
+                   read_only: 'bool | Sequence[str]' = True) -> Callable[[], Any]:
     """Declare one ROS parameter per field of dataclass ``config`` under ``prefix.``.
 
-    Descriptions come from the field docstrings. Returns a function that reads the current
-    parameter values back into a validated dataclass (raising :class:`UedError` with the
-    parameter name on a bad value).
+    Descriptions come from the field docstrings. ``read_only``: True (default) makes every
+    field read-only, as the nodes read their configs once at start-up (a later set is refused
+    instead of reported successful and ignored); a sequence names the read-only fields only.
+    Returns a function that reads the current parameter values back into a validated
+    dataclass (raising :class:`UedError` with the parameter name on a bad value).
     """
     cls = type(config)
     docs = field_docs(cls)
@@ -136,9 +141,10 @@ def declare_config(node: Node, prefix: str, config: Any,
     names = []
     for f in dataclasses.fields(cls):
         default, kind = _ros_default(getattr(config, f.name), hints[f.name])
+        fixed = read_only is True or (read_only is not False and f.name in read_only)
         descriptor = ParameterDescriptor(
-            description=docs.get(f.name, f.name), type=kind,
-            read_only=f.name in read_only)
+            description=docs.get(f.name, f.name), type=kind, read_only=fixed,
+            additional_constraints=READ_ONLY_NOTE if fixed else '')
         name = f'{prefix}.{f.name}' if prefix else f.name
         node.declare_parameter(name, default, descriptor)
         names.append((name, f.name))
@@ -158,6 +164,10 @@ def declare_config(node: Node, prefix: str, config: Any,
     return read
 
 
+READ_ONLY_NOTE = 'read at start-up only: set it with -p or a params file'
+"""``additional_constraints`` of a read-only config parameter (shown by ros2 param describe)."""
+
+
 def slot_param(slot: int, name: str) -> str:
     """ROS parameter name of level parameter ``name`` of env slot ``slot``."""
     return f'env_{slot}.{name}'
@@ -175,7 +185,8 @@ def declare_level_slots(node: Node, space: LevelSpace, num_envs: int) -> None:
                 floating_point_range=[FloatingPointRange(
                     from_value=p.allowed_low, to_value=p.allowed_high, step=0.0)]))
         node.declare_parameter(slot_param(i, 'level_id'), 0, ParameterDescriptor(
-            description=f'teacher level id of the next level of slot {i} (0: unmodified env)',
+            description=(f'level id of the next level of slot {i} (0: unmodified env; '
+                         f'teacher ids below {MANUAL_LEVEL_ID_BASE}, manual ids from there)'),
             type=ParameterType.PARAMETER_INTEGER,
             integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)]))
         node.declare_parameter(slot_param(i, 'episode_index'), -1, ParameterDescriptor(
@@ -185,21 +196,93 @@ def declare_level_slots(node: Node, space: LevelSpace, num_envs: int) -> None:
             description=f'whether students learn from slot {i}\'s next level',
             type=ParameterType.PARAMETER_BOOL))
         node.declare_parameter(slot_param(i, 'origin'), 'fixed', ParameterDescriptor(
-            description=f'what produced slot {i}\'s next level (dr, new, replay, edit, ...)',
+            description=(f'what produced slot {i}\'s next level: one of {", ".join(ORIGINS)}; '
+                         'a set without a teacher origin and level_id is labelled manual'),
             type=ParameterType.PARAMETER_STRING))
 
 
-def validate_level_params(space: LevelSpace, params: Sequence[Parameter]) -> SetParametersResult:
-    """On-set check of ``env_<i>.<name>`` parameters against the schema (reason names range)."""
+SLOT_LABELS = ('level_id', 'learn', 'origin', 'episode_index')
+"""Per-slot parameters that label a slot's next level (besides its values)."""
+
+
+def _by_slot(space: LevelSpace, params: Sequence[Parameter]) -> dict[int, dict[str, Parameter]]:
+    """The ``env_<i>.<key>`` level parameters of ``params``, grouped by slot i."""
+    slots: dict[int, dict[str, Parameter]] = {}
     for p in params:
-        if not p.name.startswith('env_') or '.' not in p.name:
+        head, dot, key = p.name.partition('.')
+        if not dot or not head.startswith('env_') or not head[4:].isdigit():
             continue
-        key = p.name.split('.', 1)[1]
-        if key in space.names:
-            try:
-                space.spec(key).check(p.value)
-            except UedError as exc:
-                return SetParametersResult(successful=False, reason=f'{p.name}: {exc}')
+        if key in space.names or key in SLOT_LABELS:
+            slots.setdefault(int(head[4:]), {})[key] = p
+    return slots
+
+
+def label_outside_level_sets(space: LevelSpace, params: Sequence[Parameter],
+                             new_id: Callable[[], int]) -> list[Parameter]:
+    """Pre-set rule of the simulator: a level set from outside the curriculum is ``manual``.
+
+    The curriculum sets a slot's values together with ``env_<i>.origin`` (a teacher origin) and
+    ``env_<i>.level_id`` in one atomic set; that set passes unchanged. Any other set of a slot's
+    level (its values, ``learn``, ``episode_index``, or ``origin: manual``) gets
+    ``origin: manual``, a fresh ``level_id`` from ``new_id()`` (>= MANUAL_LEVEL_ID_BASE),
+    ``episode_index: -1`` (the slot's next reset) and ``learn: true`` unless the set gives
+    them, so it is never credited to a teacher's level. A set that gives a level id or a
+    teacher origin without the other is left for :func:`validate_level_params` to refuse.
+    """
+    out = list(params)
+    for i, given in sorted(_by_slot(space, params).items()):
+        origin = given.get('origin')
+        if 'level_id' in given or (origin is not None and origin.value != MANUAL_ORIGIN):
+            continue
+        added = {'origin': MANUAL_ORIGIN, 'level_id': int(new_id()), 'episode_index': -1,
+                 'learn': True}
+        out += [Parameter(slot_param(i, k), value=v) for k, v in added.items() if k not in given]
+    return out
+
+
+def validate_level_params(space: LevelSpace, params: Sequence[Parameter]) -> SetParametersResult:
+    """On-set check of ``env_<i>.*`` parameters: values against the schema, origin and level id.
+
+    Values must lie in the allowed range, ``origin`` must be one of ``ORIGINS``; a teacher
+    origin comes with a teacher level id (below MANUAL_LEVEL_ID_BASE) in the same set, a level
+    id only with an origin, and a manual level's id is a manual one. Reasons name the value
+    and what is allowed.
+    """
+    def refuse(reason: str) -> SetParametersResult:
+        return SetParametersResult(successful=False, reason=reason)
+
+    for i, given in sorted(_by_slot(space, params).items()):
+        for key, p in given.items():
+            if key in space.names:
+                try:
+                    space.spec(key).check(p.value)
+                except UedError as exc:
+                    return refuse(f'{p.name}: {exc}')
+        origin, level_id = given.get('origin'), given.get('level_id')
+        if origin is not None and origin.value not in ORIGINS:
+            return refuse(f'{origin.name} = {origin.value!r} is not a known origin; allowed: '
+                          f'{", ".join(ORIGINS)}')
+        manual_ids = f'manual level ids (>= {MANUAL_LEVEL_ID_BASE}) are given by the simulator'
+        if origin is not None and origin.value in TEACHER_ORIGINS:
+            if level_id is None:
+                return refuse(
+                    f'{origin.name} = {origin.value!r} is a teacher origin: allowed only with '
+                    f'{slot_param(i, "level_id")} in the same atomic set (the curriculum\'s); '
+                    f'a level set from outside is labelled {MANUAL_ORIGIN!r} (leave origin '
+                    f'out or set it to {MANUAL_ORIGIN!r})')
+            if not 0 <= level_id.value < MANUAL_LEVEL_ID_BASE:
+                return refuse(f'{level_id.name} = {level_id.value} for origin '
+                              f'{origin.value!r}; allowed: teacher level ids 0 to '
+                              f'{MANUAL_LEVEL_ID_BASE - 1} ({manual_ids})')
+        elif level_id is not None:
+            if origin is None:
+                return refuse(
+                    f'{level_id.name} = {level_id.value} without {slot_param(i, "origin")}: '
+                    'a level id is set only together with a teacher origin (by the '
+                    f'curriculum); {manual_ids}: leave level_id out')
+            if level_id.value < MANUAL_LEVEL_ID_BASE:
+                return refuse(f'{level_id.name} = {level_id.value} for a {MANUAL_ORIGIN!r} '
+                              f'level; allowed: leave it out ({manual_ids})')
     return SetParametersResult(successful=True)
 
 

@@ -10,6 +10,10 @@ Topics (relative to the node's namespace, e.g. /ued/protagonist):
 Parameters: env, num_envs, seed, role, max_episode_steps, ... and per slot ``env_<i>.<param>``
 (level parameters with ranges from the level schema), ``env_<i>.level_id``, ``.learn``,
 ``.origin``, ``.episode_index``: the level of the slot's next episode, applied at its reset.
+The curriculum sets them in one atomic set with a teacher origin and level id; any other set of
+a slot's level (e.g. ``ros2 param set .../simulator env_0.gravity 12.0``) is labelled
+``manual`` with a fresh level id from ``MANUAL_LEVEL_ID_BASE`` up, so its episode is reported as
+what it is and never credited to a teacher's level (``common.label_outside_level_sets``).
 
 Pipelining: with ``pipeline_groups: G`` the slots form G contiguous groups, each its own lockstep
 stream (StateBatch.first_slot, its own seq). While the policy acts on one group's states the
@@ -21,18 +25,23 @@ from __future__ import annotations
 
 import array
 import functools
+import itertools
+import math
 import random
 import time
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from ued_ros.core.envs import EnvSlots, SlotLevel, StepResult, split_slots
 from ued_ros.core.errors import UedError
-from ued_ros.core.levels import level_space
+from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_ORIGINS,
+                                 level_space)
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, declare_param,
-                                level_to_msg, now_msg, run_node, slot_param,
-                                validate_level_params)
+                                label_outside_level_sets, level_to_msg, now_msg, run_node,
+                                slot_param, validate_level_params)
 
 __all__ = ['SimulatorNode', 'main']
 
@@ -66,7 +75,9 @@ class SimulatorNode(Node):
         self.resend_period = declare('resend_period_s', 30.0,
                                      'republish the current state if no action came for this '
                                      'long (a policy that restarted is also served at once, '
-                                     'when its publisher appears)', read_only=False)
+                                     'when its publisher appears; applied live, > 0)',
+                                     read_only=False)
+        self._check_resend_period(self.resend_period)
         self._policies = 0
         self.stats_period = declare('stats_period_s', 2.0, 'period of sim_stats messages')
         self.executor_kind = declare(
@@ -86,10 +97,12 @@ class SimulatorNode(Node):
         self.slots = EnvSlots(self.env_id, self.num_envs, self.seed, self.space,
                               max_steps or None, self.obs_mode)
         declare_level_slots(self, self.space, self.num_envs)
-        self.add_on_set_parameters_callback(
-            lambda params: validate_level_params(self.space, params))
-        self.add_post_set_parameters_callback(self._on_params_set)
         self.instance = random.getrandbits(31)
+        # Manual level ids: unique per simulator instance (2**61 + instance * 2**24 + n).
+        self._manual_ids = itertools.count(MANUAL_LEVEL_ID_BASE + (self.instance << 24) + 1)
+        self.add_pre_set_parameters_callback(self._pre_set)
+        self.add_on_set_parameters_callback(self._validate_params)
+        self.add_post_set_parameters_callback(self._on_params_set)
 
         from ued_ros_msgs.msg import (ActionBatch, EpisodeResult, LevelAssignment, Metrics,
                                       StateBatch)
@@ -120,11 +133,63 @@ class SimulatorNode(Node):
             f'{self.env_id} x{self.num_envs} ({self.role}); level parameters '
             f'{", ".join(self.space.names)}; waiting for levels')
 
+    # -- parameters set at run time --------------------------------------------------------
+    @staticmethod
+    def _check_resend_period(value) -> None:
+        """Raise :class:`UedError` unless ``value`` is a finite number of seconds > 0."""
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                and math.isfinite(value) and value > 0):
+            raise UedError(f'resend_period_s = {value!r} is not allowed; allowed: a number of '
+                           'seconds > 0')
+
+    def _pre_set(self, params: list) -> list:
+        params = label_outside_level_sets(self.space, params, lambda: next(self._manual_ids))
+        return self._keep_manual_levels(params)
+
+    def _keep_manual_levels(self, params: list) -> list:
+        """A manual level waiting for its slot's next reset runs at that reset.
+
+        The curriculum's level for the same episode, arriving after the outside set, is
+        dropped from the set (and logged); its later levels apply as usual.
+        """
+        out = list(params)
+        for i in range(self.num_envs):
+            pending = self.slots.pending[i]
+            if not (self.slots.fresh_pending[i] and pending.origin == MANUAL_ORIGIN):
+                continue
+            mine = {p.name.split('.', 1)[1]: p for p in out if p.name.startswith(f'env_{i}.')}
+            origin, index = mine.get('origin'), mine.get('episode_index')
+            if origin is None or origin.value not in TEACHER_ORIGINS or 'level_id' not in mine:
+                continue
+            episode = self.slots.episode_index[i] + int(self.started)
+            if index is not None and index.value not in (-1, episode):
+                continue
+            self.get_logger().warning(
+                f'slot {i}: teacher level {mine["level_id"].value} ({origin.value}) for '
+                f'episode {episode} dropped: manual level {pending.level_id}, set from outside '
+                'the curriculum, runs in that episode')
+            dropped = {id(p) for p in mine.values()}
+            out = [p for p in out if id(p) not in dropped]
+            out += [Parameter(slot_param(i, 'origin'), value=MANUAL_ORIGIN),
+                    Parameter(slot_param(i, 'level_id'), value=int(pending.level_id))]
+        return out
+
+    def _validate_params(self, params):
+        for p in params:
+            if p.name == 'resend_period_s':
+                try:
+                    self._check_resend_period(p.value)
+                except UedError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return validate_level_params(self.space, params)
+
     # -- levels ----------------------------------------------------------------------------
     def _on_params_set(self, params) -> None:
         touched = set()
         for p in params:
-            if p.name.startswith('env_') and '.' in p.name:
+            if p.name == 'resend_period_s':
+                self.resend_period = float(p.value)
+            elif p.name.startswith('env_') and '.' in p.name:
                 touched.add(int(p.name[4:].split('.', 1)[0]))
         for i in sorted(touched):
             if i >= self.num_envs:
@@ -136,7 +201,13 @@ class SimulatorNode(Node):
                 learn=bool(self.get_parameter(slot_param(i, 'learn')).value),
                 origin=str(self.get_parameter(slot_param(i, 'origin')).value),
                 episode_index=int(self.get_parameter(slot_param(i, 'episode_index')).value))
+            before = self.slots.pending[i]
             self.slots.set_pending(i, level)
+            if level.origin == MANUAL_ORIGIN and level.level_id != before.level_id:
+                self.get_logger().info(
+                    f'slot {i}: manual level {level.level_id} ({level.level.as_dict()}, learn '
+                    f'{level.learn}) set from outside the curriculum, for the slot\'s next '
+                    'reset')
 
     def _request_level(self, slot: int, episode_index: int) -> None:
         cur = self.slots.current[slot]

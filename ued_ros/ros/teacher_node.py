@@ -27,7 +27,7 @@ from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.errors import CheckpointError, UedError
-from ued_ros.core.levels import level_space
+from ued_ros.core.levels import MANUAL_ORIGIN, level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
 from ued_ros.ros.common import (EVENT_QOS, declare_config, declare_param, level_to_msg,
                                 msg_to_level, now_msg, run_node)
@@ -56,8 +56,7 @@ class TeacherNode(Node):
         self.checkpoint_every = declare('checkpoint_every_episodes', 100,
                                         'episodes between teacher checkpoints')
         resume = declare('resume', False, 'load checkpoint_path at start if it exists')
-        self.log_dir = declare('log_dir', '',
-                               'directory for teacher_levels.csv / teacher_events.csv ("": none)')
+        self.log_dir = declare('log_dir', '', 'directory for levels.csv / outcomes.csv ("": none)')
         self.stats_period = declare('stats_period_s', 1.0, 'period of teacher_state messages')
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
         threads = declare('torch_threads', 1, 'torch threads for generator/VAE updates (one per '
@@ -116,7 +115,8 @@ class TeacherNode(Node):
         self._roles_ready: dict[int, set[str]] = {}
         self._episodes_since_ckpt = 0
         self._dirty = False  # nothing to save before the first request or result
-        self.counters = {'requests': 0, 'proposals': 0, 'results': 0, 'ignored_faults': 0}
+        self.counters = {'requests': 0, 'proposals': 0, 'results': 0, 'ignored_faults': 0,
+                         'ignored_manual': 0}
         self.create_timer(self.stats_period, self._publish_state)
         self.get_logger().info(
             f'algo {self.algo} on {self.env_id} ({", ".join(self.space.varied)}); roles '
@@ -159,6 +159,14 @@ class TeacherNode(Node):
     def _on_episode(self, msg) -> None:
         self.counters['results'] += 1
         self._dirty = True
+        if msg.level.origin == MANUAL_ORIGIN:
+            # Set on the simulator from outside the curriculum: not a teacher's level, and its
+            # return says nothing about one (README, "Levels").
+            self.counters['ignored_manual'] += 1
+            self._publish_event('manual_ignored', msg.level.level_id, msg.episode_return,
+                                f'{msg.role} slot {msg.slot}: manual level (set from outside '
+                                'the curriculum), not scored')
+            return
         if msg.fault:
             self.counters['ignored_faults'] += 1
             self._publish_event('fault_ignored', msg.level.level_id, msg.episode_return,

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ued_ros.core.errors import UnknownNameError
-from ued_ros.core.levels import Level, LevelSpace
+from ued_ros.core.levels import Level, LevelSpace, TEACHER_ORIGINS
 
 __all__ = [
     'PROTAGONIST',
@@ -36,8 +36,8 @@ __all__ = [
 PROTAGONIST = 'protagonist'
 ANTAGONIST = 'antagonist'
 
-# Proposal origins (what kind of decision produced a level).
-ORIGINS = ('dr', 'new', 'replay', 'edit', 'generator', 'latent', 'fixed')
+# Proposal origins (what kind of decision produced a level), defined in the level schema.
+ORIGINS = TEACHER_ORIGINS
 
 
 @dataclass(frozen=True)
