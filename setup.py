@@ -1,10 +1,22 @@
 """ued_ros: regret-based curricula for SAC on MuJoCo as a ROS 2 node graph (ament_python)."""
 
-from glob import glob
+import os
 
 from setuptools import find_packages, setup
 
 package_name = 'ued_ros'
+
+
+def _tree_data_files(top):
+    """``(share/ued_ros/<dir>, [files])`` for every folder under ``top`` that holds files."""
+    out = []
+    for folder, dirs, files in os.walk(top):
+        dirs[:] = [d for d in dirs if d != '__pycache__']
+        if files:
+            out.append((os.path.join('share', package_name, folder),
+                        sorted(os.path.join(folder, f) for f in files)))
+    return sorted(out)
+
 
 setup(
     name=package_name,
@@ -13,9 +25,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/params', glob('params/*.yaml')),
-        ('share/' + package_name + '/params/algos', glob('params/algos/*.yaml')),
-        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        # Every file under params/ (node files, algos/, scales/) and launch/, folders kept.
+        *_tree_data_files('params'),
+        *_tree_data_files('launch'),
     ],
     package_data={package_name: ['py.typed']},
     install_requires=['setuptools'],

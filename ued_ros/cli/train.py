@@ -30,12 +30,12 @@ from typing import Any
 
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.params_files import NodeParams, dump_params, load_params_file, merge
+from ued_ros.core.algo_graph import NAMESPACE, algo_graph
 from ued_ros.core.procs import stop_groups
 
 __all__ = ['RunSpec', 'build_params', 'train', 'params_dir', 'node_key', 'NODES']
 
 NODES = ('simulator', 'policy', 'curriculum', 'teacher', 'recorder')
-NAMESPACE = '/ued'
 
 
 def params_dir() -> pathlib.Path:
@@ -129,12 +129,10 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     algo_file = pdir / 'algos' / f'{spec.algo}.yaml'
     if algo_file.is_file():
         layers.append(load_params_file(algo_file))
-    from ued_ros.core.teachers import REGISTRY
-
     # Value scores cost the policy a forward pass over every finished episode: only the
     # algorithms that read them get them (user files and --set can still turn them on).
-    layers.append({node_key('policy'): {
-        'score_episodes': bool(REGISTRY[spec.algo].needs_value_scores)}})
+    graph = algo_graph(spec.algo)
+    layers.append({node_key('policy'): {'score_episodes': graph.score_episodes}})
     layers.append(_only_algo_fields(load_params_file(scale_file), spec.algo))
     layers += [_user_file(spec, p) for p in spec.params_files]
     params = merge(*layers)
@@ -151,10 +149,7 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
                               'log_dir': str(run / 'logs'), 'resume': True},
         node_key('curriculum'): {'roles': list(roles)},
         node_key('recorder'): {'bag_path': str(run / 'bag'),
-                               'topics': ['level_assignment', 'teacher_events',
-                                          'teacher_state', 'curriculum_events']
-                               + [f'{r}/{t}' for r in roles
-                                  for t in ('episode', 'policy_stats', 'sim_stats')]},
+                               'topics': graph.recorder_topics()},
     }
     params = merge(params, flags)
     for text in spec.overrides:
@@ -286,6 +281,11 @@ class _Proc:
             return ''
 
 
+def _ros_params(values: dict[str, Any]) -> list[str]:
+    """``-p name:=value`` arguments for ``values``."""
+    return [a for k, v in values.items() for a in ('-p', f'{k}:={v}')]
+
+
 def _node_argv(module: str, ns: str, params_file: pathlib.Path, extra: list[str]) -> list[str]:
     return [sys.executable, '-m', f'ued_ros.ros.{module}', '--ros-args', '-r', f'__ns:={ns}',
             '--params-file', str(params_file), *extra]
@@ -383,14 +383,7 @@ def _check_resume(name: str, node: Any, spec: RunSpec, roles: tuple[str, ...],
 
 
 def _roles_of(algo: str) -> tuple[str, ...]:
-    from ued_ros.core.teachers.base import REGISTRY, algorithm_names
-
-    names = algorithm_names()
-    if algo not in REGISTRY:
-        from ued_ros.core.errors import UnknownNameError
-
-        raise UnknownNameError('algorithm', algo, names)
-    return REGISTRY[algo].roles
+    return algo_graph(algo).roles
 
 
 _RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps', 'obs_mode')
@@ -546,21 +539,21 @@ def _launch(spec: RunSpec, run: pathlib.Path, params_file: pathlib.Path,
 
         procs['composed'] = _Proc('composed', composed_argv, env, logs / 'composed.log')
         return procs
+    graph = algo_graph(spec.algo)
     for role in roles:
-        ns = f'{NAMESPACE}/{role}'
+        ns = graph.namespace(role)
         ckpt = run / 'checkpoints' / f'policy_{role}.pt'
         procs[f'{role}/simulator'] = _Proc(
             f'{role}/simulator', _node_argv('simulator_node', ns, params_file,
-                                            ['-p', f'role:={role}']), env,
+                                            _ros_params(graph.simulator_params(role))), env,
             logs / f'{role}_simulator.log')
+        # Only the protagonist's budget ends the run: the antagonist plays as long as the
+        # protagonist does (AlgoGraph.policy_params).
         procs[f'{role}/policy'] = _Proc(
             f'{role}/policy', _node_argv('policy_node', ns, params_file,
-                                         # Only the protagonist's budget ends the run: the
-                                         # antagonist plays as long as the protagonist does.
-                                         ([] if role == roles[0] else ['-p', 'total_steps:=0'])
-                                         + ['-p', f'role:={role}', '-p',
-                                            f'checkpoint_path:={ckpt}', '-p',
-                                            f'log_dir:={run / "logs" / role}']), env,
+                                         _ros_params({**graph.policy_params(role),
+                                                      'checkpoint_path': ckpt,
+                                                      'log_dir': run / 'logs' / role})), env,
             logs / f'{role}_policy.log')
     for name, module in (('teacher', 'teacher_node'), ('curriculum', 'curriculum_node')):
         procs[name] = _Proc(name, _node_argv(module, NAMESPACE, params_file, []), env,

@@ -56,7 +56,8 @@ class TeacherNode(Node):
         self.checkpoint_every = declare('checkpoint_every_episodes', 100,
                                         'episodes between teacher checkpoints')
         resume = declare('resume', False, 'load checkpoint_path at start if it exists')
-        self.log_dir = declare('log_dir', '', 'directory for levels.csv / outcomes.csv ("": none)')
+        self.log_dir = declare('log_dir', '',
+                               'directory for teacher_levels.csv / teacher_events.csv ("": none)')
         self.stats_period = declare('stats_period_s', 1.0, 'period of teacher_state messages')
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
         threads = declare('torch_threads', 1, 'torch threads for generator/VAE updates (one per '
