@@ -32,6 +32,7 @@
       obs_clip: 10.0
       reward_clip: 10.0
       value_samples: 4            # action samples of V(s) = E[min Q - alpha log pi]
+      value_score_td: soft        # PLR TD error: soft (r - alpha log pi + gamma V' - V) or plain
       torch_threads: 1            # one thread per process: 2 threads collapse when cores are shared
       device: cpu
       fused_adam: true

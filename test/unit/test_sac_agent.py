@@ -254,3 +254,21 @@ def test_torch_threads_and_fused_adam_fallback(monkeypatch):
 def test_agent_rejects_too_small_buffer():
     with pytest.raises(ValueError, match='buffer_size'):
         make_agent(num_slots=4, buffer_size=6)
+
+
+@pytest.mark.parametrize('random', [False, True])
+def test_act_with_log_prob_same_actions_as_act(random):
+    agent = make_agent()
+    fill(agent)
+    agent.update(3)
+    obs = np.random.default_rng(4).normal(size=(16, OBS_DIM)).astype(np.float32)
+    twin = copy.deepcopy(agent)
+    actions, log_prob = agent.act_with_log_prob(obs, random=random)
+    np.testing.assert_array_equal(actions, twin.act(obs, random=random))
+    assert log_prob.shape == (16,) and log_prob.dtype == np.float64
+    # log pi of the action taken under the current policy (warm-up: of the uniform action)
+    normed = agent.obs_norm.normalize(obs)
+    np.testing.assert_allclose(log_prob, agent.numpy_actor.log_prob(normed, actions),
+                               rtol=1e-4, atol=1e-4)
+    a, lp = agent.act_with_log_prob(obs[0], random=random)
+    assert a.shape == (2,) and np.shape(lp) == ()

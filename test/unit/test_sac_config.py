@@ -39,6 +39,7 @@ def test_every_field_has_a_one_line_docstring():
     ('value_samples', 0, '> 0'),
     ('target_entropy', float('nan'), 'finite'),
     ('device', 'tpu', 'cuda'),
+    ('value_score_td', 'entropy', 'soft, plain'),
 ])
 def test_validate_names_field_value_and_allowed(field, value, allowed):
     cfg = dataclasses.replace(SACConfig(), **{field: value})

@@ -109,3 +109,52 @@ def test_bad_bounds_are_rejected():
         Actor(3, 1, (8,), np.array([1.0]), np.array([1.0]))
     with pytest.raises(ValueError, match='finite'):
         Actor(3, 1, (8,), np.array([-np.inf]), np.array([1.0]))
+
+
+def _constant_actor(mean, raw_log_std, low, high):
+    """A 1-obs actor whose heads ignore the observation: fixed mean and raw log-std output."""
+    actor = Actor(1, len(mean), (4,), np.asarray(low), np.asarray(high))
+    with torch.no_grad():
+        for head, bias in ((actor.mean_head, mean), (actor.log_std_head, raw_log_std)):
+            head.weight.zero_()
+            head.bias.copy_(torch.tensor(bias, dtype=torch.float32))
+    return actor
+
+
+def test_numpy_log_prob_hand_computed():
+    # Raw head atanh(3/7): log_std = -5 + 3.5 (3/7 + 1) = 0, sigma 1; mean 0.
+    # Bounds [-2, 2]: scale 2, bias 0. Action a = 2 tanh(0.5): u = tanh(0.5), x = 0.5.
+    # log N(0.5; 0, 1) = -0.125 - 0.5 log(2 pi) = -1.0439385
+    # log(1 - tanh(0.5)^2) = -2 log cosh(0.5) = -0.2402290
+    # log pi(u) = -1.0439385 + 0.2402290 = -0.8037095 (density of the unit action).
+    actor = _constant_actor([0.0], [math.atanh(3.0 / 7.0)], [-2.0], [2.0])
+    npa = NumpyActor(actor)
+    lp = npa.log_prob(np.zeros((1, 1), np.float32), np.array([[2.0 * math.tanh(0.5)]]))
+    assert lp.shape == (1,) and lp.dtype == np.float64
+    assert lp[0] == pytest.approx(-0.8037095, abs=1e-6)
+    # Two dimensions add; the second, mean 1 and sigma 1 on bounds [0, 1] (scale 0.5, bias 0.5)
+    # at x = 1: log N = -0.9189385, log(1 - tanh(1)^2) = -2 log cosh(1) = -0.8675616,
+    # log pi = -0.9189385 + 0.8675616 = -0.0513769; total -0.8550864.
+    actor = _constant_actor([0.0, 1.0], [math.atanh(3.0 / 7.0)] * 2, [-2.0, 0.0], [2.0, 1.0])
+    a = np.array([[2.0 * math.tanh(0.5), 0.5 + 0.5 * math.tanh(1.0)]])
+    assert NumpyActor(actor).log_prob(np.zeros((1, 1)), a)[0] == pytest.approx(-0.8550864,
+                                                                              abs=1e-6)
+
+
+@pytest.mark.parametrize('low, high', BOUNDS[1:])
+def test_numpy_sample_and_log_prob_match_actor_sample(low, high):
+    torch.manual_seed(3)
+    actor = Actor(6, len(low), (32, 32), low, high)
+    npa = NumpyActor(actor)
+    obs = np.random.default_rng(0).normal(size=(64, 6)).astype(np.float32)
+    with torch.no_grad():
+        u, ref = actor.sample(torch.from_numpy(obs), torch.Generator().manual_seed(0))
+        a = actor.to_env(u).numpy()
+    # log_prob of the torch actor's own samples: its log_prob, from the stored action alone
+    np.testing.assert_allclose(npa.log_prob(obs, a), ref.numpy(), rtol=1e-4, atol=1e-4)
+    # sample(): the same draws as act(deterministic=False), and the log density of them
+    acts, lp = npa.sample(obs, np.random.default_rng(5))
+    np.testing.assert_array_equal(acts, npa.act(obs, False, np.random.default_rng(5)))
+    np.testing.assert_allclose(lp, npa.log_prob(obs, acts), rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match='rng=None'):
+        npa.sample(obs, None)

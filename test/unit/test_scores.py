@@ -137,3 +137,28 @@ def test_unknown_score_lists_allowed_names():
     with pytest.raises(UnknownNameError, match='max_mc'):
         scores.score_function('regret9000')
     assert set(scores.SINGLE_STUDENT_SCORES) <= set(scores.score_names())
+
+
+def test_soft_gae_adds_the_entropy_bonus_of_the_action_taken():
+    # r = [1, 2], log pi = [0.5, -1], alpha = 2: soft rewards r - alpha log pi = [0, 4].
+    # Terminated, gamma = lam = 0.5, V = [0, 1]:
+    # delta_1 = 4 + 0 - 1 = 3; delta_0 = 0 + 0.5 * 1 - 0 = 0.5; A_1 = 3; A_0 = 0.5 + 0.25 * 3.
+    adv = scores.gae([1.0, 2.0], [0.0, 1.0], 100.0, True, gamma=0.5, lam=0.5,
+                     log_probs=[0.5, -1.0], alpha=2.0)
+    np.testing.assert_allclose(adv, [1.25, 3.0])
+    # Truncated with V(s_2) = 4: delta_1 = 4 + 2 - 1 = 5; A_0 = 0.5 + 0.25 * 5 = 1.75.
+    adv = scores.gae([1.0, 2.0], [0.0, 1.0], 4.0, False, gamma=0.5, lam=0.5,
+                     log_probs=[0.5, -1.0], alpha=2.0)
+    np.testing.assert_allclose(adv, [1.75, 5.0])
+    out = scores.episode_scores([1.0, 2.0], [0.0, 1.0], 100.0, True, gamma=0.5, lam=0.5,
+                                log_probs=[0.5, -1.0], alpha=2.0)
+    assert out['positive_value_loss'] == pytest.approx((1.25 + 3.0) / 2)
+    assert out['return'] == pytest.approx(3.0)  # env rewards only, no entropy bonus
+
+
+def test_soft_rewards_rejects_bad_log_probs():
+    np.testing.assert_allclose(scores.soft_rewards([1.0, 2.0], None, 3.0), [1.0, 2.0])
+    with pytest.raises(ValueError, match='one entry per step; got 1 log_probs and 2'):
+        scores.soft_rewards([1.0, 2.0], [0.1], 0.2)
+    with pytest.raises(ValueError, match='finite'):
+        scores.soft_rewards([1.0, 2.0], [0.1, float('nan')], 0.2)

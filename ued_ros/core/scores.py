@@ -15,6 +15,15 @@ Conventions for one episode of T steps: ``rewards[t]`` is r_t, ``values[t]`` is 
 t = 0..T-1 and ``last_value`` is V(s_T). If the episode *terminated* s_T is terminal and
 V(s_T) = 0 (``last_value`` is ignored); if it was *truncated* (time limit) the tail is
 bootstrapped with ``last_value``.
+
+Soft TD error. With SAC's V(s) = E_pi[Q(s, a) - alpha log pi(a|s)] and Q(s, a) =
+r + gamma E[V(s')], the plain TD error r + gamma V(s') - V(s) has mean -alpha H(pi(.|s))
+under the policy, not 0: positive value loss would be biased down while the entropy is high
+and up (by about alpha act_dim per step) once it falls towards -act_dim. Given ``log_probs``
+(log pi(a_t|s_t) of the actions taken, recorded when they were sampled) and ``alpha``, the
+TD errors are the zero-mean soft ones, delta_t = r_t - alpha log pi(a_t|s_t) + gamma V(s_{t+1})
+- V(s_t): the entropy bonus of the action taken, as in the soft Bellman target. The return
+stays the sum of the env rewards.
 """
 
 from __future__ import annotations
@@ -32,7 +41,9 @@ if TYPE_CHECKING:
     from ued_ros.core.teachers.base import EpisodeOutcome
 
 __all__ = [
+    'TD_FORMS',
     'gae',
+    'soft_rewards',
     'l1_value_loss',
     'positive_value_loss',
     'max_mc',
@@ -48,6 +59,29 @@ __all__ = [
 ]
 
 
+TD_FORMS = ('soft', 'plain')
+"""TD errors of the value scores: soft (entropy bonus of the action taken, mean 0) or plain."""
+
+
+def soft_rewards(rewards: ArrayLike, log_probs: ArrayLike | None, alpha: float) -> np.ndarray:
+    """r_t - alpha log pi(a_t|s_t): the rewards of the soft TD error (``rewards`` if None).
+
+    Raises:
+        ValueError: ``log_probs`` has not one entry per reward, or is not finite.
+    """
+    r = np.asarray(rewards, dtype=np.float64).ravel()
+    if log_probs is None:
+        return r
+    lp = np.asarray(log_probs, dtype=np.float64).ravel()
+    if lp.shape != r.shape:
+        raise ValueError(
+            f'log_probs must have one entry per step; got {lp.size} log_probs and '
+            f'{r.size} rewards')
+    if not np.all(np.isfinite(lp)):
+        raise ValueError(f'log_probs must be finite; got {lp[~np.isfinite(lp)][:3].tolist()}')
+    return r - float(alpha) * lp
+
+
 def _episode_arrays(rewards: ArrayLike, values: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     r = np.asarray(rewards, dtype=np.float64).ravel()
     v = np.asarray(values, dtype=np.float64).ravel()
@@ -61,12 +95,14 @@ def _episode_arrays(rewards: ArrayLike, values: ArrayLike) -> tuple[np.ndarray, 
 
 
 def gae(rewards: ArrayLike, values: ArrayLike, last_value: float, terminated: bool,
-        gamma: float = 0.99, lam: float = 0.95) -> np.ndarray:
+        gamma: float = 0.99, lam: float = 0.95, log_probs: ArrayLike | None = None,
+        alpha: float = 0.0) -> np.ndarray:
     """Generalised advantage estimates A_0..A_{T-1} of one episode (Schulman et al. 2016).
 
     delta_t = r_t + gamma V(s_{t+1}) - V(s_t) and A_t = delta_t + gamma lam A_{t+1}, with
     V(s_T) = 0 if ``terminated`` else ``last_value``. ``lam`` = 0 gives the TD errors,
-    ``lam`` = 1 the Monte-Carlo advantages (discounted return-to-go minus V(s_t)).
+    ``lam`` = 1 the Monte-Carlo advantages (discounted return-to-go minus V(s_t)). With
+    ``log_probs`` r_t is replaced by r_t - alpha log pi(a_t|s_t) (the soft TD error).
 
     Args:
         rewards: r_0..r_{T-1}.
@@ -75,6 +111,8 @@ def gae(rewards: ArrayLike, values: ArrayLike, last_value: float, terminated: bo
         terminated: whether s_T is a terminal state.
         gamma: discount factor in [0, 1].
         lam: GAE lambda in [0, 1].
+        log_probs: log pi(a_t|s_t) of the actions taken, or None for the plain TD error.
+        alpha: entropy coefficient of the soft TD error (ignored without ``log_probs``).
 
     Returns:
         float64 array of T advantages.
@@ -87,6 +125,7 @@ def gae(rewards: ArrayLike, values: ArrayLike, last_value: float, terminated: bo
     if not 0.0 <= lam <= 1.0:
         raise ValueError(f'lam must be in [0, 1]; got {lam!r}')
     r, v = _episode_arrays(rewards, values)
+    r = soft_rewards(r, log_probs, alpha)
     bootstrap = 0.0 if terminated else float(last_value)
     next_v = np.append(v[1:], bootstrap)
     delta = r + gamma * next_v - v
@@ -152,16 +191,19 @@ def flexible_regret(returns_a: ArrayLike, returns_b: ArrayLike) -> float:
 
 
 def episode_scores(rewards: ArrayLike, values: ArrayLike, last_value: float, terminated: bool,
-                   gamma: float = 0.99, lam: float = 0.95) -> dict[str, float]:
+                   gamma: float = 0.99, lam: float = 0.95, log_probs: ArrayLike | None = None,
+                   alpha: float = 0.0) -> dict[str, float]:
     """Everything a curriculum needs from one finished episode.
+
+    ``log_probs`` and ``alpha`` select the soft TD error (see :func:`gae`).
 
     Returns:
         ``l1_value_loss`` (mean |GAE|), ``positive_value_loss`` (mean max(GAE, 0)),
         ``mean_value`` (mean V(s_t), t < T, for MaxMC), ``return`` (undiscounted sum of
-        rewards) and ``length`` (T, as a float).
+        rewards, without entropy bonus) and ``length`` (T, as a float).
     """
     r, v = _episode_arrays(rewards, values)
-    adv = gae(r, v, last_value, terminated, gamma, lam)
+    adv = gae(r, v, last_value, terminated, gamma, lam, log_probs, alpha)
     return {
         'l1_value_loss': l1_value_loss(adv),
         'positive_value_loss': positive_value_loss(adv),

@@ -9,6 +9,9 @@ Topics (relative to the node's namespace, e.g. /ued/protagonist):
 Parameters: env, role, total_steps, checkpointing, evaluation, and every SAC hyperparameter as
 ``sac.<field>`` (descriptions from :class:`~ued_ros.core.sac.SACConfig`).
 
+Episodes. Recording, value scoring (soft TD error by default, ``sac.value_score_td``) and the
+pairing of scores with the simulator's results are :mod:`ued_ros.core.episodes`.
+
 Faults. A simulator that goes silent for ``state_timeout_s`` is logged once (and again when it
 is back); a simulator restart (state seq going back) discards the interrupted episodes: their
 partial records are dropped and any result not yet matched is forgotten, so no interrupted
@@ -35,29 +38,17 @@ from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.envs import LevelEnv
+from ued_ros.core.episodes import EpisodeBook, Paired, score_episode
 from ued_ros.core.errors import CheckpointError
 from ued_ros.core.evaluation import evaluate
 from ued_ros.core.levels import level_space
 from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
-from ued_ros.core.scores import episode_scores
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config, declare_param,
                                 now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog
 
 __all__ = ['PolicyNode', 'main']
-
-
-class _Episode:
-    """Per-slot record of the running episode (for value-based scores)."""
-
-    __slots__ = ('obs', 'rewards', 'partial')
-
-    def __init__(self, partial: bool = False) -> None:
-        self.obs: list[np.ndarray] = []
-        self.rewards: list[float] = []
-        self.partial = partial
-        """True when this node joined the episode after its start (scores would be wrong)."""
 
 
 class _Stream:
@@ -152,9 +143,9 @@ class PolicyNode(Node):
         self.create_subscription(EpisodeResult, 'sim_episode', self._on_sim_episode, EVENT_QOS)
 
         self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot
-        self.episodes = [_Episode() for _ in range(self.num_envs)]
-        self._scores: dict[tuple[int, int], dict] = {}
-        self._raw: dict[tuple[int, int], object] = {}
+        # Episodes in flight and the pairing of their scores with sim_episode results.
+        self.book = EpisodeBook(self.num_envs)
+        self._soft_td = self.score_episodes and self.sac_config.value_score_td == 'soft'
         self.counters = dict(lost=0, repeats=0, restarts=0, episodes=0)
         self.recent_returns: collections.deque = collections.deque(maxlen=20)
         self.last_metrics: dict[str, float] = {}
@@ -282,8 +273,7 @@ class PolicyNode(Node):
                     'interrupted episodes discarded')
                 # Results of the dead simulator that never matched are stale: (slot, end_seq)
                 # keys repeat after a restart and must not pair with new episodes.
-                self._scores.clear()
-                self._raw.clear()
+                self.book.restart()
                 self.agent.reward_norm.reset()
                 # Every group of the new simulator starts again: each one's next state is a
                 # first state (its episodes in flight are partial), not another restart.
@@ -305,9 +295,13 @@ class PolicyNode(Node):
             # A first state or one after a gap: episodes that did not start here are partial.
             start = np.asarray(msg.episode_start, bool)
             for k in range(n):
-                self.episodes[f + k] = _Episode(partial=not bool(start[k]))
-                self.episodes[f + k].obs.append(obs[k])
-        actions = self.agent.act(obs, random=self.agent.in_warmup).astype(np.float32)
+                self.book.begin(f + k, obs[k], partial=not bool(start[k]))
+        if self._soft_td:
+            actions, log_probs = self.agent.act_with_log_prob(obs, random=self.agent.in_warmup)
+            self.book.record_log_probs(f, log_probs)
+        else:
+            actions = self.agent.act(obs, random=self.agent.in_warmup)
+        actions = actions.astype(np.float32)
         if not np.all(np.isfinite(actions)):
             self._numerical_fault(f'policy produced NaN/Inf actions for state seq {seq}')
             return
@@ -348,17 +342,14 @@ class PolicyNode(Node):
                                  learn=learn, slots=np.arange(f, f + n))
         self.steps += n
         for k in range(n):
-            i = f + k
-            ep = self.episodes[i]
-            ep.rewards.append(float(reward[k]))
-            if start[k]:
-                # A fault episode is reported (flagged, unscored) like any other, at its end.
-                self._score_episode(i, int(msg.seq), ep, final[k], bool(term[k]),
-                                    unscored=bool(fault[k]) or not self.score_episodes)
-                self.episodes[i] = _Episode()
-                self.episodes[i].obs.append(obs[k])
-            else:
-                ep.obs.append(obs[k])
+            ep = self.book.step(f + k, float(reward[k]), obs[k], ended=bool(start[k]))
+            if ep is not None:
+                # A fault episode is reported (flagged, unscored) like any other, at its end;
+                # one joined mid-way gets the simulator's return but no (wrong) value scores.
+                scores = None
+                if not (ep.partial or fault[k] or not self.score_episodes):
+                    scores = self._value_scores(ep, final[k], bool(term[k]))
+                self._deliver(self.book.add_scores((f + k, int(msg.seq)), scores, self.steps))
         return due
 
     def _run_updates(self, due: int) -> None:
@@ -377,53 +368,24 @@ class PolicyNode(Node):
             self.last_metrics['train/update_s'] = (time.monotonic() - t) / due
             self.updates_run += due
 
-    def _score_episode(self, slot: int, end_seq: int, ep: _Episode, final_obs, terminated,
-                       unscored: bool = False):
-        """Value scores of a finished episode, paired with the simulator's raw result.
-
-        Whichever of the two arrives second publishes; the row's step is the episode's end.
-        """
-        key = (slot, end_seq)
-        if ep.partial or unscored:
-            # Joined mid-way or a numerical fault: the return is the simulator's, value scores
-            # would be wrong (or the teacher does not use them: score_episodes false).
-            raw = self._raw.pop(key, None)
-            if raw is not None:
-                self._publish_scored(raw, None, self.steps)
-            else:
-                self._scores[key] = (None, self.steps)
-                self._trim(self._scores)
-            return
-        values = self.agent.value(np.stack(ep.obs))
-        last = 0.0 if terminated else float(self.agent.value(final_obs[None])[0])
-        scale = self.agent.reward_scale()
-        rewards = np.asarray(ep.rewards) / scale
-        s = episode_scores(rewards, values, last, terminated, gamma=self.sac_config.gamma,
-                           lam=self.gae_lambda)
-        scores = {k: float(s[k]) * scale for k in
-                  ('l1_value_loss', 'positive_value_loss', 'mean_value')}
-        raw = self._raw.pop(key, None)
-        if raw is not None:
-            self._publish_scored(raw, scores, self.steps)
-        else:
-            self._scores[key] = (scores, self.steps)
-            self._trim(self._scores)
+    def _value_scores(self, ep, final_obs, terminated: bool) -> dict:
+        """Value scores of a finished episode in raw reward units (``core.episodes``)."""
+        cfg = self.sac_config
+        return score_episode(
+            ep, final_obs, terminated, self.agent.value, reward_scale=self.agent.reward_scale(),
+            alpha=self.agent.alpha, gamma=cfg.gamma, lam=self.gae_lambda,
+            td=cfg.value_score_td, reward_clip=cfg.reward_clip if cfg.normalize_reward
+            else float('inf'))
 
     def _on_sim_episode(self, msg) -> None:
         if self.done:
             return
-        key = (int(msg.slot), int(msg.end_seq))
-        if key in self._scores:
-            scores, step = self._scores.pop(key)
-            self._publish_scored(msg, scores, step)
-        else:
-            self._raw[key] = msg
-            self._trim(self._raw)
+        self._deliver(self.book.add_result((int(msg.slot), int(msg.end_seq)), msg))
 
-    @staticmethod
-    def _trim(d: dict, keep: int = 256) -> None:
-        while len(d) > keep:
-            d.pop(next(iter(d)))
+    def _deliver(self, paired: 'Paired | None') -> None:
+        """Publish a result whose two halves (scores, simulator result) are both in."""
+        if paired is not None:
+            self._publish_scored(paired.result, paired.scores, paired.step)
 
     def _publish_scored(self, raw, scores: 'dict | None', step: int) -> None:
         msg = raw

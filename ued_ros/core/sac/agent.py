@@ -216,13 +216,43 @@ class SACAgent:
         """
         batch, single = self._obs_batch(obs)
         if random:
-            actions = self.act_rng.uniform(self.action_low, self.action_high,
-                                           size=(batch.shape[0], self.act_dim))
-            actions = actions.astype(np.float32)
+            actions = self._uniform(batch.shape[0])
         else:
             actions = self.numpy_actor.act(self.obs_norm.normalize(batch), deterministic,
                                            self.act_rng)
         return actions[0] if single else actions
+
+    def _uniform(self, n: int) -> np.ndarray:
+        return self.act_rng.uniform(self.action_low, self.action_high,
+                                    size=(n, self.act_dim)).astype(np.float32)
+
+    def act_with_log_prob(self, obs: np.ndarray, random: bool = False
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """Return sampled env actions and ``log pi(u|s)`` of each under the current policy.
+
+        The actions are exactly those of ``act(obs, random=random)`` (same random draws).
+        ``log pi`` is the density of the unit action as in :meth:`Actor.sample` (tanh
+        Jacobian included, no action-scale term), float64, shape ``(n,)`` (``()`` for one
+        observation): what the soft TD error of the PLR scores needs.
+
+        Warm-up rule (``random=True``): the log density *of the uniform action under the
+        current policy*, computed from the stored action (:meth:`NumpyActor.log_prob`), not
+        the uniform density ``-act_dim log 2``. For any action ``a`` the soft TD error is the
+        critic's Bellman residual ``r + gamma V(s') - Q(s, a)`` (mean 0 whichever action was
+        taken) plus the soft advantage ``Q(s, a) - alpha log pi(a|s) - V(s)`` of the policy
+        whose V is used. That advantage has mean 0 over the policy's actions and is 0 for
+        *every* action at the max-entropy optimum (``pi ~ exp(Q / alpha)``), so a random action
+        adds only what the policy has still to learn about it; the uniform density would add a
+        constant ``alpha act_dim log 2`` unrelated to the policy.
+        """
+        batch, single = self._obs_batch(obs)
+        normed = self.obs_norm.normalize(batch)
+        if random:
+            actions = self._uniform(batch.shape[0])
+            log_prob = self.numpy_actor.log_prob(normed, actions)
+        else:
+            actions, log_prob = self.numpy_actor.sample(normed, self.act_rng)
+        return (actions[0], log_prob[0]) if single else (actions, log_prob)
 
     def value(self, obs: np.ndarray) -> np.ndarray:
         """Return ``V(s) = E_{u~pi}[min(Q1, Q2)(s, u) - alpha log pi(u|s)]`` per observation.

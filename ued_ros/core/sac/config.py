@@ -7,14 +7,15 @@ import math
 from dataclasses import dataclass
 
 from ued_ros.core.errors import ConfigError
+from ued_ros.core.scores import TD_FORMS
 from ued_ros.core.validation import is_int, is_number
 
 __all__ = ['SACConfig', 'UPDATE_IMPLS', 'VALUE_SCORE_TDS']
 
 UPDATE_IMPLS = ('fused', 'autograd')
 """Allowed values of :attr:`SACConfig.update_impl` (same arithmetic, see ``sac/fused.py``)."""
-VALUE_SCORE_TDS = ('soft', 'plain')
-"""Allowed values of :attr:`SACConfig.value_score_td` (see ``core/scores.py``)."""
+VALUE_SCORE_TDS = TD_FORMS
+"""Allowed values of :attr:`SACConfig.value_score_td` (``scores.TD_FORMS``: soft, plain)."""
 
 
 @dataclass

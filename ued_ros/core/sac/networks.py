@@ -135,23 +135,66 @@ class NumpyActor:
         self.act_dim = actor.act_dim
 
     def _heads(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the pre-tanh mean and the *raw* (unbounded) log std head outputs."""
         h = np.asarray(obs, np.float32)
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
             h = np.maximum(h @ w + b, 0.0)
         out = h @ self.weights[-1] + self.biases[-1]
         return out[..., :self.act_dim], out[..., self.act_dim:]
 
+    @staticmethod
+    def _bounded(raw_log_std: np.ndarray) -> np.ndarray:
+        return LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (np.tanh(raw_log_std) + 1.0)
+
+    def _to_env(self, u: np.ndarray) -> np.ndarray:
+        # The clip only removes float rounding past a bound (tanh may round to exactly 1).
+        return np.clip(self.bias + self.scale * u, self.low, self.high).astype(np.float32)
+
     def act(self, obs: np.ndarray, deterministic: bool = True,
             rng: np.random.Generator | None = None) -> np.ndarray:
         """Return env actions: tanh(mean) scaled, or a squashed Gaussian sample with ``rng``."""
-        mean, log_std = self._heads(obs)
         if deterministic:
-            u = np.tanh(mean)
-        else:
-            if rng is None:
-                raise ValueError('NumpyActor.act(deterministic=False) needs rng=Generator')
-            log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (np.tanh(log_std) + 1.0)
-            noise = rng.standard_normal(mean.shape, dtype=np.float32)
-            u = np.tanh(mean + np.exp(log_std) * noise)
-        # The clip only removes float rounding past a bound (tanh may round to exactly 1).
-        return np.clip(self.bias + self.scale * u, self.low, self.high).astype(np.float32)
+            return self._to_env(np.tanh(self._heads(obs)[0]))
+        return self.sample(obs, rng)[0]
+
+    def sample(self, obs: np.ndarray, rng: np.random.Generator | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Return sampled env actions and ``log pi(u|s)`` of each (float64, shape ``(n,)``).
+
+        The same draw as ``act(obs, False, rng)`` (one float32 standard normal per action
+        dimension). The log density is the one of :meth:`Actor.sample`: of the *unit* action
+        ``u = tanh(x)`` (the Gaussian density of ``x`` minus ``log(1 - tanh(x)^2)``, no
+        action-scale term), computed from the noise, so exact even where ``tanh`` rounds to 1.
+        """
+        if rng is None:
+            raise ValueError('NumpyActor.sample (act with deterministic=False) needs '
+                             'rng=Generator; got rng=None')
+        mean, raw = self._heads(obs)
+        log_std = self._bounded(raw)
+        noise = rng.standard_normal(mean.shape, dtype=np.float32)
+        x = mean + np.exp(log_std) * noise
+        actions = self._to_env(np.tanh(x))
+        return actions, self._log_density(noise, log_std, x)
+
+    def log_prob(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Return ``log pi(u|s)`` of given env ``actions`` (float64, shape ``(n,)`` or ``()``).
+
+        Same convention as :meth:`Actor.sample`: ``u = (a - action_bias) / action_scale`` and
+        ``x = atanh(u)``; the density of ``u``. ``|u|`` is clipped to ``1 - 1e-6`` first
+        (``x`` within about +-7.25), so an action on a bound gets a finite, very low density.
+        """
+        mean, raw = self._heads(obs)
+        log_std = self._bounded(raw).astype(np.float64)
+        a = np.asarray(actions, np.float64).reshape(mean.shape)
+        u = np.clip((a - self.bias) / self.scale, -1.0 + 1e-6, 1.0 - 1e-6)
+        x = np.arctanh(u)
+        noise = (x - mean) * np.exp(-log_std)
+        return self._log_density(noise, log_std, x)
+
+    @staticmethod
+    def _log_density(noise: np.ndarray, log_std: np.ndarray, x: np.ndarray) -> np.ndarray:
+        noise, log_std, x = (np.asarray(v, np.float64) for v in (noise, log_std, x))
+        # log N(x) - log|du/dx|, with log(1 - tanh(x)^2) = 2 (log 2 - x - softplus(-2x)).
+        per_dim = (-0.5 * noise ** 2 - log_std - _HALF_LOG_2PI
+                   - 2.0 * (math.log(2.0) - x - np.logaddexp(0.0, -2.0 * x)))
+        return per_dim.sum(-1)
