@@ -302,6 +302,8 @@ def test_deploy_node_bad_input_is_one_clear_error(ros_env, tmp_path, hopper_ckpt
         'corrupt': ([f'checkpoint:={corrupt}'], str(corrupt)),
         'missing': ([f'checkpoint:={tmp_path / "nope.pt"}'], 'nope.pt'),
         'negative_rate': ([f'checkpoint:={hopper_ckpt}', 'rate_hz:=-1.0'], '-1.0'),
+        'zero_rate': ([f'checkpoint:={hopper_ckpt}', 'rate_hz:=0.0'], 'rate_hz = 0.0'),
+        'zero_age': ([f'checkpoint:={hopper_ckpt}', 'max_state_age_s:=0.0'], 'max_state_age_s'),
         'bad_joint': ([f'checkpoint:={hopper_ckpt}', 'joints:=[thigh_joint, knee]'], 'knee'),
         'no_checkpoint': ([], 'checkpoint'),
     }

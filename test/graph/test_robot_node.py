@@ -203,6 +203,7 @@ def test_robot_node(robot_proc):
     ('env:=Nope-v5', "'Nope-v5'"),
     ('level:=gravity=100', '14.715'),
     ('joints:=[rootx]', 'not actuated: rootx'),
+    ('rate_hz:=0.0', 'rate_hz = 0'),
 ])
 def test_robot_bad_input_exits_2(ros_env, override, named):
     out = subprocess.run([ROBOT, '--ros-args', '-p', override], env=ros_env,

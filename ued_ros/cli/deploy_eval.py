@@ -92,6 +92,7 @@ def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros deploy-eval``; return the exit code."""
     import json
 
+    from ued_ros.core import provenance
     from ued_ros.core.deploy_eval import (DEPLOY_EVAL_FORMAT, deploy_eval_path, format_table,
                                           parse_number_list, plan_cells, summarize_cell,
                                           write_result)
@@ -162,7 +163,8 @@ def run(args: argparse.Namespace, out=None) -> int:
         'checkpoint_steps': policy.steps, 'episodes': args.episodes, 'eval_seed': args.seed,
         'max_episode_steps': limit, 'rate_hz': iface.rate_hz, 'trigger': args.trigger,
         'drop_prob': args.drop_prob, 'bag': bag, 'created': time.time(),
-        'seconds': time.monotonic() - t0, 'command': ' '.join(sys.argv), 'cells': rows}
+        'seconds': time.monotonic() - t0, 'command': ' '.join(sys.argv),
+        'provenance': provenance.collect(), 'cells': rows}
     write_result(path, result)
     print(format_table(result), file=out)
     print(f'wrote {path} and {path.with_suffix(".md")}', file=out)

@@ -37,13 +37,14 @@ unknown/missing/repeated joints, a negative rate), 0 on a clean stop.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
@@ -53,7 +54,7 @@ from std_msgs.msg import Float64MultiArray
 from ued_ros.core.deploy import (LEVEL_OK, LEVEL_WARN, SAFE_COMMANDS, TRIGGERS, DeployController,
                                  load_deploy_policy)
 from ued_ros.core.errors import ConfigError, UnknownNameError
-from ued_ros.ros.common import EVENT_QOS, now_msg, run_node
+from ued_ros.ros.common import EVENT_QOS, declare_param, now_msg, run_node
 
 __all__ = ['DeployNode', 'SENSOR_QOS', 'COMMAND_QOS', 'main']
 
@@ -69,11 +70,10 @@ _MAX_RATE_HZ = 10_000.0
 _LOG_THROTTLE_S = 2.0
 
 
-def _descriptor(description: str, kind: int, read_only: bool = True,
-                low: 'float | None' = None, high: 'float | None' = None) -> ParameterDescriptor:
-    ranges = [] if low is None else [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    return ParameterDescriptor(description=description, type=kind, read_only=read_only,
-                               floating_point_range=ranges)
+def _check_positive(name: str, value: float, default: str) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(f'parameter {name} = {value!r}; allowed: a finite value > 0 '
+                          f'(default: {default})')
 
 
 class DeployNode(Node):
@@ -81,46 +81,29 @@ class DeployNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('deploy', **kwargs)
-        string, double = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE
-        checkpoint = self.declare_parameter('checkpoint', '', _descriptor(
-            'policy checkpoint file (checkpoints/policy_<role>.pt of a run); required',
-            string)).value
-        env = self.declare_parameter('env', '', _descriptor(
-            "environment id; '' = the checkpoint's, otherwise it must be the checkpoint's",
-            string)).value
-        obs_mode = self.declare_parameter('obs_mode', '', _descriptor(
-            "observation mode (full, proprioceptive); '' = the checkpoint's", string)).value
-        self.declare_parameter('joints', Parameter.Type.STRING_ARRAY, _descriptor(
-            'command order of effort_controller/commands: each actuated joint once; empty = '
-            "the env's actuated joints in actuator order", ParameterType.PARAMETER_STRING_ARRAY))
-        rate_hz = self.declare_parameter('rate_hz', 0.0, _descriptor(
-            "control rate (Hz); 0 = the env's control rate 1/dt (Hopper 125, HalfCheetah 20)",
-            double, low=0.0, high=_MAX_RATE_HZ)).value
-        max_age = self.declare_parameter('max_state_age_s', 0.0, _descriptor(
-            'a state older than this (s) gives safe commands; 0 = three control periods',
-            double, low=0.0, high=3600.0)).value
-        safe = self.declare_parameter('safe_command', 'zero', _descriptor(
-            "command without a good state: 'zero' efforts or 'hold' the last policy command",
-            string)).value
-        trigger = self.declare_parameter('trigger', 'timer', _descriptor(
-            "'timer': act on the newest state at each control tick; 'state': act when a new "
-            'joint_states arrives (the timer then only runs the watchdog)', string)).value
-        diag_period = self.declare_parameter('diagnostics_period_s', 1.0, _descriptor(
-            'seconds between /diagnostics messages (also sent at once on a level change)',
-            double, low=0.01, high=3600.0)).value
-        joints_param = self.get_parameter_or('joints', None)
-        joints = list(joints_param.value or []) if joints_param is not None else []
-
+        declare = functools.partial(declare_param, self)
+        checkpoint = declare('checkpoint', '', 'policy checkpoint file (checkpoints/'
+                             'policy_<role>.pt of a run); required')
+        env = declare('env', '', "environment id; '' = the checkpoint's, otherwise it must be "
+                      "the checkpoint's")
+        obs_mode = declare('obs_mode', '', "observation mode (full, proprioceptive); '' = the "
+                           "checkpoint's")
+        joints = declare('joints', Parameter.Type.STRING_ARRAY,
+                         'command order of effort_controller/commands: each actuated joint '
+                         "once; empty = the env's actuated joints in actuator order",
+                         kind=ParameterType.PARAMETER_STRING_ARRAY)
+        joints = list(joints or [])
+        safe = declare('safe_command', 'zero', "command without a good state: 'zero' efforts "
+                       "or 'hold' the last policy command")
+        trigger = declare('trigger', 'timer', "'timer': act on the newest state at each "
+                          "control tick; 'state': act when a new joint_states arrives (the "
+                          'timer then only runs the watchdog)')
+        diag_period = declare('diagnostics_period_s', 1.0, 'seconds between /diagnostics '
+                              'messages (also sent at once on a level change)',
+                              floats=(0.01, 3600.0))
         if not checkpoint:
             raise ConfigError("parameter checkpoint is '' (required); allowed: the path of a "
                               'checkpoints/policy_<role>.pt file')
-        for name, value in (('rate_hz', rate_hz), ('max_state_age_s', max_age),
-                            ('diagnostics_period_s', diag_period)):
-            if not math.isfinite(value) or value < 0.0 or (name == 'diagnostics_period_s'
-                                                           and value <= 0.0):
-                raise ConfigError(f'parameter {name} = {value!r}; allowed: a finite value >= 0'
-                                  + (' (0: the default)' if name != 'diagnostics_period_s'
-                                     else ', > 0'))
         if safe not in SAFE_COMMANDS:
             raise UnknownNameError('safe_command', safe, SAFE_COMMANDS)
         if trigger not in TRIGGERS:
@@ -130,7 +113,15 @@ class DeployNode(Node):
         iface = self.policy.interface
         self.env_id = self.policy.env_id
         self.trigger = trigger
-        self.rate_hz = float(rate_hz) or iface.rate_hz
+        # Declared once the env is known, so that `ros2 param describe` shows its own defaults.
+        self.rate_hz = declare('rate_hz', iface.rate_hz, "control rate (Hz); default: the env's "
+                               'control rate 1/dt (Hopper 125, HalfCheetah 20)',
+                               floats=(0.0, _MAX_RATE_HZ))
+        _check_positive('rate_hz', self.rate_hz, f'{iface.rate_hz:g} Hz')
+        max_age = declare('max_state_age_s', 3.0 / self.rate_hz, 'a state older than this (s) '
+                          'gives safe commands; default: three control periods',
+                          floats=(0.0, 3600.0))
+        _check_positive('max_state_age_s', max_age, 'three control periods')
         self.diag_period = float(diag_period)
         self.start = time.monotonic()
         self.controller = DeployController(

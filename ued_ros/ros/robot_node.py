@@ -28,6 +28,7 @@ or ``reset``), so an episode never mixes settings.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections import deque
@@ -35,8 +36,7 @@ from collections import deque
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, SetParametersResult)
+from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
@@ -49,7 +49,7 @@ from ued_ros.core.levels import level_space
 from ued_ros.core.obs_mapping import OBS_MODES
 from ued_ros.core.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
 from ued_ros.core.transfer import DEFAULT_SEED, parse_level_spec
-from ued_ros.ros.common import EVENT_QOS, level_to_msg, now_msg, run_node
+from ued_ros.ros.common import EVENT_QOS, declare_param, level_to_msg, now_msg, run_node
 
 __all__ = ['RobotNode', 'main']
 
@@ -71,58 +71,58 @@ class RobotNode(Node):
     def __init__(self, **kwargs):
         """Declare parameters, build the robot, start the control timer."""
         super().__init__('robot', **kwargs)
-        self.env_id = self._declare(
+        declare = functools.partial(declare_param, self)
+        self.env_id = declare(
             'env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment the robot is '
             '(Hopper-v5, Walker2d-v5, HalfCheetah-v5, Swimmer-v5, Ant-v5, Humanoid-v5, '
             'InvertedPendulum-v5)')
-        obs_mode = self._declare(
+        obs_mode = declare(
             'obs_mode', 'full', f'observation mode of the env ({", ".join(OBS_MODES)}); '
             'Ant-v5 and Humanoid-v5 need proprioceptive (only joints and odometry)')
-        joints = self._declare(
+        joints = declare(
             'joints', Parameter.Type.STRING_ARRAY, 'order of the values of '
             'effort_controller/commands: each actuated joint once; empty = the actuated joints '
             'in actuator order',
             kind=ParameterType.PARAMETER_STRING_ARRAY)
-        self.seed = self._declare(
+        self.seed = declare(
             'seed', DEFAULT_SEED, 'episode j of a run starts from the env reset seeded seed + j '
             '(10000: the initial states of ued-ros evaluate)', ints=(0, 2**62))
-        max_steps = self._declare(
+        max_steps = declare(
             'max_episode_steps', 0, 'time limit per episode in control steps (0: the env '
             'default, 1000)', ints=(0, 10**9))
-        self.rate_hz = self._declare(
-            'rate_hz', 0.0, 'wall-clock tick rate; every tick advances one env dt. 0: 1/dt, '
-            'real time (Hopper-v5 125 Hz); another value runs slower or faster than real time',
-            floats=(0.0, 10000.0))
-        self.level_text = self._declare(
+        self.level_text = declare(
             'level', 'default', "level of the next episode: default, level1..level3 (or 1..3), "
             "'gravity=12.0,gear_scale=0.6' or 'level2,gravity=12'; applied at the next reset",
             read_only=False)
         settings = RobotSettings(
-            obs_noise_std=self._declare(
+            obs_noise_std=declare(
                 'obs_noise_std', 0.0, 'std of the absolute Gaussian noise on published joint '
                 'positions and velocities (rad, m, rad/s, m/s) and odometry position and twist; '
                 'never on the physics; applied at the next reset', floats=(0.0, 100.0),
                 read_only=False),
-            latency_ms=self._declare(
+            latency_ms=declare(
                 'latency_ms', 0.0, 'actuation latency (ms): a command received at t is applied '
                 'from the first tick at or after t + latency; applied at the next reset',
                 floats=(0.0, 60000.0), read_only=False),
-            drop_prob=self._declare(
+            drop_prob=declare(
                 'drop_prob', 0.0, 'probability that a received command is lost (seeded); '
                 'applied at the next reset', floats=(0.0, 1.0), read_only=False))
-        self.paused = self._declare(
+        self.paused = declare(
             'paused', False, 'while true the robot keeps publishing its state at the rate but '
             'does not advance the physics (takes effect at once)', read_only=False)
-        if self.rate_hz < 0.0:
-            raise UedError(f'rate_hz = {self.rate_hz:g}; allowed: 0 (1/dt) or > 0')
-
         self.space = level_space(self.env_id)
         self.level_name, level = parse_level_spec(self.space, self.level_text)
         self.robot = RealTimeRobot(self.env_id, obs_mode, list(joints or []) or None, level,
                                    self.seed, max_steps or None, settings.validate(),
                                    self.space)
         self.iface = self.robot.iface
-        self.target_hz = self.rate_hz or self.iface.rate_hz
+        self.target_hz = declare(
+            'rate_hz', self.iface.rate_hz, 'wall-clock tick rate (Hz); every tick advances one '
+            "env dt. The default is the env's control rate 1/dt (Hopper-v5 125 Hz): real time; "
+            'another value runs slower or faster than real time', floats=(0.0, 10000.0))
+        if not self.target_hz > 0.0:
+            raise UedError(f'rate_hz = {self.target_hz:g}; allowed: > 0 Hz (default: the '
+                           f"env's control rate, {self.iface.rate_hz:g} Hz for {self.env_id})")
         self.period = 1.0 / self.target_hz
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
@@ -156,22 +156,9 @@ class RobotNode(Node):
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.get_logger().info(
             f'{self.env_id} ({obs_mode}) at {self.target_hz:g} Hz (dt {self.iface.dt * 1e3:g} '
-            f'ms{"" if not self.rate_hz else ", not real time"}); commands: '
+            f'ms{"" if abs(self.target_hz * self.iface.dt - 1.0) < 1e-9 else ", not real time"}); '
+            f'commands: '
             f'{", ".join(self.robot.joints)}; level {self.level_name}')
-
-    def _declare(self, name: str, default, description: str, read_only: bool = True,
-                 kind: 'int | None' = None, floats: 'tuple[float, float] | None' = None,
-                 ints: 'tuple[int, int] | None' = None):
-        descriptor = ParameterDescriptor(description=description, read_only=read_only)
-        if kind is not None:
-            descriptor.type = kind
-        if floats is not None:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(floats[0]), to_value=float(floats[1]), step=0.0)]
-        if ints is not None:
-            descriptor.integer_range = [IntegerRange(from_value=ints[0], to_value=ints[1],
-                                                     step=1)]
-        return self.declare_parameter(name, default, descriptor).value
 
     # -- parameters ------------------------------------------------------------------------
     def _settings(self, params) -> RobotSettings:
