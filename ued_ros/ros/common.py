@@ -116,13 +116,25 @@ def _from_ros(value: Any, tp: Any) -> Any:
 
 
 def declare_param(node: Node, name: str, default: Any, description: str,
-                  read_only: bool = True) -> Any:
+                  read_only: bool = True, kind: 'int | None' = None,
+                  floats: 'tuple[float, float] | None' = None,
+                  ints: 'tuple[int, int] | None' = None) -> Any:
     """Declare one described ROS parameter (read-only unless told) and return its value.
 
-    Nodes bind it as ``declare = functools.partial(declare_param, self)``.
+    ``kind`` is a ``ParameterType`` (needed when ``default`` is a type, e.g. an empty string
+    array); ``floats`` / ``ints`` are the ``(low, high)`` range ``ros2 param describe`` shows and
+    rclpy enforces. Nodes bind it as ``declare = functools.partial(declare_param, self)``.
     """
-    return node.declare_parameter(name, default, ParameterDescriptor(
-        description=description, read_only=read_only)).value
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if kind is not None:
+        descriptor.type = kind
+    if floats is not None:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(floats[0]), to_value=float(floats[1]), step=0.0)]
+    if ints is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int(ints[0]), to_value=int(ints[1]),
+                                                 step=1)]
+    return node.declare_parameter(name, default, descriptor).value
 
 
 def declare_config(node: Node, prefix: str, config: Any,
