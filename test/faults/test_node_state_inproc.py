@@ -113,7 +113,10 @@ def test_nan_stops_with_exit_3_and_keeps_the_last_good_checkpoint(ctx, tmp_path,
     node.save_checkpoint()
     good = _digest(tmp_path / 'policy.pt')
     if fault == 'action':
+        # Both ways the node may act (plain, or with log pi for the soft TD scores).
         node.agent.act = lambda obs, **kw: np.full((1, 3), np.nan)
+        node.agent.act_with_log_prob = lambda obs, **kw: (np.full((1, 3), np.nan),
+                                                          np.zeros(1))
     else:
         with torch.no_grad():
             for p in node.agent.critic.parameters():
