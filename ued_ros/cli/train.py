@@ -513,7 +513,19 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
         f.write(' '.join(shlex.quote(a) for a in sys.argv) + '\n')
     env = _ros_env(run)
     procs = _launch(spec, run, params_file, roles, env)
-    return _supervise(spec, run, procs, roles, out)
+    print(_where(run, roles, env), file=out, flush=True)
+    code = _supervise(spec, run, procs, roles, out)
+    print(_where(run, roles, env), file=out, flush=True)
+    return code
+
+
+def _where(run: pathlib.Path, roles: tuple[str, ...], env: dict[str, str]) -> str:
+    """The run directory and the ROS graph's namespace, domain and discovery range."""
+    domain = env.get('ROS_DOMAIN_ID') or '0 (default)'
+    students = ', '.join(f'{NAMESPACE}/{r}' for r in roles)
+    return (f'run directory {run}; ROS namespace {NAMESPACE} (students {students}), '
+            f'ROS_DOMAIN_ID {domain}, '
+            f'ROS_AUTOMATIC_DISCOVERY_RANGE {env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")}')
 
 
 def _free_bag_path(run: pathlib.Path) -> pathlib.Path:
@@ -567,7 +579,13 @@ def _launch(spec: RunSpec, run: pathlib.Path, params_file: pathlib.Path,
     return procs
 
 
-def _progress_line(run: pathlib.Path, roles: tuple[str, ...], t0: float) -> str:
+def _progress_line(run: pathlib.Path, roles: tuple[str, ...], t0: float,
+                   final: bool = False) -> str:
+    """One line per role: step, steps/s, mean return of the last 10 episodes, level.
+
+    ``final``: the step is the policy checkpoint's (the run's final step count) where that is
+    past the last finished episode's.
+    """
     import csv
 
     parts = []
@@ -579,11 +597,15 @@ def _progress_line(run: pathlib.Path, roles: tuple[str, ...], t0: float) -> str:
                 rows = list(csv.DictReader(f))[-10:]
         if rows:
             step = int(rows[-1]['step'])
+            if final:
+                step = max(step, _checkpoint_steps(run, role))
             ret = sum(float(r['return']) for r in rows) / len(rows)
             lv = {k[6:]: float(v) for k, v in rows[-1].items() if k.startswith('level.')}
             level = ' '.join(f'{k}={v:.3g}' for k, v in lv.items())
             parts.append(f'{role}: step {step} ({step / max(time.time() - t0, 1e-9):.0f}/s) '
                          f'return(10) {ret:.1f} level[{rows[-1]["origin"]}] {level}')
+        elif final and _checkpoint_steps(run, role) >= 0:
+            parts.append(f'{role}: step {_checkpoint_steps(run, role)} (no episode finished)')
         else:
             parts.append(f'{role}: starting')
     return f'[{time.time() - t0:6.0f}s] ' + ' | '.join(parts)
@@ -633,7 +655,7 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
             if p.fh is not None:
                 p.fh.close()
     repair_bags(run, out)
-    print(_progress_line(run, roles, t0), file=out)
+    print(_progress_line(run, roles, t0, final=True), file=out)
     status = {
         'exit_code': 130 if stop['flag'] else code, 'seconds': time.time() - t0,
         'stopped_by_user': stop['flag'],
@@ -647,12 +669,17 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
 
 def _reached_total(run: pathlib.Path, role: str, steps: int) -> bool:
     """Whether the policy checkpoint of ``role`` is at ``steps`` or beyond."""
+    return _checkpoint_steps(run, role) >= steps
+
+
+def _checkpoint_steps(run: pathlib.Path, role: str) -> int:
+    """Env steps of ``role``'s policy checkpoint (-1 if there is none or it is unreadable)."""
     from ued_ros.core import checkpoint as ckpt
 
     try:
-        return int(ckpt.load(run / 'checkpoints' / f'policy_{role}.pt')['steps']) >= steps
+        return int(ckpt.load(run / 'checkpoints' / f'policy_{role}.pt')['steps'])
     except (UedError, KeyError, TypeError, ValueError):
-        return False
+        return -1
 
 
 def _restart_dead(procs: dict[str, _Proc], main: str, spec: RunSpec, run: pathlib.Path,
