@@ -28,9 +28,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from ued_ros.core.algo_graph import NAMESPACE, algo_graph
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.params_files import NodeParams, dump_params, load_params_file, merge
-from ued_ros.core.algo_graph import NAMESPACE, algo_graph
 from ued_ros.core.procs import stop_groups
 
 __all__ = ['RunSpec', 'build_params', 'train', 'params_dir', 'node_key', 'NODES']
