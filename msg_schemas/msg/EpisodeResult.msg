@@ -21,3 +21,7 @@ bool scored
 float64 l1_value_loss
 float64 positive_value_loss
 float64 mean_value
+# Run this message belongs to (run.json run_id); receivers count and drop another run's.
+string run_id
+# Index of the simulator process of the role that produced it (0 .. simulators - 1).
+uint32 simulator

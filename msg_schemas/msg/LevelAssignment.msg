@@ -13,3 +13,5 @@ uint32 instance
 # The teacher's current score (or regret) of the level; NaN if unscored.
 float64 score
 Level level
+# Run this message belongs to (run.json run_id); receivers count and drop another run's.
+string run_id

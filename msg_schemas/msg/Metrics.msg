@@ -6,3 +6,5 @@ string source
 uint64 step
 string[] names
 float64[] values
+# Run this message belongs to (run.json run_id); receivers count and drop another run's.
+string run_id

@@ -23,3 +23,7 @@ float32[] final_obs
 # Level of the episode that obs belongs to, and whether students learn from it.
 uint64[] level_id
 bool[] learn
+# Run this message belongs to (run.json run_id); receivers count and drop another run's.
+string run_id
+# Index of the simulator process of the role that produced it (0 .. simulators - 1).
+uint32 simulator

@@ -5,3 +5,5 @@ string kind
 uint64 level_id
 float64 value
 string detail
+# Run this message belongs to (run.json run_id); receivers count and drop another run's.
+string run_id
