@@ -45,7 +45,8 @@ def _rows(node, skip_slots_after: int = 0) -> list[str]:
             rng = f'[{r.from_value}, {r.to_value}]'
         ro = ' (read-only)' if d.read_only else ''
         shown = name.replace('env_0.', 'env_<i>.')
-        value = node.get_parameter(name).value
+        param = node.get_parameter_or(name, None)
+        value = '(unset)' if param is None or param.value is None else param.value
         lines.append(f'| `{shown}` | {TYPES.get(d.type, d.type)} | {_fmt(value)} | {rng} | '
                      f'{d.description}{ro} |')
     return lines
@@ -55,11 +56,17 @@ def render() -> str:
     """Markdown text of the parameter reference."""
     import rclpy
 
+    import tempfile
+
     from ued_ros.ros.curriculum_node import CurriculumNode
+    from ued_ros.ros.deploy_node import DeployNode
     from ued_ros.ros.policy_node import PolicyNode
     from ued_ros.ros.recorder_node import RecorderNode
+    from ued_ros.ros.robot_node import RobotNode
     from ued_ros.ros.simulator_node import SimulatorNode
     from ued_ros.ros.teacher_node import TeacherNode
+
+    tmp = tempfile.TemporaryDirectory()
 
     ctx = rclpy.Context()
     rclpy.init(args=['--ros-args', '--log-level', 'error'], context=ctx)
@@ -72,7 +79,10 @@ def render() -> str:
         nodes = [('simulator', SimulatorNode, {}), ('policy', PolicyNode, {}),
                  ('curriculum', CurriculumNode, {}), ('teacher (algo:=plr_robust)', TeacherNode,
                                                      {'algo': 'plr_robust'}),
-                 ('recorder', RecorderNode, {'bag_path': ''})]
+                 ('recorder', RecorderNode, {'bag_path': ''}),
+                 ('robot', RobotNode, {}),
+                 ('deploy (checkpoint of an untrained Hopper-v5 policy)', DeployNode,
+                  {'checkpoint': _hopper_checkpoint(tmp.name)})]
         from rclpy.parameter import Parameter
 
         for title, cls, overrides in nodes:
@@ -92,7 +102,24 @@ def render() -> str:
             node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+        tmp.cleanup()
     return '\n'.join(out) + '\n'
+
+
+def _hopper_checkpoint(directory: str) -> str:
+    """An untrained Hopper-v5 policy checkpoint (the deploy node needs one to start)."""
+    from ued_ros.core import checkpoint
+    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.core.sac.agent import SACAgent
+    from ued_ros.core.sac.config import SACConfig
+
+    iface = robot_interface('Hopper-v5')
+    agent = SACAgent(iface.obs_dim, iface.ctrl_low, iface.ctrl_high,
+                     SACConfig(buffer_size=2))
+    path = os.path.join(directory, 'policy_protagonist.pt')
+    checkpoint.save(path, {'env': 'Hopper-v5', 'obs_mode': 'full', 'role': 'protagonist',
+                           'steps': 0, 'agent': agent.state_dict()})
+    return path
 
 
 def main() -> int:
