@@ -166,3 +166,29 @@ def test_book_rejects_bad_sizes():
         EpisodeBook(0)
     with pytest.raises(ValueError, match='keep = 0'):
         EpisodeBook(1, keep=0)
+
+
+def test_restart_of_one_simulator_keeps_the_other_simulators_slots():
+    # Two simulator processes: slots 0-1 (simulator 0) and 2-3 (simulator 1); 1 restarts.
+    book = EpisodeBook(4)
+    for s in range(4):
+        book.begin(s, np.array([float(s)]))
+        book.step(s, 1.0, np.array([10.0 + s]), ended=False)
+    book.add_result((0, 7), 'sim 0 result')
+    book.add_scores((1, 8), None, step=8)
+    book.add_result((2, 7), 'dead sim 1 result')
+    book.add_scores((3, 8), {'l1_value_loss': 1.0}, step=8)
+    assert book.restart(range(2, 4)) == 2
+    assert book.episodes[2] is None and book.episodes[3] is None
+    assert book.episodes[0].rewards == [1.0] and book.episodes[1].obs[-1].tolist() == [11.0]
+    assert book.waiting == (1, 1)
+    # Simulator 0's halves still pair; simulator 1's stale halves never do.
+    assert book.add_scores((0, 7), None, step=7) == Paired('sim 0 result', None, 7)
+    assert book.add_result((1, 8), 'sim 0 slot 1') == Paired('sim 0 slot 1', None, 8)
+    assert book.add_scores((2, 7), None, step=7) is None
+    assert book.add_result((3, 8), 'new sim 1 episode') is None
+    # Simulator 0's episode in flight goes on and finishes whole (not partial).
+    ep = book.step(0, 2.0, np.array([5.0]), ended=True)
+    assert not ep.partial and ep.rewards == [1.0, 2.0]
+    with pytest.raises(ValueError, match=r'restart slots \[4\]; allowed: 0 to 3'):
+        book.restart([4])

@@ -9,9 +9,11 @@ each and hands back a :class:`Paired` result when the second half arrives.
 :func:`ued_ros.core.scores.episode_scores`, in raw reward units.
 
 Restarts. :meth:`EpisodeBook.restart` (the simulator's state seq went back) discards every
-episode in flight and every half not yet paired: ``(slot, end_seq)`` keys repeat in the new
-simulator, so a stale half must never pair with a new episode, and an interrupted episode is
-never scored or reported. Episodes begun mid-way (this node joined after their start, or after
+episode in flight and every half not yet paired of the restarted simulator's slots (all slots,
+or only ``slots`` when several simulator processes serve disjoint slot ranges):
+``(slot, end_seq)`` keys repeat in the new simulator, so a stale half must never pair with a
+new episode, and an interrupted episode is never scored or reported. The other simulators'
+episodes and halves are kept. Episodes begun mid-way (this node joined after their start, or after
 lost states) are ``partial``: reported with the simulator's return but unscored.
 """
 
@@ -20,7 +22,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Callable, Hashable, NamedTuple
+from typing import Any, Callable, Hashable, Iterable, NamedTuple
 
 import numpy as np
 
@@ -211,11 +213,32 @@ class EpisodeBook:
         """Number of (scores waiting for a result, results waiting for scores)."""
         return len(self._scores), len(self._results)
 
-    def restart(self) -> None:
-        """The simulator restarted: forget interrupted episodes and every unpaired half."""
-        self._scores.clear()
-        self._results.clear()
-        self.episodes = [None] * self.num_slots
+    def restart(self, slots: 'Iterable[int] | None' = None) -> int:
+        """A simulator restarted: forget its interrupted episodes and its unpaired halves.
+
+        ``slots``: the slots that simulator serves (None: every slot, one simulator). Keys
+        are ``(slot, ...)`` tuples; halves of other slots are kept. Returns the number of
+        interrupted episodes dropped.
+        """
+        if slots is None:
+            chosen = set(range(self.num_slots))
+        else:
+            chosen = {int(s) for s in slots}
+            bad = sorted(s for s in chosen if not 0 <= s < self.num_slots)
+            if bad:
+                raise ValueError(f'EpisodeBook.restart slots {bad}; allowed: 0 to '
+                                 f'{self.num_slots - 1}')
+        for d in (self._scores, self._results):
+            if slots is None:
+                d.clear()
+                continue
+            for key in [k for k in d if k[0] in chosen]:
+                del d[key]
+        dropped = 0
+        for s in chosen:
+            dropped += self.episodes[s] is not None
+            self.episodes[s] = None
+        return dropped
 
     def _trim(self, d: OrderedDict) -> None:
         while len(d) > self.keep:
