@@ -37,8 +37,8 @@ def test_cell_summary_ratio_by_hand(tmp_path):
     assert row['mean'] == 1000.0 and row['lockstep_mean'] == 1000.0
     assert row['ratio'] == 1.0  # 1000 / 1000
     assert 900.0 <= row['ci_low'] <= row['mean'] <= row['ci_high'] <= 1100.0
-    assert row['params'] == {'gravity': pytest.approx(9.81 * 1.11),
-                             'gear_scale': pytest.approx(0.55)}
+    assert row['params'] == pytest.approx(level_space('Hopper-v5').make(
+        {'gravity': 9.81 * 1.11, 'gear_scale': 0.55}).as_dict())  # the rest at default
     assert row['safe_commands'] == 3
     zero = summarize_cell(cell, [5.0], [3], [True], [0.0])
     assert math.isnan(zero['ratio'])  # undefined against a zero lockstep mean

@@ -22,7 +22,8 @@ def test_level_scales_from_captured_defaults_not_cumulatively(hopper):
         hopper.reset(lv, seed=0)
     assert hopper.model.opt.gravity == pytest.approx([0, 0, -12.0])
     assert hopper.model.actuator_gear[:, 0] == pytest.approx(gear0 * 0.8)
-    assert hopper.read_level() == pytest.approx({'gravity': 12.0, 'gear_scale': 0.8})
+    assert hopper.read_level() == pytest.approx(lv.as_dict())
+    assert hopper.read_level()['gear_scale'] == pytest.approx(0.8)
     hopper.reset(space.default_level(), seed=0)
     assert hopper.model.actuator_gear[:, 0] == pytest.approx(gear0)
 

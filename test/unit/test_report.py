@@ -207,8 +207,8 @@ def test_aggregate_curves_align_seeds():
 def test_named_levels_follow_table_3():
     hop = T.named_levels(level_space('Hopper-v5'))
     assert list(hop) == ['default', 'level1', 'level2', 'level3']
-    assert hop['level2'].as_dict() == pytest.approx({'gravity': 9.81 * 1.11,
-                                                     'gear_scale': 0.55})
+    assert hop['level2'].as_dict() == pytest.approx(level_space('Hopper-v5').make(
+        {'gravity': 9.81 * 1.11, 'gear_scale': 0.55}).as_dict())  # the rest at default
     swim = T.named_levels(level_space('Swimmer-v5'))
     assert set(swim) == {'default', 'level1', 'level2', 'level3', 'level1_density',
                          'level2_density', 'level3_density'}
@@ -228,7 +228,8 @@ def test_user_levels_are_checked_against_the_schema():
         T.parse_assignments(['gravity=heavy'], space)
     with pytest.raises(LevelError, match="'gravity' must look like name=value"):
         T.parse_assignments(['gravity'], space)
-    with pytest.raises(UnknownNameError, match="'viscosity'; allowed: gear_scale, gravity"):
+    with pytest.raises(UnknownNameError, match="'viscosity'; allowed: action_delay, .*, "
+                                               'gear_scale, gravity, mass_scale'):
         T.parse_assignments(['viscosity=0.1'], space)
     with pytest.raises(LevelError, match='set twice'):
         T.parse_assignments(['gravity=9', 'gravity=10'], space)
@@ -238,10 +239,11 @@ def test_resolve_levels():
     space = level_space('Hopper-v5')
     assert list(T.resolve_levels(space)) == ['default', 'level1', 'level2', 'level3']
     custom = T.resolve_levels(space, [], {'gear_scale': 0.6})
-    assert custom['custom'].as_dict() == {'gravity': 9.81, 'gear_scale': 0.6}
+    assert custom['custom'].as_dict() == space.make({'gravity': 9.81, 'gear_scale': 0.6}
+                                                    ).as_dict()
     both = T.resolve_levels(space, ['level3'], {'gear_scale': 0.6})
-    assert both['level3+gear_scale=0.6'].as_dict() == pytest.approx(
-        {'gravity': 9.81 * 1.33, 'gear_scale': 0.6})
+    assert both['level3+gear_scale=0.6'].as_dict() == pytest.approx(space.make(
+        {'gravity': 9.81 * 1.33, 'gear_scale': 0.6}).as_dict())
     with pytest.raises(UnknownNameError, match="'level4'; allowed: default, level1"):
         T.resolve_levels(space, ['level4'])
 

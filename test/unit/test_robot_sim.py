@@ -306,9 +306,10 @@ def test_weak_level_reports_real_effort():
     (' level2 , gravity=12 ', 'level2+gravity=12', {'gravity': 12.0, 'gear_scale': 0.55}),
 ])
 def test_parse_level_spec(text, name, values):
-    got_name, level = parse_level_spec(level_space(ENV), text)
+    space = level_space(ENV)
+    got_name, level = parse_level_spec(space, text)
     assert got_name == name
-    assert level.as_dict() == pytest.approx(values)
+    assert level.as_dict() == pytest.approx(space.make(values).as_dict())  # others: default
 
 
 def test_parse_level_spec_swimmer_density():
@@ -322,7 +323,9 @@ def test_parse_level_spec_swimmer_density():
     ('gear_scale=0.1', LevelError, r"'gear_scale' = 0.1 .*\[0.5, 1.5\]"),
     ('level9', UnknownNameError, r"'level9'; allowed: default, level1, level2, level3"),
     ('4', UnknownNameError, r"'4'; allowed: default"),
-    ('mass=2', UnknownNameError, r"'mass'; allowed: gear_scale, gravity"),
+    ('mass=2', UnknownNameError, r"'mass'; allowed: action_delay, action_noise_std, "
+                                 'damping_scale, friction_scale, gear_scale, gravity, '
+                                 'mass_scale, obs_noise_std'),
     ('gravity=heavy', LevelError, r"got 'heavy'"),
     ('', LevelError, 'empty item'),
     ('level1,', LevelError, 'empty item'),

@@ -2,7 +2,9 @@
 
 :class:`LevelEnv` applies a :class:`~ued_ros.core.levels.Level` to one MuJoCo model, always
 scaling from the defaults captured at construction (``reset()`` does not undo model changes, so
-scaling cumulatively would drift). :class:`EnvSlots` runs ``num_envs`` of them in lockstep: one
+scaling cumulatively would drift), and runs the level's delay and noise
+(:class:`~ued_ros.core.sim2real.SignalChain`) between the caller's actions and observations and
+the model. :class:`EnvSlots` runs ``num_envs`` of them in lockstep: one
 call to :meth:`EnvSlots.step` answers one batch of actions, resets finished slots with their
 pending level, and reports every finished episode for the level it actually ran.
 """
@@ -14,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ued_ros.core.levels import Level, LevelSpace, level_space
+from ued_ros.core.sim2real import SignalChain
 
 __all__ = ['SlotLevel', 'EpisodeEnd', 'StepResult', 'LevelEnv', 'EnvSlots', 'make_gym_env',
            'flag_faults', 'split_slots']
@@ -44,8 +47,14 @@ class LevelEnv:
     """One Gymnasium MuJoCo env whose physics follow a level of its :class:`LevelSpace`."""
 
     def __init__(self, env_id: str, space: 'LevelSpace | None' = None,
-                 max_episode_steps: 'int | None' = None, obs_mode: str = 'full'):
-        """Create the env and capture the model's default physical parameters."""
+                 max_episode_steps: 'int | None' = None, obs_mode: str = 'full',
+                 noise_seed: int = 0, obs_noise: bool = True):
+        """Create the env and capture the model's default physical parameters.
+
+        ``noise_seed`` seeds the signal chain until a seeded :meth:`reset`; ``obs_noise``
+        False leaves the returned observations unnoised (the robot stand-in noises its
+        sensor readings itself, with the same std).
+        """
         self.space = space or level_space(env_id)
         self.obs_mode = obs_mode
         self.env = make_gym_env(env_id, max_episode_steps, obs_mode)
@@ -57,9 +66,20 @@ class LevelEnv:
         self._gear0 = self.model.actuator_gear[:, 0].copy()
         self._viscosity0 = float(self.model.opt.viscosity)
         self._density0 = float(self.model.opt.density)
+        self._friction0 = self.model.geom_friction[:, 0].copy()
+        self._mass0 = self.model.body_mass.copy()
+        self._inertia0 = self.model.body_inertia.copy()
+        self._damping0 = self.model.dof_damping.copy()
+        self._mass_scale = 1.0
         self.level = self.space.default_level()
         self.observation_space = self.env.observation_space
         self.action_space = self.env.action_space
+        self.signals = SignalChain(int(np.prod(self.action_space.shape)),
+                                   self.action_space.low, self.action_space.high, noise_seed)
+        self._obs_noise = bool(obs_noise)
+        self._signals_on = False
+        self.applied_action: 'np.ndarray | None' = None
+        """The action the model received at the last step (after delay and noise)."""
 
     def apply_level(self, level: Level) -> None:
         """Set the model's physics to ``level`` (scaled from the captured defaults)."""
@@ -73,6 +93,22 @@ class LevelEnv:
             self.model.opt.viscosity = values['viscosity']
         if 'density' in values:
             self.model.opt.density = values['density']
+        if 'friction_scale' in values:
+            self.model.geom_friction[:, 0] = self._friction0 * values['friction_scale']
+        if 'damping_scale' in values:
+            self.model.dof_damping[:] = self._damping0 * values['damping_scale']
+        if 'mass_scale' in values and values['mass_scale'] != self._mass_scale:
+            import mujoco
+
+            s = values['mass_scale']
+            self.model.body_mass[:] = self._mass0 * s
+            self.model.body_inertia[:] = self._inertia0 * s
+            # Derived constants (subtree masses, inverse weights of the constraint solver).
+            mujoco.mj_setConst(self.model, self.data)
+            self._mass_scale = s
+        self.signals.configure(values.get('action_delay', 0),
+                               values.get('obs_noise_std', 0.0),
+                               values.get('action_noise_std', 0.0))
         self.level = level
 
     def read_level(self) -> dict[str, float]:
@@ -87,16 +123,35 @@ class LevelEnv:
                 out[name] = float(self.model.opt.viscosity)
             elif name == 'density':
                 out[name] = float(self.model.opt.density)
+            elif name == 'friction_scale':
+                out[name] = _mean_ratio(self.model.geom_friction[:, 0], self._friction0)
+            elif name == 'mass_scale':
+                out[name] = _mean_ratio(self.model.body_mass, self._mass0)
+            elif name == 'damping_scale':
+                out[name] = _mean_ratio(self.model.dof_damping, self._damping0)
+            elif name == 'action_delay':
+                out[name] = float(self.signals.delay.periods)
+            elif name == 'obs_noise_std':
+                out[name] = float(self.signals.obs_noise_std)
+            elif name == 'action_noise_std':
+                out[name] = float(self.signals.action_noise_std)
         # Round away float noise of the scaling (a boundary value must stay in range).
         return {k: float(np.round(v, 10)) for k, v in out.items()}
 
     def reset(self, level: 'Level | None' = None, seed: 'int | None' = None) -> np.ndarray:
-        """Apply ``level`` (if given) and reset; returns the first observation."""
+        """Apply ``level`` (if given) and reset; returns the first observation.
+
+        The signal chain starts the episode too: delay line cleared, its noise streams
+        restarted from ``seed`` when one is given.
+        """
         if level is not None:
             self.apply_level(level)
         obs, _ = self.env.reset(seed=seed)
+        self.signals.reset(seed)
+        self._signals_on = self.signals.active
+        self.applied_action = None
         self._warnings0 = self._warning_count()
-        return obs
+        return self.signals.observation(obs) if self._obs_noise else obs
 
     def _warning_count(self) -> int:
         # Vectorised field of the warning list: ~5 us, against ~100-270 us for a Python loop
@@ -108,8 +163,20 @@ class LevelEnv:
         return self._warning_count() > self._warnings0
 
     def step_raw(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
-        """Step without fault detection; :class:`EnvSlots` checks all its slots at once."""
-        obs, reward, terminated, truncated, _ = self.env.step(action)
+        """Step without fault detection; :class:`EnvSlots` checks all its slots at once.
+
+        ``action`` goes through the level's delay and action noise; the returned observation
+        carries the level's observation noise.
+        """
+        if not self._signals_on:
+            self.applied_action = action
+            obs, reward, terminated, truncated, _ = self.env.step(action)
+            return obs, reward, terminated, truncated
+        applied = self.signals.action(action)
+        self.applied_action = applied
+        obs, reward, terminated, truncated, _ = self.env.step(applied)
+        if self._obs_noise:
+            obs = self.signals.observation(obs)
         return obs, reward, terminated, truncated
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, bool]:
@@ -127,6 +194,12 @@ class LevelEnv:
     def close(self) -> None:
         """Close the underlying env."""
         self.env.close()
+
+
+def _mean_ratio(values: np.ndarray, defaults: np.ndarray) -> float:
+    """Mean of values / defaults over the non-zero defaults (1.0 where every default is 0)."""
+    nz = defaults != 0
+    return float(np.mean(values[nz] / defaults[nz])) if nz.any() else 1.0
 
 
 @dataclass(frozen=True)
@@ -216,8 +289,9 @@ class EnvSlots:
             raise ValueError(f'num_envs must be >= 1; got {num_envs}')
         self.env_id = env_id
         self.space = space or level_space(env_id)
-        self.envs = [LevelEnv(env_id, self.space, max_episode_steps, obs_mode)
-                     for _ in range(num_envs)]
+        self.envs = [LevelEnv(env_id, self.space, max_episode_steps, obs_mode,
+                              noise_seed=seed + i)
+                     for i in range(num_envs)]
         self.num_envs = num_envs
         self.seed = seed
         self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))

@@ -17,11 +17,51 @@ Parameters (paper, section 5):
 
 Training range: +-30 % of the default (paper). Allowed range: 0.5x to 1.5x of the default, which
 contains the transfer levels of Table 3 (gear -45 %, gravity/viscosity +33 %).
+
+Sim-to-real parameters (every env, beside the paper's; a curriculum varies them only when its
+``varied`` names them, e.g. the preset ``sim2real``). What differs between a simulator and a
+robot: contact friction, link masses, joint damping, actuator strength (``gear_scale``),
+control latency and sensor noise.
+
+- ``friction_scale``: factor on every geom's sliding friction ``model.geom_friction[:, 0]``
+  (MuJoCo takes the larger of the two geoms' coefficients for a contact, so the contact
+  friction scales by the same factor). Left out where the model has no contacts (Swimmer-v5,
+  InvertedPendulum-v5: every geom pair has ``contype & conaffinity == 0``).
+- ``mass_scale``: factor on every body's ``model.body_mass`` and ``model.body_inertia`` (a
+  uniformly denser robot of the same shape), followed by ``mj_setConst`` so that the derived
+  constants (subtree masses, inverse weights) follow. Joint armature (a rotor inertia, not a
+  link's) is not scaled.
+- ``damping_scale``: factor on every dof's ``model.dof_damping``. Dofs with nominal damping 0
+  (the free or sliding root joints) stay undamped; an env whose every dof is undamped
+  (Swimmer-v5) does not have the parameter.
+- ``action_delay``: whole control periods (env steps, ``dt = frame_skip x timestep``) between
+  the policy's action and its application: the action applied at step t is the one given at
+  step t - d, the env's zero action before the episode's first d steps. An *integer*
+  parameter (:attr:`ParamSpec.integer`): training range 0..2, allowed 0..4 periods.
+- ``obs_noise_std``: std of Gaussian noise added to every entry of the observation the
+  policy sees, *absolute*, in that entry's own unit (m, rad, m/s, rad/s): the unit the
+  robot's joint sensors report in, so the ``robot`` node adds the same noise to its joint
+  states. Never added to the physics. Training range 0..0.05, allowed 0..0.2.
+- ``action_noise_std``: std of Gaussian noise added to the applied action (absolute, in the
+  env's action units, after the delay; the result is clipped to the action bounds). Training
+  range 0..0.1, allowed 0..0.3.
+
+Delay and noise are applied by :class:`ued_ros.core.sim2real.SignalChain`, the one
+implementation that :class:`ued_ros.core.envs.LevelEnv` uses in the lockstep simulator, the
+evaluation and the ``robot`` stand-in alike. Physical parameters are applied at reset from
+the defaults captured at construction, never cumulatively (:mod:`ued_ros.core.envs`).
+
+Unit cube. A continuous parameter maps its training range linearly onto [0, 1]. An integer
+parameter with n values in its training range splits [0, 1] into n equal bins, one per value
+(``floor(u n)``), and a value maps to its bin's centre: uniform unit samples give every value
+the same probability, and every continuous output (PPO generator, VAE decoder) lands on the
+integer grid through :meth:`ParamSpec.from_unit`, the one place that rounds.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence
 
@@ -35,8 +75,14 @@ __all__ = [
     'LevelSpace',
     'KNOWN_ENVS',
     'TRANSFER_LEVELS',
+    'SIM2REAL_PARAMS',
+    'SIM2REAL_LEVELS',
+    'VARY_PRESETS',
+    'INTEGER_PARAMS',
     'level_space',
     'transfer_level',
+    'sim2real_level',
+    'typed_value',
     'TEACHER_ORIGINS',
     'MANUAL_ORIGIN',
     'ORIGINS',
@@ -77,6 +123,8 @@ class ParamSpec:
     """Smallest value the simulator accepts (includes the transfer levels)."""
     allowed_high: float
     """Largest value the simulator accepts (includes the transfer levels)."""
+    integer: bool = False
+    """Whether only whole values are allowed (``action_delay``: control periods)."""
 
     @classmethod
     def around(cls, name: str, unit: str, description: str, default: float) -> 'ParamSpec':
@@ -93,21 +141,78 @@ class ParamSpec:
             allowed_low=default * ALLOWED_LOW_FACTOR,
             allowed_high=default * ALLOWED_HIGH_FACTOR)
 
+    @classmethod
+    def absolute(cls, name: str, unit: str, description: str, default: float,
+                 train: tuple[float, float], allowed: tuple[float, float],
+                 integer: bool = False) -> 'ParamSpec':
+        """Spec with absolute ranges (a default of 0 allowed: no delay, no noise).
+
+        ``allowed`` must contain ``train``, which must contain ``default``; an integer spec
+        needs whole bounds and a training range of at least two values.
+        """
+        lo, hi = (float(x) for x in train)
+        alo, ahi = (float(x) for x in allowed)
+        default = float(default)
+        if not (alo <= lo <= default <= hi <= ahi) or not lo < hi:
+            raise LevelError(
+                f'parameter {name!r}: need allowed low <= train low <= default <= train high '
+                f'<= allowed high and train low < train high; got allowed [{alo:g}, {ahi:g}], '
+                f'train [{lo:g}, {hi:g}], default {default:g}')
+        if integer and not all(float(x).is_integer() for x in (lo, hi, alo, ahi, default)):
+            raise LevelError(f'integer parameter {name!r} needs whole bounds and default; got '
+                             f'allowed [{alo:g}, {ahi:g}], train [{lo:g}, {hi:g}], default '
+                             f'{default:g}')
+        return cls(name=name, unit=unit, description=description, default=default,
+                   train_low=lo, train_high=hi, allowed_low=alo, allowed_high=ahi,
+                   integer=bool(integer))
+
+    def _allowed_text(self) -> str:
+        kind = 'an integer' if self.integer else 'a number'
+        return f'{kind} in [{self.allowed_low:g}, {self.allowed_high:g}] {self.unit}'
+
     def check(self, value: float) -> float:
-        """Return ``value`` as float or raise :class:`LevelError` naming value and range."""
+        """Return ``value`` as float or raise :class:`LevelError` naming value and range.
+
+        An integer parameter accepts only whole values (``2``, ``2.0``), returned as float.
+        """
         try:
             v = float(value)
         except (TypeError, ValueError):
             raise LevelError(
-                f'level parameter {self.name!r} must be a number in '
-                f'[{self.allowed_low:g}, {self.allowed_high:g}] {self.unit}; got {value!r}'
+                f'level parameter {self.name!r} must be {self._allowed_text()}; got {value!r}'
             ) from None
         if not np.isfinite(v) or not (self.allowed_low <= v <= self.allowed_high):
             raise LevelError(
                 f'level parameter {self.name!r} = {v:g} is outside the allowed range '
                 f'[{self.allowed_low:g}, {self.allowed_high:g}] {self.unit} '
                 f'(training range [{self.train_low:g}, {self.train_high:g}])')
+        if self.integer and not v.is_integer():
+            raise LevelError(f'level parameter {self.name!r} = {v:g} is not whole; allowed: '
+                             f'{self._allowed_text()}')
         return v
+
+    @property
+    def num_values(self) -> int:
+        """Values in the training range of an integer parameter (0 for a continuous one)."""
+        return int(round(self.train_high - self.train_low)) + 1 if self.integer else 0
+
+    def to_unit(self, value: 'float | np.ndarray') -> 'float | np.ndarray':
+        """Unit-cube coordinate of ``value`` (linear; an integer: its bin's centre)."""
+        if self.integer:
+            return (np.asarray(value, np.float64) - self.train_low + 0.5) / self.num_values
+        return (np.asarray(value, np.float64) - self.train_low) / (
+            self.train_high - self.train_low)
+
+    def from_unit(self, unit: 'float | np.ndarray') -> 'float | np.ndarray':
+        """Value at unit coordinate ``unit`` in [0, 1] (an integer: the value of its bin).
+
+        The one place where continuous outputs are rounded onto an integer grid.
+        """
+        u = np.asarray(unit, np.float64)
+        if self.integer:
+            n = self.num_values
+            return self.train_low + np.minimum(np.floor(u * n), n - 1)
+        return self.train_low + u * (self.train_high - self.train_low)
 
 
 def _gravity(default: float = 9.81) -> ParamSpec:
@@ -129,14 +234,89 @@ def _density(default: float = 4000.0) -> ParamSpec:
     return ParamSpec.around('density', 'kg/m^3', 'fluid density (model.opt.density)', default)
 
 
+def _friction() -> ParamSpec:
+    return ParamSpec.around('friction_scale', 'x default',
+                            'sliding friction scale applied to every geom_friction[:, 0]', 1.0)
+
+
+def _mass() -> ParamSpec:
+    return ParamSpec.around('mass_scale', 'x default',
+                            'mass scale applied to every body_mass and body_inertia', 1.0)
+
+
+def _damping() -> ParamSpec:
+    return ParamSpec.around('damping_scale', 'x default',
+                            'joint damping scale applied to every dof_damping (0 stays 0)', 1.0)
+
+
+def _delay() -> ParamSpec:
+    return ParamSpec.absolute(
+        'action_delay', 'control periods',
+        'control periods between a policy action and its application (integer)', 0,
+        train=(0, 2), allowed=(0, 4), integer=True)
+
+
+def _obs_noise() -> ParamSpec:
+    return ParamSpec.absolute(
+        'obs_noise_std', 'observation units',
+        'std of absolute Gaussian noise on every observation entry the policy sees', 0.0,
+        train=(0.0, 0.05), allowed=(0.0, 0.2))
+
+
+def _action_noise() -> ParamSpec:
+    return ParamSpec.absolute(
+        'action_noise_std', 'action units',
+        'std of absolute Gaussian noise on the applied action (clipped to the bounds)', 0.0,
+        train=(0.0, 0.1), allowed=(0.0, 0.3))
+
+
+def _sim2real(contacts: bool = True, damped: bool = True) -> tuple[ParamSpec, ...]:
+    """The sim-to-real parameters of an env (friction only with contacts, damping if damped)."""
+    return ((_friction(),) if contacts else ()) + (_mass(),) + \
+        ((_damping(),) if damped else ()) + (_delay(), _obs_noise(), _action_noise())
+
+
+SIM2REAL_PARAMS = tuple(p.name for p in _sim2real())
+"""Names of the sim-to-real parameters (appended after the paper's in every level vector)."""
+INTEGER_PARAMS = frozenset(p.name for p in _sim2real() if p.integer)
+"""Level parameters that take whole values only (their ROS parameters are integers)."""
+
+
+def typed_value(name: str, value: float) -> 'float | int':
+    """``value`` of level parameter ``name`` as its parameter type: int for integer ones."""
+    return int(round(float(value))) if name in INTEGER_PARAMS else float(value)
+
+
+_PAPER = ((_gravity(), _gear()), ('gravity', 'gear_scale'))
+
 # env id -> (exposed parameters, parameters a curriculum varies by default)
 KNOWN_ENVS: dict[str, tuple[tuple[ParamSpec, ...], tuple[str, ...]]] = {
-    'HalfCheetah-v5': ((_gravity(), _gear()), ('gravity', 'gear_scale')),
-    'Ant-v5': ((_gravity(), _gear()), ('gravity', 'gear_scale')),
-    'Hopper-v5': ((_gravity(), _gear()), ('gravity', 'gear_scale')),
-    'Walker2d-v5': ((_gravity(), _gear()), ('gravity', 'gear_scale')),
-    'Humanoid-v5': ((_gravity(), _gear()), ('gravity', 'gear_scale')),
-    'Swimmer-v5': ((_viscosity(), _density(), _gear()), ('viscosity', 'gear_scale')),
+    'HalfCheetah-v5': (_PAPER[0] + _sim2real(), _PAPER[1]),
+    'Ant-v5': (_PAPER[0] + _sim2real(), _PAPER[1]),
+    'Hopper-v5': (_PAPER[0] + _sim2real(), _PAPER[1]),
+    'Walker2d-v5': (_PAPER[0] + _sim2real(), _PAPER[1]),
+    'Humanoid-v5': (_PAPER[0] + _sim2real(), _PAPER[1]),
+    # Swimmer-v5: no contacts (every geom has contype 0) and no joint damping.
+    'Swimmer-v5': ((_viscosity(), _density(), _gear()) + _sim2real(False, False),
+                   ('viscosity', 'gear_scale')),
+}
+
+VARY_PRESETS: dict[str, tuple[str, ...]] = {
+    'sim2real': ('gear_scale', 'friction_scale', 'mass_scale', 'action_delay', 'obs_noise_std'),
+    'sim2real_physics': ('gear_scale', 'friction_scale', 'mass_scale', 'damping_scale'),
+    'sim2real_signal': ('action_delay', 'obs_noise_std', 'action_noise_std'),
+}
+"""Named sets of varied parameters (``varied: [sim2real]``, ``ued-ros train --vary sim2real``);
+a preset's names an env does not have are left out (Swimmer: no friction). ``paper`` is the
+env's default (gravity and gear; Swimmer viscosity and gear)."""
+
+# Sim-to-real test levels: value per parameter (scale factors as factors, delay in periods,
+# noise std absolute); parameters an env does not have are left out (Swimmer: friction).
+SIM2REAL_LEVELS: dict[int, dict[str, float]] = {
+    1: {'action_delay': 1, 'obs_noise_std': 0.01, 'friction_scale': 0.7},
+    2: {'action_delay': 2, 'obs_noise_std': 0.02, 'friction_scale': 0.7, 'mass_scale': 1.2},
+    3: {'action_delay': 3, 'obs_noise_std': 0.05, 'friction_scale': 0.7, 'mass_scale': 1.2,
+        'gear_scale': 0.78},
 }
 
 # Table 3 of the paper: fractional change of (gravity or viscosity, gear).
@@ -259,6 +439,11 @@ class LevelSpace:
             raw = [full[n] for n in self.names]
         else:
             raw = list(np.asarray(values, dtype=object).ravel())
+            legacy = len([p for p in self.params if p.name not in SIM2REAL_PARAMS])
+            if len(raw) == legacy < len(self.params):
+                # A vector stored before the sim-to-real parameters existed (a checkpoint):
+                # they come last in every level vector, so they take their defaults.
+                raw += [p.default for p in self.params[legacy:]]
             if len(raw) != len(self.params):
                 raise LevelError(
                     f'{self.env_id}: a level has {len(self.params)} values '
@@ -272,11 +457,19 @@ class LevelSpace:
         return bool(np.all(v >= self.train_low - atol) and np.all(v <= self.train_high + atol))
 
     # -- the curriculum's view: varied dims in the unit cube --------------------------------
+    @property
+    def float_names(self) -> tuple[str, ...]:
+        """Names of the continuous (not :attr:`ParamSpec.integer`) parameters."""
+        return tuple(p.name for p in self.params if not p.integer)
+
     def to_unit(self, level: Level) -> np.ndarray:
-        """Varied values mapped to [0, 1] over the training box (may exceed it outside)."""
-        idx = self.varied_index
-        lo, hi = self.train_low[idx], self.train_high[idx]
-        return (level.vector[idx] - lo) / (hi - lo)
+        """Varied values mapped to [0, 1] over the training box (may exceed it outside).
+
+        Integer parameters map to the centre of their value's bin (:meth:`ParamSpec.to_unit`).
+        """
+        v = level.vector
+        return np.array([self.spec(n).to_unit(v[i])
+                         for n, i in zip(self.varied, self.varied_index)], dtype=np.float64)
 
     def from_unit(self, unit: 'Sequence[float] | np.ndarray') -> Level:
         """Level whose varied values are ``unit`` in [0, 1] (clipped) over the training box."""
@@ -285,9 +478,9 @@ class LevelSpace:
             raise LevelError(
                 f'{self.env_id}: a unit vector has {self.dim} entries ({", ".join(self.varied)})'
                 f'; got shape {u.shape}')
-        idx = self.varied_index
         values = self.defaults.copy()
-        values[idx] = self.train_low[idx] + u * (self.train_high[idx] - self.train_low[idx])
+        for k, (name, i) in enumerate(zip(self.varied, self.varied_index)):
+            values[i] = self.spec(name).from_unit(u[k])
         return self.make(values)
 
     def sample(self, rng: np.random.Generator) -> Level:
@@ -299,14 +492,27 @@ class LevelSpace:
         """Edit ``num_edits`` varied parameters by a uniform step in +-``step`` of the box width.
 
         The result is clipped to the training box (ACCEL's mutation operator on continuous
-        parameters).
+        parameters). An integer parameter moves on its grid instead: by one value, down where
+        the step's draw is negative, else up; towards the inside where that would leave the
+        training range (so an edit always changes it).
         """
         if num_edits < 1:
             raise LevelError(f'num_edits must be >= 1; got {num_edits}')
         u = np.clip(self.to_unit(level), 0.0, 1.0)
         which = rng.choice(self.dim, size=min(num_edits, self.dim), replace=False)
-        u[which] += rng.uniform(-step, step, size=which.shape)
-        return self.from_unit(np.clip(u, 0.0, 1.0))
+        steps = rng.uniform(-step, step, size=which.shape)
+        u[which] += steps
+        child = self.from_unit(np.clip(u, 0.0, 1.0))
+        moved = {}
+        for k, d in zip(which, steps):
+            spec = self.spec(self.varied[k])
+            if spec.integer:
+                v = float(np.clip(level[spec.name], spec.train_low, spec.train_high))
+                new = v - 1.0 if d < 0 else v + 1.0
+                if not spec.train_low <= new <= spec.train_high:
+                    new = v + 1.0 if d < 0 else v - 1.0
+                moved[spec.name] = float(np.clip(new, spec.train_low, spec.train_high))
+        return self.make({**child.as_dict(), **moved}) if moved else child
 
     def with_varied(self, varied: Iterable[str]) -> 'LevelSpace':
         """Same parameters, another varied subset."""
@@ -328,8 +534,32 @@ def _read_model_defaults(env_id: str) -> tuple[ParamSpec, ...]:
         specs.append(_viscosity(float(model.opt.viscosity)))
     if model.opt.density > 0:
         specs.append(_density(float(model.opt.density)))
+    contype, conaffinity = model.geom_contype, model.geom_conaffinity
+    contacts = bool(((contype[:, None] & conaffinity[None, :]) != 0).any()) or model.npair > 0
+    damped = bool((model.dof_damping > 0).any())
     env.close()
-    return tuple(specs)
+    return tuple(specs) + _sim2real(contacts, damped)
+
+
+def resolve_varied(names: Iterable[str], params: Sequence[ParamSpec],
+                   default: Sequence[str]) -> tuple[str, ...]:
+    """Expand preset names (:data:`VARY_PRESETS`, ``paper``) in ``names``; keep the order.
+
+    A preset contributes the names the env has; a plain name is kept as given (the level
+    space refuses an unknown one, listing the allowed names and presets).
+    """
+    have = {p.name for p in params}
+    out: list[str] = []
+    for name in names:
+        name = str(name).strip()
+        if name == 'paper':
+            expanded = tuple(default)
+        elif name in VARY_PRESETS:
+            expanded = tuple(n for n in VARY_PRESETS[name] if n in have)
+        else:
+            expanded = (name,)
+        out += [n for n in expanded if n not in out]
+    return tuple(out)
 
 
 def level_space(env_id: str, varied: 'Iterable[str] | None' = None) -> LevelSpace:
@@ -337,7 +567,9 @@ def level_space(env_id: str, varied: 'Iterable[str] | None' = None) -> LevelSpac
 
     The six environments of the paper are defined above. Any other Gymnasium MuJoCo
     environment (e.g. ``InvertedPendulum-v5``) gets gravity and gear_scale (plus viscosity and
-    density where the model has a medium), with defaults read from its model.
+    density where the model has a medium), with defaults read from its model, and the
+    sim-to-real parameters (friction only where the model has contacts, damping only where a
+    dof is damped). ``varied`` may name presets (:data:`VARY_PRESETS`, ``paper``).
     """
     if env_id in KNOWN_ENVS:
         params, default_varied = KNOWN_ENVS[env_id]
@@ -350,7 +582,16 @@ def level_space(env_id: str, varied: 'Iterable[str] | None' = None) -> LevelSpac
             raise UnknownNameError('environment', env_id, mujoco or sorted(KNOWN_ENVS))
         params = _read_model_defaults(env_id)
         default_varied = ('gravity', 'gear_scale')
-    return LevelSpace(env_id, params, tuple(varied) if varied is not None else default_varied)
+    if varied is None:
+        return LevelSpace(env_id, params, default_varied)
+    names = resolve_varied(varied, params, default_varied)
+    have = {p.name for p in params}
+    for name in names:
+        if name not in have:
+            raise UnknownNameError(
+                f'level parameter or preset of {env_id}', name,
+                [p.name for p in params] + ['paper', *VARY_PRESETS])
+    return LevelSpace(env_id, params, names)
 
 
 def transfer_level(space: LevelSpace, k: int, swimmer_fluid: str = 'viscosity') -> Level:
@@ -368,3 +609,16 @@ def transfer_level(space: LevelSpace, k: int, swimmer_fluid: str = 'viscosity') 
         raise UnknownNameError(f'transfer parameter of {space.env_id}', target, space.names)
     base = space.spec(target).default
     return space.make({target: base * (1.0 + first), 'gear_scale': 1.0 + gear})
+
+
+def sim2real_level(space: LevelSpace, k: int) -> Level:
+    """Sim-to-real test level ``k`` (1-3) of :data:`SIM2REAL_LEVELS`.
+
+    1: delay 1 period, observation noise 0.01, friction -30 %; 2: delay 2, noise 0.02, friction
+    -30 %, mass +20 %; 3: delay 3 (outside the training range 0..2), noise 0.05, friction
+    -30 %, mass +20 %, gear -22 %. Parameters the env does not have are left out.
+    """
+    if k not in SIM2REAL_LEVELS:
+        raise LevelError(f'sim-to-real level must be one of {sorted(SIM2REAL_LEVELS)}; '
+                         f'got {k!r}')
+    return space.make({n: v for n, v in SIM2REAL_LEVELS[k].items() if n in space.names})

@@ -18,6 +18,14 @@ a *robot* rather than a lockstep simulator:
 - **Observation noise** (``obs_noise_std``): Gaussian, absolute, in joint units (rad, m,
   rad/s, m/s), added to the published joint positions and velocities and to the odometry
   position and twist (not the orientation) - never to the physics state.
+- **The level's delay and noise** (``action_delay``, ``obs_noise_std``, ``action_noise_std``;
+  :mod:`ued_ros.core.levels`) come on top, applied by the same
+  :class:`~ued_ros.core.sim2real.SignalChain` as in the lockstep simulator (inside
+  :class:`~ued_ros.core.envs.LevelEnv`): the env action of the held command passes a delay line
+  of ``action_delay`` control periods (and the action noise) before MuJoCo gets it. With a
+  command every period the total delay is ``ceil(latency_ms / dt) + action_delay`` periods.
+  The level's observation noise and ``obs_noise_std`` of the settings are independent
+  Gaussians on the same readings: one draw of std ``hypot(settings std, level std)``.
 - **Actuator mismatch.** Commands are efforts in joint units; they become env actions with the
   model's *nominal* gear (:meth:`~ued_ros.core.obs_mapping.RobotInterface.effort_to_action`),
   and MuJoCo multiplies by the level's gear, so ``gear_scale`` acts as motors that are weaker
@@ -50,6 +58,7 @@ from ued_ros.core.envs import LevelEnv
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.levels import Level, LevelSpace, level_space
 from ued_ros.core.obs_mapping import RobotInterface, RobotState, robot_interface, robot_state
+from ued_ros.core.sim2real import gaussian_noise
 from ued_ros.core.transfer import DEFAULT_SEED
 
 __all__ = [
@@ -145,7 +154,8 @@ class RealTimeRobot:
         self.joints: tuple[str, ...] = tuple(joints) if joints else self.iface.actuated
         self.num_commands = len(self.order)
         self.seed = int(seed)
-        self.env = LevelEnv(env_id, self.space, max_episode_steps, obs_mode)
+        # Observation noise is drawn here, on the sensor readings (observe), not by the env.
+        self.env = LevelEnv(env_id, self.space, max_episode_steps, obs_mode, obs_noise=False)
         self.dt = self.iface.dt
         self._effort_index = np.array(
             [self.iface.joints.index(name) for name in self.iface.actuated], np.int64)
@@ -249,8 +259,8 @@ class RealTimeRobot:
         """
         self._take_due(now)
         action = self.action()
-        self._ctrl = action
         _, reward, terminated, truncated, fault = self.env.step(action)
+        self._ctrl = self.env.applied_action  # after the level's delay line and action noise
         self.episode_return += reward
         self.episode_length += 1
         self.total_steps += 1
@@ -299,23 +309,31 @@ class RealTimeRobot:
         """The published state: :meth:`true_state` plus this episode's observation noise.
 
         Fresh noise on every call (each call is one sensor reading); orientation is never
-        noised (it stays a unit quaternion).
+        noised (it stays a unit quaternion). Its std is :attr:`obs_noise_std`.
         """
         state = self.true_state()
-        std = self.settings.obs_noise_std
+        std = self.obs_noise_std
         if std <= 0.0:
             return state
         rng = self._noise_rng
         n = len(state.names)
-        position = state.position + rng.normal(0.0, std, n)
-        velocity = state.velocity + rng.normal(0.0, std, n)
+        position = state.position + gaussian_noise(rng, std, n)
+        velocity = state.velocity + gaussian_noise(rng, std, n)
         if state.base_position is None:
             return RobotState(state.names, position, velocity)
         return RobotState(state.names, position, velocity,
-                          state.base_position + rng.normal(0.0, std, 3),
+                          state.base_position + gaussian_noise(rng, std, 3),
                           state.base_orientation,
-                          state.base_linear + rng.normal(0.0, std, 3),
-                          state.base_angular + rng.normal(0.0, std, 3))
+                          state.base_linear + gaussian_noise(rng, std, 3),
+                          state.base_angular + gaussian_noise(rng, std, 3))
+
+    @property
+    def obs_noise_std(self) -> float:
+        """Std of this episode's sensor noise: the settings' and the level's, combined.
+
+        Two independent Gaussians add to one of std ``hypot(settings, level)``.
+        """
+        return math.hypot(self.settings.obs_noise_std, self.env.signals.obs_noise_std)
 
     def joint_efforts(self) -> np.ndarray:
         """Effort per JointState joint applied at the last step (joint units; 0 if unactuated).
