@@ -61,13 +61,19 @@ def test_report_section_pools_seeds(tmp_path):
         write_result(run / 'deploy_eval.json', {
             'format': DEPLOY_EVAL_FORMAT, 'trigger': 'timer',
             'cells': [summarize_cell(cell, [a, b], [1, 1], [True, False], [250.0])]})
+    # A second file of run s1 (e.g. --out deploy_eval_default.json): its episodes join s1's.
+    write_result(tmp_path / 's1' / 'deploy_eval_default.json', {
+        'format': DEPLOY_EVAL_FORMAT, 'trigger': 'timer',
+        'cells': [summarize_cell(cell, [500.0], [1], [False], [250.0])]})
     lines, rows = report_section([('Hopper-v5', 'dr', tmp_path / 's0'),
                                   ('Hopper-v5', 'dr', tmp_path / 's1'),
                                   ('Hopper-v5', 'plr', tmp_path / 'missing')])
     assert len(rows) == 1
     r = rows[0]
-    assert r['seeds'] == 2 and r['episodes'] == 4 and r['fell'] == 2
-    assert r['mean'] == 250.0  # (100 + 200 + 300 + 400) / 4
-    assert r['ratio'] == 1.0 and r['ci_over'] == 'models'
-    assert any(line.startswith('| Hopper-v5 | dr | default | 0 | 0 | 2 | 250.0') for line in lines)
+    assert r['seeds'] == 2 and r['episodes'] == 5 and r['fell'] == 2
+    assert r['mean'] == 300.0  # (100 + 200 + 300 + 400 + 500) / 5
+    assert r['lockstep_mean'] == 250.0 and r['ratio'] == 1.2  # 300 / 250
+    assert r['ci_over'] == 'models'
+    assert any(line.startswith('| Hopper-v5 | dr | timer | default | 0 | 0 | 2 | 300.0')
+               for line in lines)
     assert report_section([('Hopper-v5', 'dr', tmp_path / 'missing')]) == ([], [])

@@ -126,17 +126,31 @@ def write_result(path: 'str | os.PathLike[str]', result: Mapping[str, Any]) -> N
     path.with_suffix('.md').write_text(format_table(result) + '\n')
 
 
-def load_result(run_dir: 'str | os.PathLike[str]', role: str = 'protagonist'
-                ) -> 'dict[str, Any] | None':
-    """The run's deploy_eval.json, or None when there is none or it has another format."""
-    path = deploy_eval_path(run_dir, role)
-    if not path.is_file():
-        return None
+def _read(path: pathlib.Path) -> 'dict[str, Any] | None':
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) and data.get('format') == DEPLOY_EVAL_FORMAT else None
+
+
+def load_result(run_dir: 'str | os.PathLike[str]', role: str = 'protagonist'
+                ) -> 'dict[str, Any] | None':
+    """The run's deploy_eval.json, or None when there is none or it has another format."""
+    path = deploy_eval_path(run_dir, role)
+    return _read(path) if path.is_file() else None
+
+
+def load_results(run_dir: 'str | os.PathLike[str]', role: str = 'protagonist'
+                 ) -> list[dict[str, Any]]:
+    """Every deploy-eval result of ``role`` in the run directory (``deploy_eval*.json``: the
+    default file and any written there with ``--out``), in file-name order."""
+    out = []
+    for path in sorted(pathlib.Path(run_dir).glob('deploy_eval*.json')):
+        data = _read(path)
+        if data is not None and data.get('role', 'protagonist') == role:
+            out.append(data)
+    return out
 
 
 def _f(v: Any, digits: int = 1) -> str:
@@ -170,7 +184,9 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
                    role: str = 'protagonist') -> tuple[list[str], list[dict[str, Any]]]:
     """Markdown lines and CSV rows of the deploy-eval results of ``(env, algo, run_dir)``.
 
-    Cells of the same env, algorithm, level, latency and noise are pooled over runs (seeds):
+    Every ``deploy_eval*.json`` of a run counts (:func:`load_results`). Cells of the same env,
+    algorithm, trigger, level, latency and noise are pooled over runs (seeds), a run's episodes
+    of a cell from all its files forming one model:
     real-time mean [95 % bootstrap CI, over seeds when there are two or more], the lockstep mean
     and their ratio. Returns ``([], [])`` when no run has a deploy_eval.json.
     """
@@ -178,24 +194,13 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
 
     pooled: dict[tuple, dict[str, Any]] = {}
     for env, algo, run_dir in run_dirs:
-        result = load_result(run_dir, role)
-        if result is None:
-            continue
-        for c in result.get('cells', []):
-            key = (env, algo, c['level'], float(c['latency_ms']), float(c['noise']))
-            p = pooled.setdefault(key, {'real': [], 'lock': [], 'p99': [], 'safe': 0,
-                                        'fell': 0, 'n': 0, 'trigger': result.get('trigger')})
-            p['real'].append([r for r in c.get('returns', []) if r is not None])
-            p['lock'] += [r for r in c.get('lockstep_returns', []) if r is not None]
-            p['p99'].append(c.get('period_p99_ms') or math.nan)
-            p['safe'] += int(c.get('safe_commands') or 0)
-            p['fell'] += sum(bool(f) for f in c.get('fell', []))
-            p['n'] += len(c.get('returns', []))
+        for result in load_results(run_dir, role):
+            _pool(pooled, env, algo, str(run_dir), result)
     if not pooled:
         return [], []
     rows = []
-    for (env, algo, level, lat, noise), p in sorted(pooled.items()):
-        stats = cell_stats(p['real'])
+    for (env, algo, level, lat, noise, trigger), p in sorted(pooled.items()):
+        stats = cell_stats(list(p['real'].values()))
         lock = float(np.mean(p['lock'])) if p['lock'] else math.nan
         mean = stats.mean if stats else math.nan
         rows.append({'env': env, 'algo': algo, 'level': level, 'latency_ms': lat,
@@ -206,18 +211,38 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
                      'ratio': mean / lock if abs(lock) > 1e-9 else math.nan,
                      'fell': p['fell'], 'period_p99_ms': float(np.nanmax(p['p99']))
                      if not all(math.isnan(x) for x in p['p99']) else math.nan,
-                     'safe_commands': p['safe'], 'trigger': p['trigger']})
+                     'safe_commands': p['safe'], 'trigger': trigger})
     lines = ['## Real-time deployment (`ued-ros deploy-eval`)', '',
              'The deploy node drives the real-time robot stand-in through `joint_states` -> '
              '`effort_controller/commands`; lockstep = the same checkpoints on the same levels '
-             'and seeds without ROS. Ratio = real-time mean / lockstep mean.', '',
-             '| env | algo | level | latency ms | noise | seeds | real-time [95 % CI] | '
+             'and seeds without ROS. Ratio = real-time mean / lockstep mean. Cells of one run '
+             'with the same level, latency, noise and trigger are pooled (e.g. a 10-episode '
+             'check of the default level and the grid\'s episodes of it).', '',
+             '| env | algo | trigger | level | latency ms | noise | seeds | real-time [95 % CI] | '
              'lockstep | ratio | fell | p99 period ms | safe cmds |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         lines.append(
-            f'| {r["env"]} | {r["algo"]} | {r["level"]} | {r["latency_ms"]:g} | {r["noise"]:g} | '
+            f'| {r["env"]} | {r["algo"]} | {r["trigger"]} | {r["level"]} | {r["latency_ms"]:g} | '
+            f'{r["noise"]:g} | '
             f'{r["seeds"]} | {_f(r["mean"])} [{_f(r["ci_low"])}, {_f(r["ci_high"])}] | '
             f'{_f(r["lockstep_mean"])} | {_f(r["ratio"], 2)} | {r["fell"]}/{r["episodes"]} | '
             f'{_f(r["period_p99_ms"], 2)} | {r["safe_commands"]} |')
     return lines + [''], rows
+
+
+def _pool(pooled: dict, env: str, algo: str, run: str, result: Mapping[str, Any]) -> None:
+    """Add the cells of one deploy-eval result to ``pooled`` (keyed by env, algo, cell)."""
+    for c in result.get('cells', []):
+        key = (env, algo, c['level'], float(c['latency_ms']), float(c['noise']),
+               str(result.get('trigger')))
+        p = pooled.setdefault(key, {'real': {}, 'lock': [], 'p99': [], 'safe': 0, 'fell': 0,
+                                    'n': 0})
+        # One model per run: its episodes of this cell, from every file of the run.
+        p['real'].setdefault(run, []).extend(
+            r for r in c.get('returns', []) if r is not None)
+        p['lock'] += [r for r in c.get('lockstep_returns', []) if r is not None]
+        p['p99'].append(c.get('period_p99_ms') or math.nan)
+        p['safe'] += int(c.get('safe_commands') or 0)
+        p['fell'] += sum(bool(f) for f in c.get('fell', []))
+        p['n'] += len(c.get('returns', []))
