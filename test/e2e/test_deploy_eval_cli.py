@@ -9,6 +9,8 @@ import pytest
 
 from ued_test_helpers import BIN, write_policy_checkpoint
 
+from ued_ros.core.levels import level_space
+
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 
@@ -33,9 +35,9 @@ def test_deploy_eval_table_bag_and_lockstep_ratio(ros_env, tmp_path):
     for c in cells.values():
         assert len(c['returns']) == 2 and all(np.isfinite(c['returns']))
         assert c['episode_index'] == [0, 1]  # numbered from the reset, seeds 10000, 10001
-        assert c['params'] == pytest.approx(
+        assert c['params'] == pytest.approx(level_space('Hopper-v5').make(
             {'gravity': 9.81 * (1.33 if c['level'] == 'level3' else 1.0),
-             'gear_scale': 0.55 if c['level'] == 'level3' else 1.0})
+             'gear_scale': 0.55 if c['level'] == 'level3' else 1.0}).as_dict())
         assert 4.0 < c['period_p50_ms'] < 12.0  # 125 Hz control: 8 ms
     for level in ('default', 'level3'):
         # Same checkpoint, level and seeds, no latency: real time reproduces lockstep closely

@@ -14,7 +14,7 @@ msgs = pytest.importorskip('ued_ros_msgs.msg')
 from rclpy.parameter import Parameter  # noqa: E402
 
 from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, ORIGINS,  # noqa: E402
-                                 TEACHER_ORIGINS)
+                                 SIM2REAL_PARAMS, TEACHER_ORIGINS)
 
 
 @pytest.fixture
@@ -62,8 +62,8 @@ def test_outside_level_set_is_labelled_manual(sim):
     assert res.successful, res.reason
     second = _labels(sim, 0)['level_id']
     assert second > labels['level_id']
-    assert sim.slots.pending[0].level.as_dict() == pytest.approx(
-        {'gravity': 12.5, 'gear_scale': 0.8})
+    assert sim.slots.pending[0].level.as_dict() == pytest.approx(sim.space.make(
+        {'gravity': 12.5, 'gear_scale': 0.8}).as_dict())  # the sim-to-real ones: default
     # learn given in the same set is kept.
     res = sim.set_parameters_atomically([Parameter('env_1.gravity', value=8.0),
                                          Parameter('env_1.learn', value=False)])
@@ -79,7 +79,8 @@ def test_curriculum_atomic_set_keeps_the_teacher_label(sim):
     assert res.successful, res.reason
     p = sim.slots.pending[1]
     assert (p.level_id, p.origin, p.learn, p.episode_index) == (7, 'new', False, 3)
-    assert p.level.as_dict() == pytest.approx({'gravity': 11.0, 'gear_scale': 1.1})
+    assert p.level.as_dict() == pytest.approx(sim.space.make(
+        {'gravity': 11.0, 'gear_scale': 1.1}).as_dict())  # the sim-to-real ones: default
 
 
 @pytest.mark.parametrize('params, words', [
@@ -128,7 +129,8 @@ def test_resend_period_checked_at_start_up(ctx):
 
 # Parameters applied live (everything else is read at start-up only, hence read-only).
 LIVE = {'simulator': {'resend_period_s'}}
-SLOT_LIVE = ('gravity', 'gear_scale', 'level_id', 'learn', 'origin', 'episode_index')
+SLOT_LIVE = ('gravity', 'gear_scale', 'level_id', 'learn', 'origin', 'episode_index',
+             *SIM2REAL_PARAMS)
 
 
 def _nodes(ctx, tmp_path):
@@ -234,3 +236,25 @@ def test_manual_level_keeps_its_episode_against_a_later_curriculum_set(sim):
     res = sim.set_parameters_atomically(teacher_set(0, 6, 1))
     assert res.successful, res.reason
     assert (sim.slots.pending[0].level_id, sim.slots.pending[0].origin) == (6, 'replay')
+
+
+def test_integer_level_parameter_has_an_integer_descriptor(sim):
+    """action_delay is whole control periods: an integer ROS parameter with the schema range."""
+    from rcl_interfaces.msg import ParameterType
+
+    [desc] = sim.describe_parameters(['env_0.action_delay'])
+    assert desc.type == ParameterType.PARAMETER_INTEGER
+    assert (desc.integer_range[0].from_value, desc.integer_range[0].to_value) == (0, 4)
+    assert sim.get_parameter('env_0.action_delay').value == 0
+    res = sim.set_parameters_atomically([
+        Parameter('env_1.action_delay', value=2), Parameter('env_1.friction_scale', value=0.7),
+        Parameter('env_1.obs_noise_std', value=0.02), Parameter('env_1.level_id', value=9),
+        Parameter('env_1.origin', value='dr')])
+    assert res.successful, res.reason
+    level = sim.slots.pending[1].level
+    assert (level['action_delay'], level['friction_scale'], level['obs_noise_std']) == \
+        (2.0, 0.7, 0.02)
+    [res] = sim.set_parameters([Parameter('env_0.action_delay', value=5)])
+    assert not res.successful
+    [res] = sim.set_parameters([Parameter('env_0.action_delay', value=1.0)])
+    assert not res.successful                  # a double for an integer parameter

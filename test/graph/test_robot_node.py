@@ -17,6 +17,8 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 msgs = pytest.importorskip('ued_ros_msgs.msg')
 
+from ued_ros.core.levels import level_space  # noqa: E402
+
 pytestmark = pytest.mark.graph
 
 ROBOT = str(pathlib.Path(sys.executable).with_name('robot'))
@@ -139,7 +141,7 @@ def test_robot_node(robot_proc):
         assert 1 <= first.length <= MAX_STEPS and not first.fault
         assert math.isnan(first.mean_value) and math.isnan(first.l1_value_loss)
         assert dict(zip(first.level.names, first.level.values)) == pytest.approx(
-            {'gravity': 9.81, 'gear_scale': 1.0})
+            level_space('Hopper-v5').default_level().as_dict())
 
         # A command of the wrong length is rejected, counted and logged.
         c.command([1.0, 2.0])
@@ -182,7 +184,7 @@ def test_robot_node(robot_proc):
         ep = c.spin_until(lambda: [e for e in c.episodes if e.episode_index == 0], 10,
                           'episode 0 after the reset')[0]
         assert dict(zip(ep.level.names, ep.level.values)) == pytest.approx(
-            {'gravity': 9.81 * 1.33, 'gear_scale': 0.55})
+            level_space('Hopper-v5').make({'gravity': 9.81 * 1.33, 'gear_scale': 0.55}).as_dict())
 
         # Paused: states keep coming at the rate, the physics stands still.
         assert c.set_param('paused', True).successful

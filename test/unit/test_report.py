@@ -427,3 +427,49 @@ def test_sweep_plans_skip_finished_runs_and_refuse_other_configs(tmp_path):
     finish('InvertedPendulum-v5_dr_s0', 5)
     with pytest.raises(ConfigError, match='steps is 5, requested 1000.*another --out'):
         S.plan_runs(scale, ['dr', 'accel'], tmp_path)
+
+
+def test_level_trends_have_one_panel_per_varied_parameter(tmp_path, monkeypatch):
+    """A run with ``varied: [sim2real]``: five trend series and five panels (3 + 2)."""
+    rng = np.random.default_rng(1)
+    run = _synthetic_run(tmp_path, 'dr', 0, rng=rng)
+    names = ['gear_scale', 'friction_scale', 'mass_scale', 'action_delay', 'obs_noise_std']
+    (run / 'params.yaml').write_text(
+        '/**/policy:\n  ros__parameters:\n    eval_interval: 100\n'
+        '/**/teacher:\n  ros__parameters:\n    varied: [sim2real]\n')
+    n = 203
+    _write_csv(run / 'logs' / 'teacher_levels.csv',
+               ['role', 'slot', 'episode_index', 'level_id', 'origin', 'learn', *names],
+               [['protagonist', 0, i, i + 1, 'dr', 1, rng.uniform(0.7, 1.3),
+                 rng.uniform(0.7, 1.3), rng.uniform(0.7, 1.3), int(rng.integers(3)),
+                 rng.uniform(0, 0.05)] for i in range(n)])
+    trends = R._level_trends([R.load_run(run)], 'protagonist')
+    by_param, specs, _ = trends['Hopper-v5']
+    assert list(by_param) == names
+    delay = by_param['action_delay']['dr']['raw']
+    assert delay.size and np.all((0 <= delay) & (delay <= 2))
+    figures = []
+    monkeypatch.setattr(R, '_finish', lambda fig, *a, **k: figures.append(fig))
+    R.plot_level_trends('Hopper-v5', by_param, specs, tmp_path / 'trend.png', 100.0)
+    axes = [ax for ax in figures[0].axes if ax.get_visible()]
+    assert [ax.get_title() for ax in axes] == [f'Hopper-v5: {p}' for p in names]
+    assert axes[3].get_ylabel() == 'action_delay [control periods]'
+
+
+def test_sim2real_levels_are_named_but_not_in_the_standard_evaluation():
+    space = level_space('Hopper-v5')
+    assert list(T.named_levels(space)) == ['default', 'level1', 'level2', 'level3']
+    levels = T.resolve_levels(space, ['sim2real'])
+    assert list(levels) == ['sim2real1', 'sim2real2', 'sim2real3']
+    assert levels['sim2real2'].as_dict() == space.make(
+        {'action_delay': 2, 'obs_noise_std': 0.02, 'friction_scale': 0.7,
+         'mass_scale': 1.2}).as_dict()
+    name, level = T.parse_level_spec(space, 'sim2real1,friction_scale=0.6')
+    assert name == 'sim2real1+friction_scale=0.6'
+    assert (level['friction_scale'], level['action_delay']) == (0.6, 1.0)
+    assert T.parse_assignments(['action_delay=2', 'mass_scale=1.4'], space) == \
+        {'action_delay': 2.0, 'mass_scale': 1.4}
+    with pytest.raises(LevelError, match="'action_delay' = 0.5 is not whole"):
+        T.parse_assignments(['action_delay=0.5'], space)
+    with pytest.raises(UnknownNameError, match="'sim2real4'; allowed: .*sim2real3"):
+        T.resolve_levels(space, ['sim2real4'])

@@ -279,3 +279,24 @@ def test_chain_streams_are_independent():
         both.append(chain.observation(np.zeros(2)))
     np.testing.assert_array_equal(only_obs, both)
     assert chain.active and chain.delay.periods == 0
+
+
+# -- evaluation levels ------------------------------------------------------------------------
+
+def test_evaluation_applies_the_levels_delay_and_noise():
+    """A PD controller that balances InvertedPendulum for 300 steps fails under delay 2."""
+    from ued_ros.core.evaluation import evaluate
+
+    space = level_space('InvertedPendulum-v5')
+
+    def act(obs):
+        return np.clip([obs[0] + 10.0 * obs[1] + obs[2] + obs[3]], -3.0, 3.0)
+
+    def returns(**values):
+        return evaluate(act, 'InvertedPendulum-v5', space.make(values), episodes=3,
+                        max_episode_steps=300).returns
+
+    assert returns() == returns(action_delay=1) == (300.0,) * 3
+    assert returns(action_delay=2) == (34.0, 35.0, 27.0)          # measured, seeds 10000-2
+    assert max(returns(obs_noise_std=0.2)) < 100
+    assert returns(obs_noise_std=0.2) == returns(obs_noise_std=0.2)   # seeded per episode

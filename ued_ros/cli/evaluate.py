@@ -7,6 +7,8 @@ Examples::
     ued-ros evaluate runs/Hopper-v5_accel_s0 --level level3 --episodes 20
     ued-ros evaluate runs/x/checkpoints/policy_protagonist.pt --set gravity=12 --set gear_scale=0.6
     ued-ros evaluate runs/Swimmer-v5_dr_s0 --level level2_density --json
+    ued-ros evaluate runs/Hopper-v5_dr_s0 --level sim2real --json      # sim2real1-3
+    ued-ros evaluate runs/Hopper-v5_dr_s0 --set friction_scale=0.6 --set action_delay=2
 """
 
 from __future__ import annotations
@@ -30,8 +32,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                     'the unmodified env and transfer levels 1-3 of the paper\'s Table 3 (and '
                     'Swimmer\'s density variants), written to RUN_DIR/transfer.json.',
         epilog='Level names: default, level1, level2, level3 (Swimmer also level1_density ..'
-               ' level3_density). --set values must lie in the schema\'s allowed range '
-               '(0.5x-1.5x of the default).')
+               ' level3_density), sim2real1 .. sim2real3 (sim-to-real test levels; sim2real: '
+               'all three). --set takes any level parameter of the schema (gravity, '
+               'gear_scale, friction_scale, mass_scale, damping_scale, action_delay, '
+               'obs_noise_std, action_noise_std; Swimmer viscosity, density) and must lie in '
+               'its allowed range (0.5x-1.5x of the default; action_delay 0-4 periods, '
+               'obs_noise_std 0-0.2).')
     p.add_argument('target', metavar='RUN_DIR|CHECKPOINT',
                    help='a run directory or a checkpoints/policy_<role>.pt file')
     p.add_argument('--level', action='append', default=[], dest='levels', metavar='NAME',
@@ -56,8 +62,20 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def format_result(result: dict[str, Any]) -> str:
     """Human-readable table of an evaluation result."""
+    from ued_ros.core.errors import UedError
+
     levels = result['levels']
     names = list(next(iter(levels.values()))['params']) if levels else []
+    try:  # columns: the parameters some level changes (the paper's two at least)
+        from ued_ros.core.levels import level_space
+
+        defaults = dict(zip(level_space(result['env']).names,
+                            level_space(result['env']).defaults.tolist()))
+        changed = [n for n in names if any(r['params'].get(n) != defaults.get(n)
+                                           for r in levels.values())]
+        names = [n for n in names if n in changed or n in names[:2]]
+    except UedError:
+        pass
     head = (f'{result["env"]} {result.get("algo") or ""} {result["role"]}, checkpoint at '
             f'{result["checkpoint_steps"]} steps, {result["episodes"]} episodes per level '
             f'(time limit {result.get("max_episode_steps") or "env default"})').replace('  ', ' ')

@@ -80,6 +80,7 @@ __all__ = [
     'VARY_PRESETS',
     'INTEGER_PARAMS',
     'level_space',
+    'resolve_varied',
     'transfer_level',
     'sim2real_level',
     'typed_value',

@@ -845,11 +845,15 @@ def plot_level_trends(env: str, trends: Mapping[str, Mapping[str, dict[str, Any]
     from matplotlib.patches import Patch
 
     params = list(trends)
-    fig, axes = _new_figure(1, max(1, len(params)), w=5.6, h=4.0)
+    ncols = min(3, max(1, len(params)))        # one panel per varied parameter, 3 a row
+    nrows = max(1, math.ceil(len(params) / ncols))
+    fig, axes = _new_figure(nrows, ncols, w=5.6, h=4.0)
+    for k in range(len(params), nrows * ncols):
+        axes[k // ncols][k % ncols].set_visible(False)
     used: dict[str, list[int]] = {}
     windows: dict[tuple[int, 'int | None'], set[str]] = {}
     for i, name in enumerate(params):
-        ax = axes[0][i]
+        ax = axes[i // ncols][i % ncols]
         spec = specs.get(name)
         if spec is not None:
             ax.axhspan(spec.train_low, spec.train_high, color='0.88', alpha=0.5, lw=0)
@@ -874,7 +878,7 @@ def plot_level_trends(env: str, trends: Mapping[str, Mapping[str, dict[str, Any]
     entries: dict[str, Any] = {f'{algo_label(a)} ({_seed_text(n)})':
                                Line2D([], [], color=_color(a), lw=2) for a, n in used.items()}
     entries['default value'] = Line2D([], [], color='k', ls=':', lw=1)
-    entries['training range (±30 %)'] = Patch(color='0.88', alpha=0.5)
+    entries['training range'] = Patch(color='0.88', alpha=0.5)
     foot = [f'Parameters of the protagonist\'s training levels (learn = 1), mean per '
             f'{width:g}-step bin and over seeds (thin); bold: Savitzky-Golay filter, window '
             f'{SAVGOL_WINDOW}, order {SAVGOL_ORDER}.']
@@ -904,9 +908,12 @@ class Report:
 
 
 def _varied_params(run: RunRecord, space: Any) -> list[str]:
+    from ued_ros.core.levels import resolve_varied
+
     varied = _node_param(run.path, 'teacher', 'varied', None)
     names = [v for v in (varied or []) if v]
-    return names or list(space.varied)
+    # Presets ('sim2real', 'paper') as the teacher expanded them.
+    return list(resolve_varied(names, space.params, space.varied)) or list(space.varied)
 
 
 def _level_trends(runs: Sequence[RunRecord], role: str

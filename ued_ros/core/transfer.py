@@ -10,6 +10,11 @@ initial states. Levels:
 - Swimmer only, ``level1_density``..``level3_density``: the same changes applied to the fluid
   density instead of the viscosity (viscosity +-30 % is nearly inert in Swimmer-v5, see
   :mod:`ued_ros.core.levels`);
+- ``sim2real1``..``sim2real3``: the sim-to-real test levels
+  (:data:`ued_ros.core.levels.SIM2REAL_LEVELS`: delay 1 / 2 / 3 control periods, observation
+  noise 0.01 / 0.02 / 0.05, friction -30 %, from level 2 mass +20 %, level 3 gear -22 %). They
+  are evaluated when named (``--level sim2real1``, or ``--level sim2real`` for all three), not
+  in the standard evaluation, so ``transfer.json`` and the Table 3 reports stay as they were;
 - any user level ``{name: value}`` (names missing take their default).
 
 The result of a run directory's standard evaluation is ``<run>/transfer.json`` (protagonist) or
@@ -30,7 +35,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ued_ros.core.errors import CheckpointError, LevelError, UnknownNameError
-from ued_ros.core.levels import Level, LevelSpace, level_space
+from ued_ros.core.levels import (SIM2REAL_LEVELS, Level, LevelSpace, level_space,
+                                 sim2real_level)
 
 __all__ = [
     'DEFAULT_EPISODES',
@@ -48,6 +54,7 @@ __all__ = [
     'parse_level_spec',
     'resolve_levels',
     'run_max_episode_steps',
+    'sim2real_levels',
     'transfer_is_current',
     'transfer_path',
 ]
@@ -162,11 +169,34 @@ def load_policy(path: 'str | os.PathLike[str]') -> LoadedPolicy:
                         agent=agent)
 
 
-def named_levels(space: LevelSpace) -> dict[str, Level]:
-    """'default', 'level1'..'level3' of Table 3 and, for Swimmer, 'level1_density'.."""
+def named_levels(space: LevelSpace, sim2real: bool = False) -> dict[str, Level]:
+    """'default', 'level1'..'level3' of Table 3 and, for Swimmer, 'level1_density'..
+
+    ``sim2real`` adds the sim-to-real test levels 'sim2real1'..'sim2real3'.
+    """
     from ued_ros.core.evaluation import evaluation_levels
 
-    return evaluation_levels(space, 'viscosity')
+    levels = evaluation_levels(space, 'viscosity')
+    if sim2real:
+        levels.update(sim2real_levels(space))
+    return levels
+
+
+def sim2real_levels(space: LevelSpace) -> dict[str, Level]:
+    """'sim2real1'..'sim2real3' (:func:`ued_ros.core.levels.sim2real_level`)."""
+    return {f'sim2real{k}': sim2real_level(space, k) for k in sorted(SIM2REAL_LEVELS)}
+
+
+SIM2REAL_GROUP = 'sim2real'
+"""Level name that stands for all three sim-to-real test levels (``--level sim2real``)."""
+
+
+def _expand_names(names: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    for name in names:
+        out += ([f'sim2real{k}' for k in sorted(SIM2REAL_LEVELS)] if name == SIM2REAL_GROUP
+                else [name])
+    return out
 
 
 def parse_assignments(texts: Sequence[str], space: LevelSpace) -> dict[str, float]:
@@ -196,17 +226,19 @@ def resolve_levels(space: LevelSpace, names: 'Sequence[str] | None' = None,
                    assignments: 'Mapping[str, float] | None' = None) -> dict[str, Level]:
     """The levels to evaluate.
 
-    - neither given: every named level (:func:`named_levels`);
-    - ``names`` only: those named levels;
+    - neither given: every named level of Table 3 (:func:`named_levels`);
+    - ``names`` only: those named levels (Table 3's, 'sim2real1'..'sim2real3', or 'sim2real'
+      for all three);
     - ``assignments`` only: one level 'custom' (defaults plus the assignments);
     - both: each named level with the assignments applied on top ('level2+gravity=12').
     """
-    known = named_levels(space)
     assignments = dict(assignments or {})
     if not names and not assignments:
-        return known
+        return named_levels(space)
     if not names:
         return {'custom': space.make(assignments)}
+    known = named_levels(space, sim2real=True)
+    names = _expand_names(names)
     out: dict[str, Level] = {}
     suffix = ','.join(f'{k}={v:g}' for k, v in assignments.items())
     for name in names:
@@ -223,12 +255,13 @@ def parse_level_spec(space: LevelSpace, text: str) -> tuple[str, Level]:
     """One level from text: ``(name, level)``.
 
     Accepted: a named level ('default', 'level1'..'level3', '1'..'3' for 'level<k>', Swimmer's
-    'level1_density'..), assignments ('gravity=12.0,gear_scale=0.6': named 'custom'), or a
-    named level first and assignments on top ('level2,gravity=12': 'level2+gravity=12').
+    'level1_density'.., 'sim2real1'..'sim2real3'), assignments ('gravity=12.0,gear_scale=0.6':
+    named 'custom'), or a named level first and assignments on top ('level2,gravity=12':
+    'level2+gravity=12').
     Raises :class:`LevelError` for malformed text or a value outside the schema's allowed range,
     :class:`UnknownNameError` for an unknown level or parameter name.
     """
-    known = named_levels(space)
+    known = named_levels(space, sim2real=True)
     parts = [p.strip() for p in str(text).split(',')]
     if not str(text).strip() or not all(parts):
         raise LevelError(

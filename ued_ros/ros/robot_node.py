@@ -92,17 +92,21 @@ class RobotNode(Node):
             'default, 1000)', ints=(0, 10**9))
         self.level_text = declare(
             'level', 'default', "level of the next episode: default, level1..level3 (or 1..3), "
-            "'gravity=12.0,gear_scale=0.6' or 'level2,gravity=12'; applied at the next reset",
+            "sim2real1..sim2real3, 'gravity=12.0,gear_scale=0.6' or 'level2,gravity=12' (any "
+            'level parameter: its action_delay and obs_noise_std act here as in training, on '
+            'top of latency_ms and obs_noise_std); applied at the next reset',
             read_only=False)
         settings = RobotSettings(
             obs_noise_std=declare(
                 'obs_noise_std', 0.0, 'std of the absolute Gaussian noise on published joint '
                 'positions and velocities (rad, m, rad/s, m/s) and odometry position and twist; '
-                'never on the physics; applied at the next reset', floats=(0.0, 100.0),
+                'never on the physics; with a level obs_noise_std s the std is hypot(this, s); '
+                'applied at the next reset', floats=(0.0, 100.0),
                 read_only=False),
             latency_ms=declare(
                 'latency_ms', 0.0, 'actuation latency (ms): a command received at t is applied '
-                'from the first tick at or after t + latency; applied at the next reset',
+                'from the first tick at or after t + latency, then the level\'s action_delay '
+                'periods more; applied at the next reset',
                 floats=(0.0, 60000.0), read_only=False),
             drop_prob=declare(
                 'drop_prob', 0.0, 'probability that a received command is lost (seeded); '
@@ -257,7 +261,7 @@ class RobotNode(Node):
         pose.orientation.w = w
         twist.linear.x, twist.linear.y, twist.linear.z = state.base_linear.tolist()
         twist.angular.x, twist.angular.y, twist.angular.z = state.base_angular.tolist()
-        var = self.robot.settings.obs_noise_std ** 2
+        var = self.robot.obs_noise_std ** 2  # the settings' and the level's noise combined
         cov = np.zeros(36)
         cov[[0, 7, 14]] = var
         odom.pose.covariance = cov.tolist()
