@@ -6,6 +6,12 @@ Examples::
     ued-ros deploy-eval runs/Hopper-v5_dr_s0                           # default + level1-3
     ued-ros deploy-eval runs/Hopper-v5_dr_s0 --level default --latency-ms 0,10,20 --noise 0,0.01
     ued-ros deploy-eval runs/x --level gravity=12.0,gear_scale=0.6 --episodes 5
+    ued-ros deploy-eval runs/x --level sim2real1 --level sim2real2 --set friction_scale=0.6
+
+A level's ``action_delay`` and ``obs_noise_std`` act in the robot as in the lockstep evaluation
+(the same :class:`~ued_ros.core.sim2real.SignalChain`); ``--latency-ms`` and ``--noise`` are the
+robot's own knobs on top: ``ceil(latency / dt) + action_delay`` periods of delay, noise std
+``hypot(--noise, obs_noise_std)``.
 
 It starts three processes in a private namespace ``/deploy_eval_<pid>``: ``robot`` (the MuJoCo
 stand-in, free-running on the wall clock), ``deploy`` (the policy on ``joint_states`` ->
@@ -41,8 +47,13 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument('target', metavar='RUN_DIR|CHECKPOINT',
                    help='a run directory or a checkpoints/policy_<role>.pt file')
     p.add_argument('--level', action='append', default=[], dest='levels', metavar='LEVEL',
-                   help='default, 1, 2, 3 (Table 3; also level1..), or gravity=..,gear_scale=.. '
-                        '(repeatable; default: default and levels 1-3)')
+                   help='default, 1, 2, 3 (Table 3; also level1..), sim2real1..sim2real3, or '
+                        'gravity=..,gear_scale=.. (any level parameter; repeatable; default: '
+                        'default and levels 1-3)')
+    p.add_argument('--set', action='append', default=[], dest='assignments',
+                   metavar='PARAM=VALUE', help='a level parameter applied on top of every '
+                   '--level (alone: one custom level), e.g. friction_scale=0.6 or '
+                   'action_delay=2 (repeatable)')
     p.add_argument('--latency-ms', default='0',
                    help='comma-separated actuation latencies in ms (default %(default)s)')
     p.add_argument('--noise', default='0',
@@ -100,7 +111,8 @@ def run(args: argparse.Namespace, out=None) -> int:
     from ued_ros.core.levels import level_space
     from ued_ros.core.obs_mapping import robot_interface
     from ued_ros.core.transfer import (evaluate_policy, load_policy, named_levels,
-                                       parse_level_spec, run_max_episode_steps)
+                                       parse_assignments, parse_level_spec,
+                                       run_max_episode_steps)
 
     out = out or sys.stdout
     if args.episodes < 1:
@@ -113,8 +125,15 @@ def run(args: argparse.Namespace, out=None) -> int:
     policy = load_policy(ckpt)
     iface = robot_interface(policy.env_id, policy.obs_mode)  # refuses non-deployable ones
     space = level_space(policy.env_id)
+    assignments = parse_assignments(getattr(args, 'assignments', []), space)
     if args.levels:
         levels = dict(parse_level_spec(space, text) for text in args.levels)
+        if assignments:  # --set on top of every level, named as resolve_levels does
+            suffix = ','.join(f'{k}={v:g}' for k, v in assignments.items())
+            levels = {f'{k}+{suffix}': space.make({**lv.as_dict(), **assignments})
+                      for k, lv in levels.items()}
+    elif assignments:
+        levels = {'custom': space.make(assignments)}
     else:
         levels = {k: v for k, v in named_levels(space).items() if 'density' not in k}
     limit = args.max_episode_steps

@@ -35,10 +35,34 @@ def _add_train(sub) -> None:
     p.add_argument('--set', action='append', default=[], dest='overrides',
                    metavar='NODE.PARAM=VALUE', help='override one parameter, e.g. '
                    'policy.sac.batch_size=128')
+    p.add_argument('--vary', default='', metavar='PARAMS',
+                   help='level parameters the curriculum varies: comma-separated names and '
+                        'presets (sim2real = gear_scale, friction_scale, mass_scale, '
+                        'action_delay, obs_noise_std; sim2real_physics, sim2real_signal, '
+                        'paper), e.g. friction_scale,mass_scale (default: the paper\'s, '
+                        'gravity and gear_scale; Swimmer viscosity and gear_scale); sets '
+                        'teacher.varied')
     p.add_argument('--no-record', action='store_false', dest='record', help='no bag')
     p.add_argument('--composed', action='store_true', help='all nodes in one process')
     p.add_argument('--resume', action='store_true', help='continue an existing run directory')
     p.add_argument('--max-restarts', type=int, default=3)
+
+
+def vary_overrides(env: str, vary: str, overrides: 'list[str]') -> 'list[str]':
+    """``--vary a,b`` as the override ``teacher.varied=[a, b]``, before the user's ``--set``.
+
+    The names are checked against the env's level schema now (presets expanded), so a typo
+    fails before any node starts.
+    """
+    import json
+
+    from ued_ros.core.levels import level_space
+
+    names = [n.strip() for n in str(vary).split(',') if n.strip()]
+    if not names:
+        return list(overrides)
+    varied = level_space(env, names).varied
+    return [f'teacher.varied={json.dumps(list(varied))}', *overrides]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,7 +101,8 @@ def main(argv: 'list[str] | None' = None) -> int:
             spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
                            num_envs=args.num_envs, obs_mode=args.obs_mode, scale=args.scale,
                            run_dir=args.run_dir,
-                           params_files=args.params_files, overrides=args.overrides,
+                           params_files=args.params_files,
+                           overrides=vary_overrides(args.env, args.vary, args.overrides),
                            record=args.record, composed=args.composed, resume=args.resume,
                            max_restarts=args.max_restarts)
             return train(spec)

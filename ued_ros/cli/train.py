@@ -159,7 +159,7 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     from ued_ros.core.levels import level_space
 
     return _floats_where_floats(params, merge(*layers[:len(NODES)]),
-                                level_space(spec.env).names)
+                                level_space(spec.env).float_names)
 
 
 def _floats_where_floats(params: NodeParams, defaults: NodeParams,

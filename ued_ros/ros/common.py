@@ -189,10 +189,17 @@ def declare_level_slots(node: Node, space: LevelSpace, num_envs: int) -> None:
     """Declare the per-slot level parameters with descriptors derived from the level schema."""
     for i in range(num_envs):
         for p in space.params:
+            description = (f'{p.description} for env slot {i} [{p.unit}]; training range '
+                           f'[{p.train_low:g}, {p.train_high:g}], applied at the slot\'s '
+                           'next reset')
+            if p.integer:  # whole values only (action_delay): an integer parameter
+                node.declare_parameter(slot_param(i, p.name), int(p.default), ParameterDescriptor(
+                    description=description, type=ParameterType.PARAMETER_INTEGER,
+                    integer_range=[IntegerRange(from_value=int(p.allowed_low),
+                                                to_value=int(p.allowed_high), step=1)]))
+                continue
             node.declare_parameter(slot_param(i, p.name), p.default, ParameterDescriptor(
-                description=(f'{p.description} for env slot {i} [{p.unit}]; training range '
-                             f'[{p.train_low:g}, {p.train_high:g}], applied at the slot\'s '
-                             'next reset'),
+                description=description,
                 type=ParameterType.PARAMETER_DOUBLE,
                 floating_point_range=[FloatingPointRange(
                     from_value=p.allowed_low, to_value=p.allowed_high, step=0.0)]))

@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
+from ued_ros.core.levels import typed_value
 from ued_ros.ros.common import EVENT_QOS, declare_param, now_msg, run_node, slot_param
 
 __all__ = ['CurriculumNode', 'main']
@@ -124,7 +125,7 @@ class CurriculumNode(Node):
         for msg in msgs:
             lv = msg.level
             i = int(msg.slot)
-            params += [Parameter(slot_param(i, n), value=float(v))
+            params += [Parameter(slot_param(i, n), value=typed_value(n, v))  # int: action_delay
                        for n, v in zip(lv.names, lv.values)]
             params += [Parameter(slot_param(i, 'level_id'), value=int(lv.level_id)),
                        Parameter(slot_param(i, 'learn'), value=bool(lv.learn)),
