@@ -300,3 +300,18 @@ def test_evaluation_applies_the_levels_delay_and_noise():
     assert returns(action_delay=2) == (34.0, 35.0, 27.0)          # measured, seeds 10000-2
     assert max(returns(obs_noise_std=0.2)) < 100
     assert returns(obs_noise_std=0.2) == returns(obs_noise_std=0.2)   # seeded per episode
+
+
+def test_train_vary_sets_the_teachers_varied_parameters():
+    from ued_ros.cli.main import build_parser, vary_overrides
+    from ued_ros.core.errors import UnknownNameError
+
+    args = build_parser().parse_args(['train', '--vary', 'sim2real', '--set', 'a.b=1'])
+    assert vary_overrides(args.env, args.vary, args.overrides) == [
+        'teacher.varied=["gear_scale", "friction_scale", "mass_scale", "action_delay", '
+        '"obs_noise_std"]', 'a.b=1']
+    assert vary_overrides('Hopper-v5', ' friction_scale, mass_scale ', []) == [
+        'teacher.varied=["friction_scale", "mass_scale"]']
+    assert vary_overrides('Hopper-v5', '', ['x.y=2']) == ['x.y=2']     # default: the paper's
+    with pytest.raises(UnknownNameError, match="'frction_scale'; allowed: .*friction_scale"):
+        vary_overrides('Hopper-v5', 'frction_scale', [])
