@@ -144,6 +144,11 @@ class GraphRun:
     with SIGINT (as a user's Ctrl-C) once ``done(samples)`` says the window is complete.
     """
 
+    RUN_ID = 'bench'
+    """Run id of a ``ued-ros train`` run here (its nodes live under ``/ued/bench``)."""
+    namespace = f'/ued/{RUN_ID}'
+    """Namespace the observer subscribes in (``<role>/policy_stats``)."""
+
     def __init__(self, env_id: str, *, steps: int = 10**9, num_envs: int = 1,
                  algo: str = 'dr', scale: str = 'small', overrides: Iterable[str] = (),
                  record: bool = False, workdir: pathlib.Path, role: str = 'protagonist'):
@@ -160,7 +165,7 @@ class GraphRun:
         """The ``ued-ros train`` command line of this run."""
         cmd = [PY, '-m', 'ued_ros.cli.main', 'train', '--env', self.env_id, '--algo',
                self.algo, '--steps', str(self.steps), '--num-envs', str(self.num_envs),
-               '--scale', self.scale, '--run-dir', str(self.run_dir)]
+               '--scale', self.scale, '--run-dir', str(self.run_dir), '--run-id', self.RUN_ID]
         if not self.record:
             cmd.append('--no-record')
         for o in self.overrides:
@@ -192,7 +197,7 @@ class GraphRun:
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=self.domain,
                    args=['--ros-args', '--log-level', 'warn'])
-        node = rclpy.create_node('bench_observer', namespace='/ued', context=ctx,
+        node = rclpy.create_node('bench_observer', namespace=self.namespace, context=ctx,
                                  start_parameter_services=False)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
@@ -249,6 +254,8 @@ class NodesRun(GraphRun):
     The simulator starts at once on the unmodified environment (no level ever arrives) and
     repeats it every episode; ``policy_params`` are ``-p`` assignments of the policy node.
     """
+
+    namespace = '/ued'  # bare nodes: no run id
 
     def __init__(self, env_id: str, *, policy_params: Iterable[str], num_envs: int = 1,
                  seed: int = 0, workdir: pathlib.Path):

@@ -25,15 +25,16 @@ def _nodes(context):
         return LaunchConfiguration(name).perform(context)
 
     extra = arg('params_file')
+    # Every run its own id and namespace /ued/<run_id> (a fresh one unless run_id:= is given).
     specs = launch_nodes(arg('algo'), arg('env'),
                          os.path.join(get_package_share_directory('ued_ros'), 'params'),
                          user_files=[extra] if extra else [],
-                         record=arg('record').lower() == 'true')
+                         record=arg('record').lower() == 'true', run_id=arg('run_id') or None)
     return [Node(**spec) for spec in specs]
 
 
 def generate_launch_description():
-    """Arguments: algo, env, record, params_file."""
+    """Arguments: algo, env, record, params_file, run_id ('' = a fresh one)."""
     return LaunchDescription([
         SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')),
@@ -41,5 +42,6 @@ def generate_launch_description():
         DeclareLaunchArgument('env', default_value='Hopper-v5'),
         DeclareLaunchArgument('record', default_value='true'),
         DeclareLaunchArgument('params_file', default_value=''),
+        DeclareLaunchArgument('run_id', default_value=''),
         OpaqueFunction(function=_nodes),
     ])

@@ -60,3 +60,12 @@ def stop_node(proc, timeout=15.0):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+def run_ns(run):
+    """ROS namespace of run directory ``run`` (``/ued/<run_id>`` from its run.json)."""
+    import json
+
+    from ued_ros.core.algo_graph import run_namespace
+
+    return run_namespace(json.loads((pathlib.Path(run) / 'run.json').read_text())['run_id'])

@@ -33,10 +33,12 @@ def test_algorithm_runs_in_the_graph(ros_env, tmp_path, algo):
          algo, '--steps', str(STEPS[algo]), '--scale', 'smoke', '--run-dir', str(run)],
         env=ros_env, capture_output=True, text=True, timeout=400)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    from ued_test_helpers import run_ns
+
     from ued_ros.bag import read_bag
 
     events = collections.Counter(
-        m.msg.kind for m in read_bag(run / 'bag', ['/ued/teacher_events']))
+        m.msg.kind for m in read_bag(run / 'bag', [f'{run_ns(run)}/teacher_events']))
     proposals = _rows(run / 'logs' / 'teacher_levels.csv')
     origins = collections.Counter(r['origin'] for r in proposals)
     episodes = _rows(run / 'logs' / 'protagonist' / 'episodes.csv')

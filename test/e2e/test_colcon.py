@@ -105,7 +105,8 @@ def test_colcon_build_and_installed_train(ros_env, tmp_path):
     assert len(where) == 2, log
     for line in where:
         assert str(run) in line
-        assert 'ROS namespace /ued (students /ued/protagonist)' in line
+        ns = r'/ued/hopper_v5_dr_s0_[0-9a-f]{6}'
+        assert re.search(rf'ROS namespace {ns} \(students {ns}/protagonist\)', line), line
         assert f'ROS_DOMAIN_ID {ros_env["ROS_DOMAIN_ID"]},' in line
         assert 'ROS_AUTOMATIC_DISCOVERY_RANGE LOCALHOST' in line
     assert lines[-1] == where[1]

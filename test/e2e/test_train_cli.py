@@ -35,8 +35,11 @@ def test_short_run_writes_a_complete_run_dir(ros_env, tmp_path):
     assert max(int(r['step']) for r in rows) <= 800
     from ued_ros.bag import read_bag
 
+    from ued_test_helpers import run_ns
+
     topics = {m.topic for m in read_bag(run / 'bag')}
-    assert {'/ued/level_assignment', '/ued/protagonist/episode'} <= topics
+    ns = run_ns(run)
+    assert {f'{ns}/level_assignment', f'{ns}/protagonist/episode'} <= topics
     # The same run dir without --resume is refused, and nothing changes.
     before = sorted(p.name for p in run.iterdir())
     again = _train(ros_env, '--env', 'Hopper-v5', '--run-dir', str(run), '--scale', 'smoke')
@@ -160,7 +163,7 @@ def test_complete_bad_input_suite(ros_env, tmp_path):
         (['--run-dir', fresh, '--set', 'polcy.sac.batch_size=3'],
          "unknown node 'polcy'; allowed: simulator, policy"),
         (['--run-dir', fresh, '--set', 'teacher.algo_config.capacity=7'],
-         "unknown parameter 'algo_config.capacity' for node /ued/teacher"),
+         "unknown parameter 'algo_config.capacity' for node /ued/hopper_v5_dr_s0_"),
         (['--run-dir', fresh, '--params-file', f'{f}/unknown_key.yaml'],
          "unknown_key.yaml': unknown parameter 'sac.batchsize'"),
         (['--run-dir', fresh, '--params-file', f'{f}/unknown_node.yaml'],

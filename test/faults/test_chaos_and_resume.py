@@ -122,7 +122,9 @@ def test_kills_faults_supervisor_death_and_resume(ros_env, tmp_path, procs, faul
 
     bags = bag_dirs(run)
     assert len(bags) >= 3 and not any(is_unfinished(b) for b in bags)  # kill, restart, resume
-    events = [m.msg for m in read_bag(bags, ['/ued/teacher_events'])]
+    from ued_test_helpers import run_ns
+
+    events = [m.msg for m in read_bag(bags, [f'{run_ns(run)}/teacher_events'])]
     ignored = [e for e in events if e.kind == 'fault_ignored']
     assert ignored, 'the teacher did not report ignoring fault episodes'
 

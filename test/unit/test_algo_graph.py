@@ -66,23 +66,25 @@ def _last(node):
 @pytest.mark.parametrize('algo', sorted(ROLES))
 def test_launch_nodes_one_simulator_and_policy_per_role(algo):
     user = ['/tmp/user.yaml']
-    nodes = launch_nodes(algo, 'Walker2d-v5', PARAMS, user_files=user, record=True)
+    nodes = launch_nodes(algo, 'Walker2d-v5', PARAMS, user_files=user, record=True,
+                         run_id='r1')
+    ns, rid = '/ued/r1', {'run_id': 'r1'}
     roles = ROLES[algo]
-    assert _students(nodes) == sorted((f'/ued/{r}', e) for r in roles
+    assert _students(nodes) == sorted((f'{ns}/{r}', e) for r in roles
                                       for e in ('simulator', 'policy'))
     by = {(n['namespace'], n['executable']): n for n in nodes}
     for role in roles:
-        sim, pol = by[(f'/ued/{role}', 'simulator')], by[(f'/ued/{role}', 'policy')]
-        assert _last(sim) == {'env': 'Walker2d-v5', 'role': role}
+        sim, pol = by[(f'{ns}/{role}', 'simulator')], by[(f'{ns}/{role}', 'policy')]
+        assert _last(sim) == {'env': 'Walker2d-v5', 'role': role, **rid}
         assert _last(pol)['role'] == role and _last(pol)['env'] == 'Walker2d-v5'
         assert ('total_steps' in _last(pol)) is (role != 'protagonist')
         # Registry score setting before the user's file, so a user can still change it.
         scoring = {'score_episodes': bool(REGISTRY[algo].needs_value_scores)}
         assert pol['parameters'].index(scoring) < pol['parameters'].index(user[0])
         assert str(PARAMS / 'algos' / f'{algo}.yaml') in sim['parameters']
-    assert _last(by[('/ued', 'teacher')]) == {'env': 'Walker2d-v5', 'algo': algo}
-    assert _last(by[('/ued', 'curriculum')]) == {'roles': list(roles)}
-    assert set(_last(by[('/ued', 'recorder')])['topics']) >= {f'{r}/episode' for r in roles}
+    assert _last(by[(ns, 'teacher')]) == {'env': 'Walker2d-v5', 'algo': algo, **rid}
+    assert _last(by[(ns, 'curriculum')]) == {'roles': list(roles), **rid}
+    assert set(_last(by[(ns, 'recorder')])['topics']) >= {f'{r}/episode' for r in roles}
     assert ('/ued', 'recorder') not in {
         (n['namespace'], n['executable'])
         for n in launch_nodes(algo, 'Hopper-v5', PARAMS, record=False)}
@@ -162,17 +164,22 @@ def _run_launch_file(monkeypatch, **overrides):
 def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, algo):
     args, made = _run_launch_file(monkeypatch, algo=algo)
     roles = ROLES[algo]
-    assert _students(made) == sorted((f'/ued/{r}', e) for r in roles
+    # No run_id given: a fresh one, so two launches never share a namespace.
+    rid = made[0]['parameters'][-1]['run_id']
+    assert rid.startswith(f'hopper_v5_{algo}_s0_') and len(rid) == len(f'hopper_v5_{algo}_s0_') + 6
+    assert _students(made) == sorted((f'/ued/{rid}/{r}', e) for r in roles
                                      for e in ('simulator', 'policy'))
     assert made == launch_nodes(algo, args['env'], str(REPO / 'params'),
-                                record=args['record'] == 'true')
+                                record=args['record'] == 'true', run_id=rid)
 
 
 def test_launch_file_arguments(monkeypatch):
     args, made = _run_launch_file(monkeypatch, algo='paired', env='Ant-v5', record='false',
-                                  params_file='/tmp/mine.yaml')
+                                  params_file='/tmp/mine.yaml', run_id='r2')
     assert made == launch_nodes('paired', 'Ant-v5', str(REPO / 'params'),
-                                user_files=['/tmp/mine.yaml'], record=False)
+                                user_files=['/tmp/mine.yaml'], record=False, run_id='r2')
+    assert {n['namespace'] for n in made} == {'/ued/r2', '/ued/r2/protagonist',
+                                              '/ued/r2/antagonist'}
     assert args['algo'] == 'paired'
 
 
@@ -197,7 +204,10 @@ def test_train_launches_the_same_students(monkeypatch, tmp_path, algo):
 
     class FakeProc:
         def __init__(self, name, argv, env, log):
-            started[name] = argv() if callable(argv) else list(argv)
+            self.name, self.argv = name, argv
+
+        def start(self):
+            started[self.name] = self.argv() if callable(self.argv) else list(self.argv)
 
     monkeypatch.setattr(train, '_Proc', FakeProc)
     spec = train.RunSpec(algo=algo, run_dir=str(tmp_path))
@@ -244,3 +254,43 @@ def test_setup_installs_every_file_under_params_and_launch(monkeypatch):
     for f in tree:
         # Same folders under share/ued_ros as in the source tree (params_dir() reads them).
         assert installed.get(f) == os.path.join('share', 'ued_ros', os.path.dirname(f)), f
+
+
+# -- run ids and multi-host ------------------------------------------------------------------
+
+def test_run_ids_name_safe_namespaces_and_bad_ids_rejected():
+    from ued_ros.core.algo_graph import check_run_id, make_run_id, run_namespace
+    from ued_ros.core.errors import ConfigError
+
+    assert make_run_id('Hopper-v5', 'plr_robust', 3, 'a1b2c3') == 'hopper_v5_plr_robust_s3_a1b2c3'
+    assert make_run_id('Hopper-v5', 'dr', 0) != make_run_id('Hopper-v5', 'dr', 0)
+    assert run_namespace('r1') == '/ued/r1' and run_namespace('') == '/ued'
+    assert algo_graph('paired', 'r1').namespace('antagonist') == '/ued/r1/antagonist'
+    for bad in ('1abc', 'a-b', 'a/b', 'true', 'x' * 65):
+        with pytest.raises(ConfigError, match='allowed: a letter'):
+            check_run_id(bad)
+
+
+def test_train_only_starts_one_side_of_the_graph(monkeypatch, tmp_path):
+    from ued_ros.cli import train
+
+    started = {}
+
+    class FakeProc:
+        def __init__(self, name, argv, env, log):
+            self.name, self.argv = name, argv
+
+        def start(self):
+            started[self.name] = self.argv() if callable(self.argv) else list(self.argv)
+
+    monkeypatch.setattr(train, '_Proc', FakeProc)
+    roles = train._roles_of('paired')
+    for only, names in (('simulators', {'protagonist/simulator', 'antagonist/simulator'}),
+                        ('learner', {'protagonist/policy', 'antagonist/policy', 'teacher',
+                                     'curriculum', 'recorder'})):
+        started.clear()
+        spec = train.RunSpec(algo='paired', run_dir=str(tmp_path), run_id='r9', only=only)
+        train._launch(spec, tmp_path, tmp_path / 'params.yaml', roles, {})
+        assert set(started) == names
+        for argv in started.values():
+            assert argv[argv.index('-r') + 1].startswith('__ns:=/ued/r9')

@@ -212,7 +212,9 @@ class _DeployGraph:
         env['ROS_LOG_DIR'] = str(logs / 'ros')
         argv = [sys.executable, '-m', f'ued_ros.ros.{module}', '--ros-args', '-r',
                 f'__ns:={self.ns}', *[a for p in params for a in ('-p', p)]]
-        self.procs.append(_Proc(name, argv, env, logs / f'{name}.log'))
+        proc = _Proc(name, argv, env, logs / f'{name}.log')
+        proc.start()
+        self.procs.append(proc)
 
     def __enter__(self) -> '_DeployGraph':
         import rclpy

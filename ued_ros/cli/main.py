@@ -46,6 +46,13 @@ def _add_train(sub) -> None:
     p.add_argument('--composed', action='store_true', help='all nodes in one process')
     p.add_argument('--resume', action='store_true', help='continue an existing run directory')
     p.add_argument('--max-restarts', type=int, default=3)
+    p.add_argument('--run-id', default='',
+                   help='run id: the nodes live under /ued/<run-id> and accept only messages '
+                        'of this run (default: a fresh <env>_<algo>_s<seed>_<6 hex>; --resume '
+                        'keeps the run\'s); give the same one on every host of a run')
+    p.add_argument('--only', default='all', choices=('all', 'simulators', 'learner'),
+                   help='nodes started on this host: all (default), simulators, or learner '
+                        '(policies, teacher, curriculum, recorder); see README "Scaling out"')
 
 
 def vary_overrides(env: str, vary: str, overrides: 'list[str]') -> 'list[str]':
@@ -104,7 +111,8 @@ def main(argv: 'list[str] | None' = None) -> int:
                            params_files=args.params_files,
                            overrides=vary_overrides(args.env, args.vary, args.overrides),
                            record=args.record, composed=args.composed, resume=args.resume,
-                           max_restarts=args.max_restarts)
+                           max_restarts=args.max_restarts, run_id=args.run_id,
+                           only=args.only)
             return train(spec)
         return int(args.func(args) or 0)
     except UedError as exc:

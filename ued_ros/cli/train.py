@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import re
 import shlex
 import signal
 import subprocess
@@ -28,7 +29,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from ued_ros.core.algo_graph import NAMESPACE, algo_graph
+from ued_ros.core.algo_graph import FOREIGN_MARK, algo_graph, check_run_id, make_run_id
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.params_files import NodeParams, dump_params, load_params_file, merge
 from ued_ros.core.procs import stop_groups
@@ -92,13 +93,26 @@ class RunSpec:
     """(node, parameter) -> where the user set it (filled by :func:`build_params`)."""
     progress_period_s: float = 5.0
     """Seconds between progress lines."""
+    run_id: str = ''
+    """Run id ('' = a fresh ``<env>_<algo>_s<seed>_<6 hex>``; --resume keeps the run's)."""
+    only: str = 'all'
+    """Nodes started here: ``all``, ``simulators`` or ``learner`` (the rest; multi-host)."""
 
 
 EXIT_BAD_INPUT = 2
 """Exit code of a node (or ``ued-ros``) that rejected its input."""
 EXIT_NUMERICAL = 3
 """Exit code of a policy that hit a NaN/Inf loss or action (its last good checkpoint is kept)."""
-FATAL = {EXIT_BAD_INPUT: 'rejected its input', EXIT_NUMERICAL: 'hit a numerical fault'}
+EXIT_DISTURBED = 4
+"""Exit code of a run whose streams were disturbed: foreign messages (another run in its
+namespace), lost states, or simulator restarts that this supervisor did not cause."""
+ONLY = ('all', 'simulators', 'learner')
+"""Allowed ``--only`` values: every node, the simulators, or policy/teacher/curriculum/recorder."""
+EXIT_STREAM_LOST = 5
+"""Exit code of a policy that got no state for ``give_up_after_s`` (checkpoint saved)."""
+FATAL = {EXIT_BAD_INPUT: 'rejected its input', EXIT_NUMERICAL: 'hit a numerical fault',
+         EXIT_STREAM_LOST: 'lost its simulator stream (link or host gone; a checkpoint was '
+                           'saved: continue with --resume)'}
 
 
 def _parse_override(text: str) -> tuple[str, str, Any]:
@@ -234,7 +248,10 @@ def _pdeathsig():
 
 
 class _Proc:
-    """One supervised node process (``argv`` may be a function, called at every start)."""
+    """One supervised node process (``argv`` may be a function, called at every start).
+
+    Created stopped: :meth:`start` starts it (``_start_here``).
+    """
 
     def __init__(self, name: str, argv: 'list[str] | Any', env: dict[str, str],
                  log: pathlib.Path):
@@ -244,7 +261,6 @@ class _Proc:
         self.popen: subprocess.Popen | None = None
         self.fh = None
         self.started_argv: list[str] = []
-        self.start()
 
     def start(self) -> None:
         if self.fh is not None:
@@ -330,10 +346,11 @@ def preflight(params: NodeParams, spec: RunSpec, roles: tuple[str, ...],
         classes['recorder'] = RecorderNode
     try:
         for name, cls in classes.items():
-            kwargs: dict[str, Any] = {'context': ctx, 'namespace': NAMESPACE,
+            graph = algo_graph(spec.algo, spec.run_id)
+            kwargs: dict[str, Any] = {'context': ctx, 'namespace': graph.namespace(),
                                       'start_parameter_services': False}
             if name in ('simulator', 'policy'):
-                kwargs['namespace'] = f'{NAMESPACE}/{roles[0]}'
+                kwargs['namespace'] = graph.namespace(roles[0])
             if name == 'recorder':
                 kwargs['parameter_overrides'] = [Parameter('bag_path', value='')]
             if name == 'policy':
@@ -386,7 +403,8 @@ def _roles_of(algo: str) -> tuple[str, ...]:
     return algo_graph(algo).roles
 
 
-_RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps', 'obs_mode')
+_RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps', 'obs_mode',
+                          'run_id', 'only')
 
 
 def _resume_spec(spec: RunSpec, run: pathlib.Path) -> None:
@@ -435,6 +453,14 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
         raise ConfigError(f'--resume: {str(run)!r} is not a run directory (no params.yaml)')
     if spec.resume:
         _resume_spec(spec, run)
+    if spec.only not in ONLY:
+        raise ConfigError(f'--only {spec.only!r} is not allowed; allowed: {", ".join(ONLY)}')
+    if spec.composed and spec.only != 'all':
+        raise ConfigError(f'--composed runs every node in one process; --only {spec.only!r} '
+                          'is not allowed with it (allowed: leave --only out)')
+    # Every run has its own id and namespace (/ued/<run_id>): runs never consume each other's
+    # messages, whatever the environment (README "Scaling out").
+    spec.run_id = check_run_id(spec.run_id) or make_run_id(spec.env, spec.algo, spec.seed)
     level_space(spec.env)
     from ued_ros.core.obs_mapping import gym_kwargs
 
@@ -451,6 +477,8 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
         params.setdefault(node_key('policy'), {})['total_steps'] = spec.steps
     else:
         params = build_params(spec, roles)
+    for name in NODES:
+        params.setdefault(node_key(name), {})['run_id'] = spec.run_id
     return run, params, roles
 
 
@@ -496,13 +524,14 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     info = {
         'env': spec.env, 'algo': spec.algo, 'seed': spec.seed, 'steps': spec.steps,
         'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode, 'scale': spec.scale,
-        'roles': list(roles),
+        'roles': list(roles), 'run_id': spec.run_id, 'only': spec.only,
         'composed': spec.composed, 'params_files': spec.params_files,
         'overrides': spec.overrides, 'provenance': provenance.collect(), 'params': params}
     if spec.resume:
         old = json.loads((run / 'run.json').read_text())
         # The run keeps the provenance it started with; each resume adds its own.
         info = {**old, 'steps': spec.steps, 'resumes': int(old.get('resumes', 0)) + 1,
+                'run_id': spec.run_id,
                 'params': params,
                 'resume_provenance': [*old.get('resume_provenance', []), info['provenance']]}
         repair_bags(run, out)
@@ -513,19 +542,26 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
         f.write(' '.join(shlex.quote(a) for a in sys.argv) + '\n')
     env = _ros_env(run)
     procs = _launch(spec, run, params_file, roles, env)
-    print(_where(run, roles, env), file=out, flush=True)
+    where = _where(run, roles, env, spec)
+    print(where, file=out, flush=True)
     code = _supervise(spec, run, procs, roles, out)
-    print(_where(run, roles, env), file=out, flush=True)
+    print(where, file=out, flush=True)
     return code
 
 
-def _where(run: pathlib.Path, roles: tuple[str, ...], env: dict[str, str]) -> str:
-    """The run directory and the ROS graph's namespace, domain and discovery range."""
+def _where(run: pathlib.Path, roles: tuple[str, ...], env: dict[str, str],
+           spec: RunSpec) -> str:
+    """The run directory, run id, the ROS graph's namespace, domain and discovery range."""
+    graph = algo_graph(spec.algo, spec.run_id)
     domain = env.get('ROS_DOMAIN_ID') or '0 (default)'
-    students = ', '.join(f'{NAMESPACE}/{r}' for r in roles)
-    return (f'run directory {run}; ROS namespace {NAMESPACE} (students {students}), '
-            f'ROS_DOMAIN_ID {domain}, '
-            f'ROS_AUTOMATIC_DISCOVERY_RANGE {env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")}')
+    students = ', '.join(graph.namespace(r) for r in roles)
+    nodes = '' if spec.only == 'all' else f' (this host: {spec.only})'
+    return (f'run directory {run}; run id {spec.run_id}{nodes}; ROS namespace '
+            f'{graph.namespace()} (students {students}), ROS_DOMAIN_ID {domain}, '
+            f'ROS_AUTOMATIC_DISCOVERY_RANGE {env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")}; '
+            f'topics: ROS_DOMAIN_ID={env.get("ROS_DOMAIN_ID", "0")} ros2 topic echo '
+            f'{graph.namespace(roles[0])}/episode (all: ros2 topic list | grep '
+            f'{graph.namespace()}/)')
 
 
 def _free_bag_path(run: pathlib.Path) -> pathlib.Path:
@@ -542,16 +578,16 @@ def _launch(spec: RunSpec, run: pathlib.Path, params_file: pathlib.Path,
             roles: tuple[str, ...], env: dict[str, str]) -> dict[str, _Proc]:
     procs: dict[str, _Proc] = {}
     logs = run / 'proc'
+    graph = algo_graph(spec.algo, spec.run_id)
     if spec.composed:
         def composed_argv() -> list[str]:
             return [sys.executable, '-m', 'ued_ros.ros.composed', '--roles', ','.join(roles),
-                    '--run-dir', str(run)] + (
+                    '--run-dir', str(run), '--namespace', graph.namespace()] + (
                 ['--record', '--bag-path', str(_free_bag_path(run))] if spec.record else []) + [
                 '--ros-args', '--params-file', str(params_file)]
 
         procs['composed'] = _Proc('composed', composed_argv, env, logs / 'composed.log')
-        return procs
-    graph = algo_graph(spec.algo)
+        return _start_here(procs, spec.only)
     for role in roles:
         ns = graph.namespace(role)
         ckpt = run / 'checkpoints' / f'policy_{role}.pt'
@@ -568,15 +604,29 @@ def _launch(spec: RunSpec, run: pathlib.Path, params_file: pathlib.Path,
                                                       'log_dir': run / 'logs' / role})), env,
             logs / f'{role}_policy.log')
     for name, module in (('teacher', 'teacher_node'), ('curriculum', 'curriculum_node')):
-        procs[name] = _Proc(name, _node_argv(module, NAMESPACE, params_file, []), env,
+        procs[name] = _Proc(name, _node_argv(module, graph.namespace(), params_file, []), env,
                             logs / f'{name}.log')
     if spec.record:
         def recorder_argv() -> list[str]:
-            return _node_argv('recorder_node', NAMESPACE, params_file,
+            return _node_argv('recorder_node', graph.namespace(), params_file,
                               ['-p', f'bag_path:={_free_bag_path(run)}'])
 
         procs['recorder'] = _Proc('recorder', recorder_argv, env, logs / 'recorder.log')
-    return procs
+    return _start_here(procs, spec.only)
+
+
+def _start_here(procs: dict[str, _Proc], only: str) -> dict[str, _Proc]:
+    """Start the processes of ``procs`` this host runs (``--only``) and return them.
+
+    ``simulators``: every simulator; ``learner``: everything else (policies, teacher,
+    curriculum, recorder); ``all``: every node.
+    """
+    here = {k: p for k, p in procs.items()
+            if only == 'all' or k.rsplit('/', 1)[-1].startswith('simulator') == (
+                only == 'simulators')}
+    for p in here.values():
+        p.start()
+    return here
 
 
 def _progress_line(run: pathlib.Path, roles: tuple[str, ...], t0: float,
@@ -616,6 +666,9 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
     t0 = time.time()
     last = 0.0
     main = 'composed' if spec.composed else f'{roles[0]}/policy'
+    if main not in procs:  # --only simulators: they serve the learner host until stopped
+        procs[main] = _Elsewhere(main)
+    health = StreamHealth(run / 'proc')
     code = 0
     stop = {'flag': False}
 
@@ -644,6 +697,7 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
             if time.time() - last > spec.progress_period_s:
                 last = time.time()
                 print(_progress_line(run, roles, t0), file=out, flush=True)
+                health.scan(out)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -654,17 +708,114 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
         for p in procs.values():
             if p.fh is not None:
                 p.fh.close()
+    procs = {k: p for k, p in procs.items() if not isinstance(p, _Elsewhere)}
     repair_bags(run, out)
     print(_progress_line(run, roles, t0, final=True), file=out)
+    health.scan(out)
+    streams = health.summary(procs, judge_restarts=spec.only == 'all')
+    # A simulator host's normal end is a stop (when the learner host is done): exit 0.
+    user_stop = stop['flag'] and spec.only != 'simulators'
+    if code == 0 and not user_stop and not streams['clean']:
+        code = EXIT_DISTURBED
+        print(f'streams disturbed ({health.describe(streams)}): exit code {code}, status.json '
+              'state "disturbed" (docs/RELIABILITY.md, exit codes)', file=out)
+    code = 130 if user_stop and code == 0 else code
     status = {
-        'exit_code': 130 if stop['flag'] else code, 'seconds': time.time() - t0,
-        'stopped_by_user': stop['flag'],
+        'exit_code': code, 'seconds': time.time() - t0,
+        'state': _state(code), 'run_id': spec.run_id, 'only': spec.only,
+        'stopped_by_user': stop['flag'], 'streams': streams,
         'restarts': {k: p.restarts for k, p in procs.items()},
         'exits': {k: p.exits for k, p in procs.items()}}
     tmp = run / 'status.json.tmp'
     tmp.write_text(json.dumps(status, indent=2))
     os.replace(tmp, run / 'status.json')
     return status['exit_code']
+
+
+class _Elsewhere:
+    """The main policy of a ``--only simulators`` host: it runs on the learner host."""
+
+    popen = fh = None
+    restarts = 0
+
+    def __init__(self, name: str) -> None:
+        self.name, self.exits = name, []
+
+    def poll(self) -> None:
+        return None
+
+
+def _state(code: int) -> str:
+    """``status.json`` state: finished (clean), disturbed, stopped (by the user) or failed."""
+    if code == 0:
+        return 'finished'
+    if code == EXIT_DISTURBED:
+        return 'disturbed'
+    return 'stopped' if code == 130 else 'failed'
+
+
+class StreamHealth:
+    """What the node logs of a run say about its streams (read incrementally).
+
+    Counted: the lines a node logs once per foreign run id (:data:`FOREIGN_MARK`), the states
+    the policies logged as lost (``lost states A..B``) and the simulator restarts they saw
+    (``state seq went back``), per log file.
+    """
+
+    LOST = re.compile(r'lost states (\d+)\.\.(\d+)')
+    RESTART = 'state seq went back'
+
+    def __init__(self, logs: pathlib.Path) -> None:
+        """Watch what this supervisor's nodes add to the ``*.log`` files of ``logs``."""
+        self.logs = logs
+        # Logs are appended across restarts and resumes: only this invocation's lines count.
+        self.offsets: dict[pathlib.Path, int] = {p: p.stat().st_size for p in logs.glob('*.log')}
+        self.foreign: list[str] = []
+        self.lost = 0
+        self.restarts_seen = 0
+        self._warned = False
+
+    def scan(self, out=None) -> None:
+        """Read what the logs gained since the last scan; warn once when disturbed."""
+        for path in sorted(self.logs.glob('*.log')):
+            try:
+                with open(path, 'rb') as f:
+                    f.seek(self.offsets.get(path, 0))
+                    data = f.read()
+            except OSError:
+                continue
+            end = data.rfind(b'\n') + 1  # a line still being written is read next time
+            self.offsets[path] = self.offsets.get(path, 0) + end
+            for line in data[:end].decode('utf-8', 'replace').splitlines():
+                if FOREIGN_MARK in line:
+                    self.foreign.append(f'{path.stem}: {line.strip()}')
+                for a, b in self.LOST.findall(line):
+                    self.lost += int(b) - int(a) + 1
+                self.restarts_seen += self.RESTART in line
+        if out is not None and not self._warned and (self.foreign or self.lost):
+            self._warned = True
+            print(f'warning: streams disturbed: {self.describe(self.summary({}, False))}',
+                  file=out, flush=True)
+
+    def summary(self, procs: dict, judge_restarts: bool) -> dict:
+        """Counts for ``status.json``, and whether the streams are ``clean``.
+
+        Not clean: foreign messages, lost states, or (``judge_restarts``: this supervisor runs
+        the simulators) more simulator restarts seen by the policies than this supervisor made.
+        """
+        made = sum(p.restarts for k, p in procs.items() if 'simulator' in k.rsplit('/', 1)[-1])
+        unexplained = max(self.restarts_seen - made, 0) if judge_restarts else 0
+        return {'clean': not (self.foreign or self.lost or unexplained),
+                'foreign_origins': len(self.foreign), 'foreign': self.foreign[:20],
+                'lost_states': self.lost, 'simulator_restarts_seen': self.restarts_seen,
+                'simulator_restarts_made': made, 'unexplained_restarts': unexplained}
+
+    @staticmethod
+    def describe(s: dict) -> str:
+        """One line of the counts of :meth:`summary`."""
+        return (f'{s["foreign_origins"]} foreign origin(s), {s["lost_states"]} lost states, '
+                f'{s.get("unexplained_restarts", 0)} simulator restarts not made by the '
+                f'supervisor' + (f'; first: {s["foreign"][0]}' if s['foreign'] else ''))
 
 
 def _reached_total(run: pathlib.Path, role: str, steps: int) -> bool:

@@ -8,13 +8,51 @@ parameters that the params files do not carry.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ['NAMESPACE', 'AlgoGraph', 'algo_graph', 'launch_nodes']
+__all__ = ['NAMESPACE', 'AlgoGraph', 'algo_graph', 'launch_nodes', 'make_run_id',
+           'check_run_id', 'run_namespace', 'FOREIGN_MARK']
 
 NAMESPACE = '/ued'
-"""Namespace of the teacher, curriculum and recorder; students live under ``/ued/<role>``."""
+"""Root namespace: a run's nodes live under ``/ued/<run_id>`` (:func:`run_namespace`)."""
+
+FOREIGN_MARK = 'foreign message'
+"""Start of the line a node logs once per origin run id (``common.RunGuard``; the supervisor
+looks for it in the node logs)."""
+
+_RUN_ID = re.compile(r'[A-Za-z][A-Za-z0-9_]{0,63}')
+
+
+def check_run_id(run_id: str) -> str:
+    """Return ``run_id`` if it is a valid run id ('' = none), else raise ConfigError.
+
+    A run id is one ROS name token: a letter, then up to 63 letters, digits or underscores.
+    """
+    if run_id == '' or (isinstance(run_id, str) and _RUN_ID.fullmatch(run_id)
+                        and run_id.lower() not in ('true', 'false', 'yes', 'no', 'on', 'off',
+                                                   'null', 'none')):
+        return run_id
+    from ued_ros.core.errors import ConfigError
+
+    raise ConfigError(f'run id {run_id!r} is not allowed; allowed: a letter, then up to 63 '
+                      'letters, digits or underscores (one ROS name token, e.g. '
+                      'hopper_v5_dr_s0_3fa2c1), not a YAML boolean or null')
+
+
+def make_run_id(env: str, algo: str, seed: int, token: 'str | None' = None) -> str:
+    """A fresh run id ``<env>_<algo>_s<seed>_<6 hex>``, e.g. ``hopper_v5_dr_s0_3fa2c1``."""
+    token = token if token is not None else os.urandom(3).hex()
+    base = re.sub(r'[^a-z0-9]+', '_', f'{env}_{algo}'.lower()).strip('_') or 'run'
+    if not base[0].isalpha():
+        base = f'r{base}'
+    return check_run_id(f'{base[:40]}_s{int(seed)}_{token}'.replace('-', 'm'))
+
+
+def run_namespace(run_id: str = '') -> str:
+    """The namespace of run ``run_id``: ``/ued/<run_id>`` (``/ued`` for '' = no run id)."""
+    return f'{NAMESPACE}/{check_run_id(run_id)}' if run_id else NAMESPACE
 
 NODE_FILES = ('simulator', 'policy', 'curriculum', 'teacher', 'recorder')
 """Per-node params files under ``params/`` (``<node>.yaml``), loaded in this order."""
@@ -30,6 +68,8 @@ class AlgoGraph:
     """Students, one simulator + policy each; the first is the one whose budget ends a run."""
     score_episodes: bool
     """Whether the policies compute value scores (the teacher's ``needs_value_scores``)."""
+    run_id: str = ''
+    """The run's id: its nodes live under :func:`run_namespace` and stamp and check it."""
 
     @property
     def main_role(self) -> str:
@@ -37,8 +77,13 @@ class AlgoGraph:
         return self.roles[0]
 
     def namespace(self, role: str | None = None) -> str:
-        """``/ued/<role>`` for a student's nodes, ``/ued`` for the shared ones (role None)."""
-        return NAMESPACE if role is None else f'{NAMESPACE}/{role}'
+        """The namespace of ``role``'s simulator and policy (None: of the shared nodes).
+
+        ``/ued/<run_id>/<role>`` and ``/ued/<run_id>``; without a run id ``/ued/<role>`` and
+        ``/ued``.
+        """
+        ns = run_namespace(self.run_id)
+        return ns if role is None else f'{ns}/{role}'
 
     def algo_file(self, params_dir: str | os.PathLike) -> str | None:
         """``params/algos/<algo>.yaml`` (the paper's values for the algorithm) if it exists."""
@@ -64,8 +109,8 @@ class AlgoGraph:
                    for t in ('episode', 'policy_stats', 'sim_stats')])
 
 
-def algo_graph(algo: str) -> AlgoGraph:
-    """The graph of registry algorithm ``algo``; an unknown name lists the allowed ones."""
+def algo_graph(algo: str, run_id: str = '') -> AlgoGraph:
+    """The graph of registry algorithm ``algo`` for run ``run_id`` (unknown: lists the allowed)."""
     from ued_ros.core.teachers.base import REGISTRY, algorithm_names
 
     names = algorithm_names()
@@ -75,21 +120,26 @@ def algo_graph(algo: str) -> AlgoGraph:
         raise UnknownNameError('algorithm', algo, names)
     cls = REGISTRY[algo]
     return AlgoGraph(algo=algo, roles=tuple(cls.roles),
-                     score_episodes=bool(cls.needs_value_scores))
+                     score_episodes=bool(cls.needs_value_scores), run_id=check_run_id(run_id))
 
 
 def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
                  user_files: 'list[str] | tuple[str, ...]' = (),
-                 record: bool = True) -> list[dict[str, Any]]:
+                 record: bool = True, run_id: 'str | None' = None) -> list[dict[str, Any]]:
     """Keyword arguments of every ``launch_ros.actions.Node`` that ``train.launch.py`` starts.
 
     One simulator and one policy per role of ``algo`` (under ``/ued/<role>``), then the
     teacher, the curriculum (with the roles) and, if ``record``, the recorder (under
     ``/ued``). Parameters: the node params files, the algorithm's overlay, the policies'
     ``score_episodes`` from the registry, ``user_files`` (after those, so a user can change
-    anything) and last the values the graph itself fixes (env, role, algo, roles).
+    anything) and last the values the graph itself fixes (env, role, algo, roles, run_id).
+    Every node lives under ``/ued/<run_id>`` and stamps and checks ``run_id`` (None: a fresh
+    one, :func:`make_run_id`; '': none, the nodes under ``/ued``).
     """
-    graph = algo_graph(algo)
+    if run_id is None:
+        run_id = make_run_id(env, algo, 0)
+    graph = algo_graph(algo, run_id)
+    rid = {'run_id': graph.run_id}
     pdir = os.fspath(params_dir)
     files = [os.path.join(pdir, f'{n}.yaml') for n in NODE_FILES]
     overlay = graph.algo_file(pdir)
@@ -102,16 +152,17 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
         ns = graph.namespace(role)
         nodes.append({'package': 'ued_ros', 'executable': 'simulator', 'namespace': ns,
                       'parameters': [*files, *user,
-                                     {'env': env, **graph.simulator_params(role)}]})
+                                     {'env': env, **rid, **graph.simulator_params(role)}]})
         nodes.append({'package': 'ued_ros', 'executable': 'policy', 'namespace': ns,
                       'parameters': [*files, scoring, *user,
-                                     {'env': env, **graph.policy_params(role)}]})
+                                     {'env': env, **rid, **graph.policy_params(role)}]})
     ns = graph.namespace()
     nodes.append({'package': 'ued_ros', 'executable': 'teacher', 'namespace': ns,
-                  'parameters': [*files, *user, {'env': env, 'algo': algo}]})
+                  'parameters': [*files, *user, {'env': env, 'algo': algo, **rid}]})
     nodes.append({'package': 'ued_ros', 'executable': 'curriculum', 'namespace': ns,
-                  'parameters': [*files, *user, {'roles': list(graph.roles)}]})
+                  'parameters': [*files, *user, {'roles': list(graph.roles), **rid}]})
     if record:
         nodes.append({'package': 'ued_ros', 'executable': 'recorder', 'namespace': ns,
-                      'parameters': [*files, *user, {'topics': graph.recorder_topics()}]})
+                      'parameters': [*files, *user,
+                                     {'topics': graph.recorder_topics(), **rid}]})
     return nodes

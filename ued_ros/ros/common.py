@@ -40,6 +40,8 @@ __all__ = [
     'run_node',
     'spin_nodes',
     'make_executor',
+    'RunGuard',
+    'declare_run_id',
 ]
 
 # Lockstep topics: reliable, keep the newest few (a lost message is detected by seq).
@@ -303,6 +305,88 @@ def validate_level_params(space: LevelSpace, params: Sequence[Parameter]) -> Set
                 return refuse(f'{level_id.name} = {level_id.value} for a {MANUAL_ORIGIN!r} '
                               f'level; allowed: leave it out ({manual_ids})')
     return SetParametersResult(successful=True)
+
+
+# -- run isolation -----------------------------------------------------------------------------
+
+class RunGuard:
+    """Run id of one node: stamped on what it publishes, checked on what it receives.
+
+    A message whose ``run_id`` differs from this node's (another run's, or a bare node's '') is
+    dropped, counted in :attr:`foreign` and logged once per origin run id with the topic, so
+    no message of one run is ever consumed by another (``common.declare_run_id``).
+    """
+
+    def __init__(self, node: Node, run_id: str) -> None:
+        """Guard ``node``'s topics for run ``run_id`` ('' for a bare node)."""
+        self.node, self.run_id = node, run_id
+        self.foreign = 0
+        """Foreign messages dropped so far."""
+        self.origins: dict[str, int] = {}
+        """Foreign messages per origin run id."""
+
+    def stamp(self, msg: Any) -> Any:
+        """Set ``msg.run_id`` to this run's id and return ``msg``."""
+        msg.run_id = self.run_id
+        return msg
+
+    def publisher(self, pub: Any) -> '_StampingPublisher':
+        """``pub`` whose ``publish`` stamps every message with this run's id first."""
+        return _StampingPublisher(pub, self)
+
+    def accepts(self, msg: Any, topic: str) -> bool:
+        """Whether ``msg`` (received on ``topic``) belongs to this run; count it if not."""
+        origin = msg.run_id
+        if origin == self.run_id:
+            return True
+        self.foreign += 1
+        if origin not in self.origins:
+            from ued_ros.core.algo_graph import FOREIGN_MARK
+
+            self.origins[origin] = 0
+            self.node.get_logger().error(
+                f'{FOREIGN_MARK} from run {origin!r} on {self.node.resolve_topic_name(topic)} '
+                f'dropped: this node belongs to run {self.run_id!r} (another run publishes in '
+                'this namespace and domain; every further one from that run is counted in '
+                '"foreign")')
+        self.origins[origin] += 1
+        return False
+
+    def checked(self, callback: Callable[[Any], None], topic: str) -> Callable[[Any], None]:
+        """``callback`` for subscription ``topic``, called only with this run's messages."""
+        def guarded(msg: Any) -> None:
+            if self.accepts(msg, topic):
+                callback(msg)
+
+        return guarded
+
+
+class _StampingPublisher:
+    """A publisher that stamps the run id (everything else is the wrapped publisher's)."""
+
+    def __init__(self, pub: Any, guard: RunGuard) -> None:
+        self._pub, self._guard = pub, guard
+
+    def publish(self, msg: Any) -> None:
+        self._pub.publish(self._guard.stamp(msg))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._pub, name)
+
+
+def declare_run_id(node: Node) -> RunGuard:
+    """Declare the read-only ``run_id`` parameter of ``node`` and return its :class:`RunGuard`.
+
+    '' (a bare node) stamps '' and accepts only ''; ``ued-ros train`` gives every node of a
+    run the run's id (and the namespace ``/ued/<run_id>``).
+    """
+    from ued_ros.core.algo_graph import check_run_id
+
+    run_id = declare_param(node, 'run_id', '',
+                           'id of the run this node belongs to: stamped on every message it '
+                           'publishes; a received message of another run id is dropped and '
+                           'counted as foreign ("": a bare node, accepts only "")')
+    return RunGuard(node, check_run_id(run_id))
 
 
 # -- conversions -------------------------------------------------------------------------------

@@ -19,8 +19,13 @@ from ued_ros.ros.common import spin_nodes
 NAMESPACE = '/ued'
 
 
-def build_nodes(roles: list[str], run_dir: str, record: bool, bag_path: str = '') -> list:
-    """Create simulator + policy per role, teacher, curriculum and (optionally) recorder."""
+def build_nodes(roles: list[str], run_dir: str, record: bool, bag_path: str = '',
+                namespace: str = NAMESPACE) -> list:
+    """Create simulator + policy per role, teacher, curriculum and (optionally) recorder.
+
+    Students live under ``<namespace>/<role>``, the rest under ``namespace`` (``ued-ros train``
+    gives the run's, ``/ued/<run_id>``).
+    """
     from ued_ros.ros.curriculum_node import CurriculumNode
     from ued_ros.ros.policy_node import PolicyNode
     from ued_ros.ros.recorder_node import RecorderNode
@@ -29,7 +34,7 @@ def build_nodes(roles: list[str], run_dir: str, record: bool, bag_path: str = ''
 
     nodes = []
     for role in roles:
-        ns = f'{NAMESPACE}/{role}'
+        ns = f'{namespace}/{role}'
         nodes.append(SimulatorNode(namespace=ns,
                                    parameter_overrides=[Parameter('role', value=role)]))
         overrides = [Parameter('role', value=role)]
@@ -42,10 +47,10 @@ def build_nodes(roles: list[str], run_dir: str, record: bool, bag_path: str = ''
                           value=os.path.join(run_dir, 'checkpoints', f'policy_{role}.pt')),
                 Parameter('log_dir', value=os.path.join(run_dir, 'logs', role))]
         nodes.append(PolicyNode(namespace=ns, parameter_overrides=overrides))
-    nodes.append(TeacherNode(namespace=NAMESPACE))
-    nodes.append(CurriculumNode(namespace=NAMESPACE))
+    nodes.append(TeacherNode(namespace=namespace))
+    nodes.append(CurriculumNode(namespace=namespace))
     if record:
-        nodes.append(RecorderNode(namespace=NAMESPACE, parameter_overrides=[
+        nodes.append(RecorderNode(namespace=namespace, parameter_overrides=[
             Parameter('bag_path', value=bag_path)] if bag_path else []))
     return nodes
 
@@ -60,11 +65,12 @@ def main(argv: 'list[str] | None' = None) -> int:
     parser.add_argument('--bag-path', default='', help='bag of the recorder (default: its '
                         'bag_path parameter)')
     parser.add_argument('--executor', default='single')
+    parser.add_argument('--namespace', default=NAMESPACE, help='namespace of the run')
     args = parser.parse_args(remove_ros_args(argv)[1:])
     # The protagonist's policy is the main node: the process ends when it is done.
     return spin_nodes(
         lambda: build_nodes([r for r in args.roles.split(',') if r], args.run_dir, args.record,
-                            args.bag_path),
+                            args.bag_path, args.namespace),
         argv, 'composed params', executor_kind=args.executor,
         main_node=lambda nodes: [n for n in nodes if type(n).__name__ == 'PolicyNode'][0])
 

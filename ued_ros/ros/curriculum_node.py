@@ -26,7 +26,8 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
 from ued_ros.core.levels import typed_value
-from ued_ros.ros.common import EVENT_QOS, declare_param, now_msg, run_node, slot_param
+from ued_ros.ros.common import (EVENT_QOS, declare_param, declare_run_id, now_msg, run_node,
+                                slot_param)
 
 __all__ = ['CurriculumNode', 'main']
 
@@ -50,6 +51,7 @@ class CurriculumNode(Node):
             'heartbeat_timeout_s', 6.0,
             'log a simulator as silent (dead or restarting?) after this long without sim_stats')
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
+        self.run = declare_run_id(self)
         from ued_ros_msgs.msg import LevelAssignment, Metrics, TeacherEvent
 
         self._Event = TeacherEvent
@@ -59,14 +61,16 @@ class CurriculumNode(Node):
         self.in_flight: dict[str, float] = {}
         self.unreachable: set[str] = set()
         self.counters = {'applied': 0, 'rejected': 0, 'superseded': 0}
-        self.event_pub = self.create_publisher(TeacherEvent, 'curriculum_events', EVENT_QOS)
-        self.create_subscription(LevelAssignment, 'level_assignment', self._on_assignment,
+        self.event_pub = self.run.publisher(
+            self.create_publisher(TeacherEvent, 'curriculum_events', EVENT_QOS))
+        self.create_subscription(LevelAssignment, 'level_assignment',
+                                 self.run.checked(self._on_assignment, 'level_assignment'),
                                  EVENT_QOS)
         self.heartbeat: dict[str, float] = {}
         self.silent: set[str] = set()
         for role in self.roles:
-            self.create_subscription(Metrics, f'{role}/sim_stats',
-                                     lambda m, role=role: self._on_heartbeat(role), EVENT_QOS)
+            self.create_subscription(Metrics, f'{role}/sim_stats', self.run.checked(
+                lambda m, role=role: self._on_heartbeat(role), f'{role}/sim_stats'), EVENT_QOS)
         self.create_timer(0.05, self._flush)
         self.create_timer(0.5, self._check_heartbeats)
 

@@ -45,10 +45,15 @@ from ued_ros.core.levels import level_space
 from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config, declare_param,
-                                now_msg, run_node)
+                                declare_run_id, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog
 
 __all__ = ['PolicyNode', 'main']
+
+EXIT_STREAM_LOST = 5
+"""Exit code after ``give_up_after_s`` without a state (a checkpoint was saved)."""
+STREAM_LOST_MARK = 'simulator stream lost'
+"""Start of the error line of that exit."""
 
 
 class _Stream:
@@ -79,6 +84,7 @@ class PolicyNode(Node):
                                 'observation: full or proprioceptive (as the simulator; '
                                 'recorded in checkpoints for the deploy node)')
         self.role = declare('role', 'protagonist', 'student role (protagonist or antagonist)')
+        self.run = declare_run_id(self)
         self.num_envs = declare('num_envs', 1, 'env slots of the simulator (replay sub-rings)')
         self.total_steps = declare('total_steps', 0,
                                    'stop after this many env steps, all slots (0: never)')
@@ -105,6 +111,11 @@ class PolicyNode(Node):
         self.state_timeout = declare('state_timeout_s', 5.0,
                                      'log the simulator as silent (dead or restarting?) when '
                                      'no state came this long after an action')
+        self.give_up_after = declare(
+            'give_up_after_s', 300.0,
+            'stop with exit code 5 (a checkpoint saved: --resume continues) when a simulator '
+            'sent no state this long after an action: a link or host that is gone (0: never)',
+            floats=(0.0, 1e9))
         self.executor_kind = declare(
             'executor', 'events', 'rclpy executor: events (default: the lockstep pair spends '
             'least per message) or single')
@@ -136,11 +147,14 @@ class PolicyNode(Node):
         from ued_ros_msgs.msg import ActionBatch, EpisodeResult, Metrics, StateBatch
 
         self._ActionBatch, self._EpisodeResult, self._Metrics = ActionBatch, EpisodeResult, Metrics
-        self.action_pub = self.create_publisher(ActionBatch, 'action', LOCKSTEP_QOS)
-        self.episode_pub = self.create_publisher(EpisodeResult, 'episode', EVENT_QOS)
-        self.stats_pub = self.create_publisher(Metrics, 'policy_stats', EVENT_QOS)
-        self.create_subscription(StateBatch, 'state', self._on_state, LOCKSTEP_QOS)
-        self.create_subscription(EpisodeResult, 'sim_episode', self._on_sim_episode, EVENT_QOS)
+        pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
+        self.action_pub = pub(ActionBatch, 'action', LOCKSTEP_QOS)
+        self.episode_pub = pub(EpisodeResult, 'episode', EVENT_QOS)
+        self.stats_pub = pub(Metrics, 'policy_stats', EVENT_QOS)
+        self.create_subscription(StateBatch, 'state', self.run.checked(self._on_state, 'state'),
+                                 LOCKSTEP_QOS)
+        self.create_subscription(EpisodeResult, 'sim_episode',
+                                 self.run.checked(self._on_sim_episode, 'sim_episode'), EVENT_QOS)
 
         self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot
         # Episodes in flight and the pairing of their scores with sim_episode results.
@@ -454,9 +468,13 @@ class PolicyNode(Node):
 
     def _watchdog(self) -> None:
         t = self._last_action_t
-        if self.done or t is None or self._silent:
+        if self.done or t is None:
             return
         waited = time.monotonic() - t
+        if self.give_up_after and waited > self.give_up_after:
+            return self._give_up(waited)
+        if self._silent:
+            return
         if waited > self.state_timeout:
             self._silent = True
             seqs = ', '.join(str(s.last_seq) for s in self.streams.values())
@@ -465,6 +483,16 @@ class PolicyNode(Node):
                 f'{seqs} (dead or restarting?); waiting for it, the episodes in '
                 'flight will be discarded if it restarts')
 
+    def _give_up(self, waited: float) -> None:
+        """End the node with exit code 5 after the simulator's long silence, checkpoint saved."""
+        self.get_logger().error(
+            f'{STREAM_LOST_MARK}: no state from the simulator for {waited:.1f} s '
+            f'(give_up_after_s {self.give_up_after:g}): its link or host is gone; saving a '
+            f'checkpoint at step {self.steps} and stopping with exit code {EXIT_STREAM_LOST}; '
+            'continue with ued-ros train --run-dir RUN --resume')
+        self.save_checkpoint()
+        self.done, self.exit_code = True, EXIT_STREAM_LOST
+
     def _publish_stats(self) -> None:
         now = time.monotonic()
         rate = (self.steps - self._rate_steps) / max(now - self._rate_t, 1e-9)
@@ -472,7 +500,8 @@ class PolicyNode(Node):
         stats = {'steps': self.steps, 'steps_per_s': rate, 'updates': self.updates_run,
                  'recent_return': float(np.mean(self.recent_returns))
                  if self.recent_returns else float('nan'),
-                 'replay_size': len(self.agent.replay), **self.counters, **self.last_metrics}
+                 'replay_size': len(self.agent.replay), **self.counters,
+                 'foreign': self.run.foreign, **self.last_metrics}
         self.stats_pub.publish(self._Metrics(
             stamp=now_msg(self), source=f'policy/{self.role}', step=self.steps,
             names=list(stats), values=[float(v) for v in stats.values()]))

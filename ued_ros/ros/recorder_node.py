@@ -25,7 +25,7 @@ from rclpy.node import Node
 
 from ued_ros.bag import STORAGES, BagWriter
 from ued_ros.core.errors import ConfigError, UnknownNameError
-from ued_ros.ros.common import EVENT_QOS, declare_param, run_node
+from ued_ros.ros.common import EVENT_QOS, declare_param, declare_run_id, run_node
 
 __all__ = ['RecorderNode', 'main']
 
@@ -55,6 +55,7 @@ class RecorderNode(Node):
                                    'flush the bag every this many seconds, so that a SIGKILL '
                                    'loses at most this much (0: only at close)')
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
+        self.run = declare_run_id(self)
         if self.storage not in STORAGES:
             raise UnknownNameError('bag storage', self.storage, STORAGES)
         if self.split_every < 0 or self.flush_every < 0:
@@ -109,16 +110,24 @@ class RecorderNode(Node):
                 self.bag.add_topic(topic, type_name)
             self.subscribed[topic] = type_name
             self.counts[topic] = 0
-            self.create_subscription(_msg_class(type_name), topic,
-                                     lambda data, topic=topic: self._write(topic, data),
-                                     EVENT_QOS, raw=True)
+            cls = _msg_class(type_name)
+            # A ued_ros message of another run is not recorded (decoded only to check its id).
+            stamped = cls if hasattr(cls, 'run_id') else None
+            self.create_subscription(
+                cls, topic, lambda data, topic=topic, cls=stamped: self._write(topic, data, cls),
+                EVENT_QOS, raw=True)
             self.get_logger().info(f'recording {topic} [{type_name}]')
 
     def _flush(self) -> None:
         if self.bag is not None:
             self.bag.flush()
 
-    def _write(self, topic: str, data: bytes) -> None:
+    def _write(self, topic: str, data: bytes, cls=None) -> None:
+        if cls is not None:
+            from rclpy.serialization import deserialize_message
+
+            if not self.run.accepts(deserialize_message(data, cls), topic):
+                return
         if self.bag is None:
             self._open()
         self.bag.write(topic, self.get_clock().now().nanoseconds, data)

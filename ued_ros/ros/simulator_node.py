@@ -24,6 +24,7 @@ slot is still stepped exactly once per action of its group.
 from __future__ import annotations
 
 import array
+import collections
 import functools
 import itertools
 import math
@@ -40,8 +41,8 @@ from ued_ros.core.errors import UedError
 from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_ORIGINS,
                                  level_space)
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, declare_param,
-                                label_outside_level_sets, level_to_msg, now_msg, run_node,
-                                slot_param, validate_level_params)
+                                declare_run_id, label_outside_level_sets, level_to_msg, now_msg,
+                                run_node, slot_param, validate_level_params)
 
 __all__ = ['SimulatorNode', 'main']
 
@@ -66,6 +67,7 @@ class SimulatorNode(Node):
         self.num_envs = declare('num_envs', 1, 'number of env slots stepped in lockstep')
         self.seed = declare('seed', 0, 'seed of slot 0 (slot i uses seed + i)')
         self.role = declare('role', 'protagonist', 'student role (protagonist or antagonist)')
+        self.run = declare_run_id(self)
         max_steps = declare('max_episode_steps', 0,
                             'time limit per episode (0: the environment default)')
         self.initial_level_timeout = declare(
@@ -109,12 +111,13 @@ class SimulatorNode(Node):
 
         self._StateBatch, self._EpisodeResult = StateBatch, EpisodeResult
         self._LevelAssignment, self._Metrics = LevelAssignment, Metrics
-        self.state_pub = self.create_publisher(StateBatch, 'state', LOCKSTEP_QOS)
-        self.episode_pub = self.create_publisher(EpisodeResult, 'sim_episode', EVENT_QOS)
-        self.request_pub = self.create_publisher(LevelAssignment, 'level_request', EVENT_QOS)
-        self.stats_pub = self.create_publisher(Metrics, 'sim_stats', EVENT_QOS)
-        self.action_sub = self.create_subscription(ActionBatch, 'action', self._on_action,
-                                                   LOCKSTEP_QOS)
+        pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
+        self.state_pub = pub(StateBatch, 'state', LOCKSTEP_QOS)
+        self.episode_pub = pub(EpisodeResult, 'sim_episode', EVENT_QOS)
+        self.request_pub = pub(LevelAssignment, 'level_request', EVENT_QOS)
+        self.stats_pub = pub(Metrics, 'sim_stats', EVENT_QOS)
+        self.action_sub = self.create_subscription(
+            ActionBatch, 'action', self.run.checked(self._on_action, 'action'), LOCKSTEP_QOS)
 
         self._asked_levels = False  # before the start: level requests sent at least once
         self.seqs = [-1] * len(self.groups)
@@ -125,6 +128,7 @@ class SimulatorNode(Node):
         self._t0 = time.monotonic()
         self._policy_seen: 'float | None' = None
         self._last_publish = time.monotonic()
+        self.round_trips: collections.deque = collections.deque(maxlen=100000)
         self._stats_steps = 0
         self._stats_t = time.monotonic()
         self.create_timer(0.1, self._tick)
@@ -302,6 +306,8 @@ class SimulatorNode(Node):
                 f'({len(slots)} slots x {self.slots.act_dim}), got {actions.size} '
                 f'(finite: {bool(np.all(np.isfinite(actions)))})')
             return
+        # State out -> its action in (the policy's acting time and the transport, both ways).
+        self.round_trips.append(time.monotonic() - self._last_publish)
         result = self.slots.step(actions, slots)
         self.seqs[g] += 1
         self.counters['steps'] += 1
@@ -360,14 +366,21 @@ class SimulatorNode(Node):
         now = time.monotonic()
         rate = (self.counters['steps'] - self._stats_steps) / max(now - self._stats_t, 1e-9)
         self._stats_steps, self._stats_t = self.counters['steps'], now
-        stats = dict(self.counters, steps_per_s=rate, level_repeats=self.slots.level_repeats,
-                     seq=min(self.seqs))
+        stats = dict(self.counters, foreign=self.run.foreign, steps_per_s=rate,
+                     level_repeats=self.slots.level_repeats, seq=min(self.seqs))
         self.stats_pub.publish(self._Metrics(
             stamp=now_msg(self), source=f'simulator/{self.role}', step=max(min(self.seqs), 0),
             names=list(stats), values=[float(v) for v in stats.values()]))
 
     def close(self) -> None:
-        """Close the envs."""
+        """Log the state -> action round trips and the step counters; close the envs."""
+        if self.round_trips:
+            rtt = np.asarray(self.round_trips) * 1e3
+            self.get_logger().info(
+                f'round trip state -> action over {rtt.size} steps: p50 {np.median(rtt):.2f} '
+                f'ms, mean {rtt.mean():.2f} ms, p99 {np.percentile(rtt, 99):.2f} ms, max '
+                f'{rtt.max():.0f} ms; counters '
+                f'{dict(self.counters, foreign=self.run.foreign)}')
         self.slots.close()
 
 

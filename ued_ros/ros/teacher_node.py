@@ -29,8 +29,8 @@ from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.levels import MANUAL_ORIGIN, level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
-from ued_ros.ros.common import (EVENT_QOS, declare_config, declare_param, level_to_msg,
-                                msg_to_level, now_msg, run_node)
+from ued_ros.ros.common import (EVENT_QOS, declare_config, declare_param, declare_run_id,
+                                level_to_msg, msg_to_level, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog, read_rows
 
 __all__ = ['TeacherNode', 'main']
@@ -49,6 +49,7 @@ class TeacherNode(Node):
         self.algo = declare('algo', 'dr', f'curriculum algorithm: one of {", ".join(algos)}')
         self.env_id = declare('env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment id')
         self.seed = declare('seed', 0, 'seed of the teacher\'s random number generators')
+        self.run = declare_run_id(self)
         varied = declare('varied', [''], 'level parameters the curriculum varies (empty: the '
                          'schema default for the env)')
         self.checkpoint_path = declare('checkpoint_path', '',
@@ -102,14 +103,17 @@ class TeacherNode(Node):
         from ued_ros_msgs.msg import EpisodeResult, LevelAssignment, Metrics, TeacherEvent
 
         self._LevelAssignment, self._Metrics, self._Event = LevelAssignment, Metrics, TeacherEvent
-        self.assign_pub = self.create_publisher(LevelAssignment, 'level_assignment', EVENT_QOS)
-        self.event_pub = self.create_publisher(TeacherEvent, 'teacher_events', EVENT_QOS)
-        self.state_pub = self.create_publisher(Metrics, 'teacher_state', EVENT_QOS)
+        pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
+        self.assign_pub = pub(LevelAssignment, 'level_assignment', EVENT_QOS)
+        self.event_pub = pub(TeacherEvent, 'teacher_events', EVENT_QOS)
+        self.state_pub = pub(Metrics, 'teacher_state', EVENT_QOS)
         for role in self.teacher.roles:
-            self.create_subscription(LevelAssignment, f'{role}/level_request',
-                                     self._on_request, EVENT_QOS)
-            self.create_subscription(EpisodeResult, f'{role}/episode', self._on_episode,
-                                     EVENT_QOS)
+            topic = f'{role}/level_request'
+            self.create_subscription(LevelAssignment, topic,
+                                     self.run.checked(self._on_request, topic), EVENT_QOS)
+            topic = f'{role}/episode'
+            self.create_subscription(EpisodeResult, topic,
+                                     self.run.checked(self._on_episode, topic), EVENT_QOS)
         # (role, simulator instance, slot, episode_index) -> assignment message (idempotent
         # answers to repeated requests, one propose() call per episode).
         self._answers: dict[tuple, object] = {}
@@ -207,6 +211,7 @@ class TeacherNode(Node):
     def _publish_state(self) -> None:
         stats = {k: float(v) for k, v in self.teacher.stats().items()}
         stats.update({k: float(v) for k, v in self.counters.items()})
+        stats['foreign'] = float(self.run.foreign)
         self.state_pub.publish(self._Metrics(
             stamp=now_msg(self), source=f'teacher/{self.algo}',
             step=int(self.teacher.episodes_observed), names=list(stats),
