@@ -159,6 +159,7 @@ def test_robot_node(robot_proc):
         assert c.set_param('level', 'level3').successful
 
         # Reset: episode 0 again, now on level 3 (read back from the model).
+        before_reset = len(c.episodes)  # the run's first episode 0 (default level) is older
         response = c.call_reset()
         assert response.success and 'episode 0' in response.message, response.message
         assert 'gear_scale=0.55' in response.message, response.message
@@ -181,8 +182,8 @@ def test_robot_node(robot_proc):
         after = max(abs(m.velocity[3]) for _, m in c.states)
         assert quiet < 0.1 < after, (quiet, after)
         c.command([0.0, 0.0, 0.0])
-        ep = c.spin_until(lambda: [e for e in c.episodes if e.episode_index == 0], 10,
-                          'episode 0 after the reset')[0]
+        ep = c.spin_until(lambda: [e for e in c.episodes[before_reset:]
+                                   if e.episode_index == 0], 10, 'episode 0 after the reset')[0]
         assert dict(zip(ep.level.names, ep.level.values)) == pytest.approx(
             level_space('Hopper-v5').make({'gravity': 9.81 * 1.33, 'gear_scale': 0.55}).as_dict())
 
