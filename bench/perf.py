@@ -19,7 +19,10 @@ shared machine's load hits all of them alike, and prints a table of raw figures 
    SyncVectorEnv with the same number of envs;
 5. replay bytes of 1e6 Humanoid transitions / SB3's default buffer (formula and instantiated);
 6. state->action round-trip latency of the graph (median, p99): a timed simulator node in this
-   process in lockstep with a real policy process, for both executors.
+   process in lockstep with a real policy process, for both executors;
+7. K simulator processes per student (``--simulators K``): collection and training steps/s for
+   K = 1, 2, 4 side by side, and the per-step CPU cost of one lockstep stream
+   (``bench/simulators.py``).
 
 Writes ``results/bench/<host-tag>.json`` (``--out`` to change). Every ROS process runs with
 localhost discovery, a domain of 80-89 and a temporary ROS_LOG_DIR.
@@ -41,6 +44,7 @@ from typing import Any
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import _harness as H  # noqa: E402
+import simulators as K  # noqa: E402
 
 TARGETS = {
     'graph_vs_sb3': ('>=', 1.3),
@@ -422,6 +426,8 @@ def table(res: dict[str, Any]) -> str:
             f'{rp["ours_bytes_instantiated"] / 1e9:.2f} GB',
             f'{rp["sb3_bytes_instantiated"] / 1e9:.2f} GB', rp['ratio'], 'replay_bytes_vs_sb3')
     out = '\n'.join(lines)
+    if res.get('simulators'):
+        out += '\n\n' + K.table(res['simulators'])
     for env_id, t in res.get('train', {}).items():
         for key, summ in t.items():
             if key.endswith('_vs_graph') and summ.get('n'):
@@ -516,7 +522,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--envs', default='', help='comma list of envs (default: '
                    f'{",".join(TRAIN_ENVS)} for perf)')
     p.add_argument('--only', default='', help='comma list of perf sections to run: '
-                   'replay,roofline,rtt,collect,train (default all)')
+                   'replay,roofline,rtt,collect,train,simulators (default all)')
     p.add_argument('--out', default='', help='JSON path (default results/bench/<host-tag>.json)')
     p.add_argument('--host-tag', default='', help='file-name tag (default from the CPU / GPU)')
     p.add_argument('--render', default='', metavar='JSON',
@@ -559,7 +565,8 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     check_device(args.device)
     s = _settings(args)
     envs = [e for e in args.envs.split(',') if e] or list(TRAIN_ENVS)
-    sections = [x for x in (args.only or 'replay,roofline,rtt,collect,train').split(',') if x]
+    sections = [x for x in (args.only or 'replay,roofline,rtt,collect,train,simulators'
+                            ).split(',') if x]
     tag = args.host_tag or H.host_tag(args.device)
     out_path = pathlib.Path(args.out) if args.out else H.REPO / 'results' / 'bench' / f'{tag}.json'
     res: dict[str, Any] = {
@@ -581,6 +588,9 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
             res['collect'] = bench_collect(s, args.device, args.executor, 'HalfCheetah-v5', tmp)
         if 'train' in sections:
             res['train'] = bench_train(s, args.device, args.executor, envs, tmp)
+        if 'simulators' in sections:
+            res['simulators'] = K.bench_simulators(K.settings(args.quick, args.repeats),
+                                                   args.device, args.executor, tmp)
     res['seconds'] = time.monotonic() - t0
     res['load_end'] = H.loadavg()
     res.update(headline(res, args.executor))

@@ -29,12 +29,14 @@ def _nodes(context):
     specs = launch_nodes(arg('algo'), arg('env'),
                          os.path.join(get_package_share_directory('ued_ros'), 'params'),
                          user_files=[extra] if extra else [],
-                         record=arg('record').lower() == 'true', run_id=arg('run_id') or None)
+                         record=arg('record').lower() == 'true', run_id=arg('run_id') or None,
+                         simulators=int(arg('simulators')),
+                         num_envs=int(arg('num_envs')) if arg('num_envs') else None)
     return [Node(**spec) for spec in specs]
 
 
 def generate_launch_description():
-    """Arguments: algo, env, record, params_file, run_id ('' = a fresh one)."""
+    """Arguments: algo, env, record, params_file, run_id ('' = fresh), simulators, num_envs."""
     return LaunchDescription([
         SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')),
@@ -43,5 +45,8 @@ def generate_launch_description():
         DeclareLaunchArgument('record', default_value='true'),
         DeclareLaunchArgument('params_file', default_value=''),
         DeclareLaunchArgument('run_id', default_value=''),
+        # K simulator processes per role, num_envs slots each ('' = the params files' num_envs).
+        DeclareLaunchArgument('simulators', default_value='1'),
+        DeclareLaunchArgument('num_envs', default_value=''),
         OpaqueFunction(function=_nodes),
     ])

@@ -3,7 +3,8 @@
   ros__parameters:
     env: Hopper-v5
     role: protagonist
-    num_envs: 1
+    num_envs: 1                   # env slots of all its simulators together (simulators x each one's num_envs)
+    simulators: 1                 # simulator processes serving it (ued-ros train --simulators K); action, sim_<k>/action
     total_steps: 0                # env steps over all slots; 0 = run until stopped (paper: 5,760,000)
     gae_lambda: 0.95              # GAE lambda of PLR scores (dcd default)
     score_episodes: true          # value scores of finished episodes; train / launch set it per algorithm

@@ -3,7 +3,8 @@
   ros__parameters:
     env: Hopper-v5                # Gymnasium MuJoCo v5 id (paper: HalfCheetah, Ant, Swimmer, Hopper, Walker2d, Humanoid)
     num_envs: 1                   # env slots per simulator (paper: 16 processes; one slot each)
-    seed: 0
+    seed: 0                       # global slot i uses seed + i
+    simulator_index: 0            # k of K simulators per role: serves global slots k*num_envs..; ued-ros train sets it
     role: protagonist
     max_episode_steps: 0          # 0: the env's own limit (1000 for the paper's envs)
     initial_level_timeout_s: 30.0 # start on the unmodified env if no teacher answers by then

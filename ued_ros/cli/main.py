@@ -23,6 +23,9 @@ def _add_train(sub) -> None:
                    help='protagonist env steps over all slots (default %(default)s)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--num-envs', type=int, default=1, help='env slots per simulator')
+    p.add_argument('--simulators', type=int, default=1,
+                   help='simulator processes per student, --num-envs slots each (the policy '
+                        'learns from all of them; README "Scaling out")')
     p.add_argument('--obs-mode', default='full', choices=('full', 'proprioceptive'),
                    help="observation: 'full' (Gymnasium default) or 'proprioceptive' (joint "
                         'positions and velocities only, no contact forces or body inertias: '
@@ -106,7 +109,8 @@ def main(argv: 'list[str] | None' = None) -> int:
             from ued_ros.cli.train import RunSpec, train
 
             spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
-                           num_envs=args.num_envs, obs_mode=args.obs_mode, scale=args.scale,
+                           num_envs=args.num_envs, simulators=args.simulators,
+                           obs_mode=args.obs_mode, scale=args.scale,
                            run_dir=args.run_dir,
                            params_files=args.params_files,
                            overrides=vary_overrides(args.env, args.vary, args.overrides),

@@ -33,6 +33,7 @@ from ued_ros.core.algo_graph import FOREIGN_MARK, algo_graph, check_run_id, make
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.params_files import NodeParams, dump_params, load_params_file, merge
 from ued_ros.core.procs import stop_groups
+from ued_ros.core.simulators import check_simulators, shared_remaps, simulator_namespace
 
 __all__ = ['RunSpec', 'build_params', 'train', 'params_dir', 'node_key', 'NODES']
 
@@ -71,6 +72,8 @@ class RunSpec:
     """Seed of every node (slot i of a simulator uses seed + i)."""
     num_envs: int = 1
     """Env slots per simulator."""
+    simulators: int = 1
+    """Simulator processes per student (K): the policy learns from K x num_envs slots."""
     obs_mode: str = 'full'
     """Observation: 'full' (Gymnasium default) or 'proprioceptive' (deployable Ant/Humanoid)."""
     scale: str = 'small'
@@ -154,16 +157,18 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     common = {'env': spec.env, 'seed': spec.seed}
     flags: NodeParams = {
         node_key('simulator'): {**common, 'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode},
-        node_key('policy'): {'env': spec.env, 'num_envs': spec.num_envs, 'total_steps': spec.steps,
+        node_key('policy'): {'env': spec.env, 'num_envs': spec.num_envs * spec.simulators,
+                             'simulators': spec.simulators, 'total_steps': spec.steps,
                              'obs_mode': spec.obs_mode,
                              'sac.seed': spec.seed, 'log_dir': str(run / 'logs'),
                              'resume': True},
         node_key('teacher'): {**common, 'algo': spec.algo,
                               'checkpoint_path': str(run / 'checkpoints' / 'teacher.pt'),
                               'log_dir': str(run / 'logs'), 'resume': True},
-        node_key('curriculum'): {'roles': list(roles)},
+        node_key('curriculum'): {'roles': list(roles), 'simulators': spec.simulators,
+                                 'num_envs': spec.num_envs},
         node_key('recorder'): {'bag_path': str(run / 'bag'),
-                               'topics': graph.recorder_topics()},
+                               'topics': graph.recorder_topics(spec.simulators)},
     }
     params = merge(params, flags)
     for text in spec.overrides:
@@ -403,7 +408,8 @@ def _roles_of(algo: str) -> tuple[str, ...]:
     return algo_graph(algo).roles
 
 
-_RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps', 'obs_mode',
+_RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps',
+                          'obs_mode', 'simulators',
                           'run_id', 'only')
 
 
@@ -423,6 +429,8 @@ def _resume_spec(spec: RunSpec, run: pathlib.Path) -> None:
     defaults = RunSpec()
     for key in _RESUMED_FROM_RUN_JSON:
         given, default, saved = getattr(spec, key), getattr(defaults, key), info.get(key)
+        if key == 'simulators' and saved is None:
+            saved = 1  # a run from before --simulators: one simulator per student
         if saved is None:
             continue
         if key == 'steps':
@@ -470,6 +478,11 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
         raise ConfigError(f'--steps must be >= 1; got {spec.steps}')
     if spec.num_envs < 1:
         raise ConfigError(f'--num-envs must be >= 1; got {spec.num_envs}')
+    check_simulators(spec.simulators)
+    if spec.composed and spec.simulators > 1:
+        raise ConfigError(f'--composed runs every node in one process; --simulators '
+                          f'{spec.simulators} is not allowed with it (allowed: 1, or leave '
+                          '--composed out)')
     if spec.max_restarts < 0:
         raise ConfigError(f'--max-restarts must be >= 0; got {spec.max_restarts}')
     if spec.resume:
@@ -523,7 +536,8 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     os.replace(tmp_params, params_file)
     info = {
         'env': spec.env, 'algo': spec.algo, 'seed': spec.seed, 'steps': spec.steps,
-        'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode, 'scale': spec.scale,
+        'num_envs': spec.num_envs, 'simulators': spec.simulators, 'obs_mode': spec.obs_mode,
+        'scale': spec.scale,
         'roles': list(roles), 'run_id': spec.run_id, 'only': spec.only,
         'composed': spec.composed, 'params_files': spec.params_files,
         'overrides': spec.overrides, 'provenance': provenance.collect(), 'params': params}
@@ -591,10 +605,16 @@ def _launch(spec: RunSpec, run: pathlib.Path, params_file: pathlib.Path,
     for role in roles:
         ns = graph.namespace(role)
         ckpt = run / 'checkpoints' / f'policy_{role}.pt'
-        procs[f'{role}/simulator'] = _Proc(
-            f'{role}/simulator', _node_argv('simulator_node', ns, params_file,
-                                            _ros_params(graph.simulator_params(role))), env,
-            logs / f'{role}_simulator.log')
+        # K simulators (--simulators): k >= 1 live in <ns>/sim_<k>, their shared topics
+        # remapped to the role's (ued_ros.core.simulators); each restarts with its own argv.
+        for k in range(spec.simulators):
+            name = f'{role}/simulator' + (f'_{k}' if spec.simulators > 1 else '')
+            sub = simulator_namespace(k)
+            extra = _ros_params({**graph.simulator_params(role), 'simulator_index': k}) + [
+                a for src, dst in shared_remaps(ns, k) for a in ('-r', f'{src}:={dst}')]
+            procs[name] = _Proc(
+                name, _node_argv('simulator_node', f'{ns}/{sub}' if sub else ns, params_file,
+                                 extra), env, logs / f'{name.replace("/", "_")}.log')
         # Only the protagonist's budget ends the run: the antagonist plays as long as the
         # protagonist does (AlgoGraph.policy_params).
         procs[f'{role}/policy'] = _Proc(
@@ -859,7 +879,8 @@ def _restart_dead(procs: dict[str, _Proc], main: str, spec: RunSpec, run: pathli
                'simulator': 'starts new episodes; the interrupted ones are discarded',
                'recorder': 'writes a new bag; the unfinished one is repaired',
                'curriculum': 'assignments in flight are lost (levels repeat once)',
-               'composed': 'resumes from the last checkpoints'}.get(name.split('/')[-1], '')
+               'composed': 'resumes from the last checkpoints'}.get(
+                   name.split('/')[-1].split('_')[0], '')  # simulator_<k>: a simulator
         print(f'{name} exited with {rc}; restarting ({p.restarts}/{spec.max_restarts})'
               + (f': {how}' if how else ''), file=out, flush=True)
         if name == 'recorder':

@@ -102,11 +102,18 @@ class AlgoGraph:
         """Parameters of ``role``'s simulator that depend on the role."""
         return {'role': role}
 
-    def recorder_topics(self) -> list[str]:
-        """Topics the recorder bags (relative to :data:`NAMESPACE`)."""
+    def recorder_topics(self, simulators: int = 1) -> list[str]:
+        """Topics the recorder bags (relative to :data:`NAMESPACE`).
+
+        With K ``simulators`` per role, also the ``sim_stats`` of simulators 1..K-1.
+        """
+        from ued_ros.core.simulators import simulator_topic
+
         return (['level_assignment', 'teacher_events', 'teacher_state', 'curriculum_events']
                 + [f'{r}/{t}' for r in self.roles
-                   for t in ('episode', 'policy_stats', 'sim_stats')])
+                   for t in ('episode', 'policy_stats', 'sim_stats')]
+                + [f'{r}/{simulator_topic(k, "sim_stats")}' for r in self.roles
+                   for k in range(1, simulators)])
 
 
 def algo_graph(algo: str, run_id: str = '') -> AlgoGraph:
@@ -125,7 +132,8 @@ def algo_graph(algo: str, run_id: str = '') -> AlgoGraph:
 
 def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
                  user_files: 'list[str] | tuple[str, ...]' = (),
-                 record: bool = True, run_id: 'str | None' = None) -> list[dict[str, Any]]:
+                 record: bool = True, run_id: 'str | None' = None, simulators: int = 1,
+                 num_envs: 'int | None' = None) -> list[dict[str, Any]]:
     """Keyword arguments of every ``launch_ros.actions.Node`` that ``train.launch.py`` starts.
 
     One simulator and one policy per role of ``algo`` (under ``/ued/<role>``), then the
@@ -135,7 +143,24 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
     anything) and last the values the graph itself fixes (env, role, algo, roles, run_id).
     Every node lives under ``/ued/<run_id>`` and stamps and checks ``run_id`` (None: a fresh
     one, :func:`make_run_id`; '': none, the nodes under ``/ued``).
+
+    ``simulators`` K > 1 starts K simulators per role (``ued_ros.core.simulators``: simulator
+    k >= 1 under ``<role>/sim_<k>`` with the shared topics remapped), ``num_envs`` slots each
+    (default 1); the policy then gets K x num_envs slots and the curriculum the mapping. With
+    one simulator and no ``num_envs`` the params files decide the slots, as before.
     """
+    from ued_ros.core.simulators import check_simulators, shared_remaps, simulator_namespace
+
+    check_simulators(simulators, 'simulators:=')
+    sized = simulators > 1 or num_envs is not None
+    n = 1 if num_envs is None else int(num_envs)
+    if n < 1:
+        from ued_ros.core.errors import ConfigError
+
+        raise ConfigError(f'num_envs:={n} is not allowed; allowed: an integer >= 1')
+    sim_size = {'num_envs': n} if sized else {}
+    policy_size = {'num_envs': simulators * n, 'simulators': simulators} if sized else {}
+    curriculum_size = {'simulators': simulators, 'num_envs': n} if sized else {}
     if run_id is None:
         run_id = make_run_id(env, algo, 0)
     graph = algo_graph(algo, run_id)
@@ -150,19 +175,28 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
     nodes: list[dict[str, Any]] = []
     for role in graph.roles:
         ns = graph.namespace(role)
-        nodes.append({'package': 'ued_ros', 'executable': 'simulator', 'namespace': ns,
-                      'parameters': [*files, *user,
-                                     {'env': env, **rid, **graph.simulator_params(role)}]})
+        for k in range(simulators):
+            sub = simulator_namespace(k)
+            index = {'simulator_index': k} if simulators > 1 else {}
+            sim = {'package': 'ued_ros', 'executable': 'simulator',
+                   'namespace': f'{ns}/{sub}' if sub else ns,
+                   'parameters': [*files, *user, {'env': env, **rid, **index, **sim_size,
+                                                  **graph.simulator_params(role)}]}
+            if k:
+                sim['remappings'] = shared_remaps(ns, k)
+            nodes.append(sim)
         nodes.append({'package': 'ued_ros', 'executable': 'policy', 'namespace': ns,
                       'parameters': [*files, scoring, *user,
-                                     {'env': env, **rid, **graph.policy_params(role)}]})
+                                     {'env': env, **rid, **graph.policy_params(role),
+                                      **policy_size}]})
     ns = graph.namespace()
     nodes.append({'package': 'ued_ros', 'executable': 'teacher', 'namespace': ns,
                   'parameters': [*files, *user, {'env': env, 'algo': algo, **rid}]})
     nodes.append({'package': 'ued_ros', 'executable': 'curriculum', 'namespace': ns,
-                  'parameters': [*files, *user, {'roles': list(graph.roles), **rid}]})
+                  'parameters': [*files, *user, {'roles': list(graph.roles), **rid,
+                                                 **curriculum_size}]})
     if record:
         nodes.append({'package': 'ued_ros', 'executable': 'recorder', 'namespace': ns,
                       'parameters': [*files, *user,
-                                     {'topics': graph.recorder_topics(), **rid}]})
+                                     {'topics': graph.recorder_topics(simulators), **rid}]})
     return nodes

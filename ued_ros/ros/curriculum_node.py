@@ -6,6 +6,11 @@ parameters ``env_<slot>.<param>``, ``env_<slot>.level_id``, ``.learn``, ``.origi
 (``<role>/<simulator_name>``, resolved in this node's namespace). Publishes what it applied or
 what the simulator rejected on ``curriculum_events`` (ued_ros_msgs/TeacherEvent).
 
+K simulators per role (``simulators``, ``num_envs`` slots each; ``ued_ros.core.simulators``):
+an assignment names a global slot; the curriculum sets it as local slot ``slot - k * num_envs``
+on simulator k (``<role>/<simulator_name>`` for k = 0, ``<role>/sim_<k>/<simulator_name>``),
+one parameter client and one heartbeat (``sim_stats``) per simulator.
+
 Calls are asynchronous (no ``spin_until_future_complete``, which costs 10-36 ms per call):
 completion callbacks handle the answers. The newest assignment per (role, slot) wins.
 
@@ -25,7 +30,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
+from ued_ros.core.errors import UedError
 from ued_ros.core.levels import typed_value
+from ued_ros.core.simulators import check_simulators, locate, simulator_namespace, slot_range
+
 from ued_ros.ros.common import (EVENT_QOS, declare_param, declare_run_id, now_msg, run_node,
                                 slot_param)
 
@@ -45,6 +53,12 @@ class CurriculumNode(Node):
                                   'student roles whose simulators this node drives'))
         self.sim_name = declare('simulator_name', 'simulator',
                                 'node name of each role\'s simulator (under <role>/)')
+        self.simulators = declare(
+            'simulators', 1, 'simulator processes per role (ued-ros train --simulators K): '
+            'simulator k lives under <role>/sim_<k>/ (k = 0: under <role>/) and serves the '
+            'global slots k * num_envs .. (k + 1) * num_envs - 1')
+        self.sim_slots = declare('num_envs', 1, 'env slots of each simulator (with simulators '
+                                 '> 1: maps a global slot to its simulator and local slot)')
         self.timeout = declare('set_timeout_s', 5.0,
                                'log a simulator as unreachable after this long without answer')
         self.heartbeat_timeout = declare(
@@ -55,8 +69,15 @@ class CurriculumNode(Node):
         from ued_ros_msgs.msg import LevelAssignment, Metrics, TeacherEvent
 
         self._Event = TeacherEvent
-        self.param_clients = {r: AsyncParameterClient(self, f'{r}/{self.sim_name}')
-                              for r in self.roles}
+        check_simulators(self.simulators, 'simulators =')
+        if self.sim_slots < 1:
+            raise UedError(f'num_envs = {self.sim_slots} is not allowed; allowed: >= 1')
+        # One target per simulator: '<role>' (simulator 0) or '<role>/sim_<k>'; the node is
+        # '<target>/<simulator_name>', its heartbeat '<target>/sim_stats'.
+        self.targets = {(f'{r}/{simulator_namespace(k)}' if k else r): (r, k)
+                        for r in self.roles for k in range(self.simulators)}
+        self.param_clients = {t: AsyncParameterClient(self, f'{t}/{self.sim_name}')
+                              for t in self.targets}
         self.pending: dict[tuple[str, int], object] = {}
         self.in_flight: dict[str, float] = {}
         self.unreachable: set[str] = set()
@@ -68,7 +89,7 @@ class CurriculumNode(Node):
                                  EVENT_QOS)
         self.heartbeat: dict[str, float] = {}
         self.silent: set[str] = set()
-        for role in self.roles:
+        for role in self.targets:
             self.create_subscription(Metrics, f'{role}/sim_stats', self.run.checked(
                 lambda m, role=role: self._on_heartbeat(role), f'{role}/sim_stats'), EVENT_QOS)
         self.create_timer(0.05, self._flush)
@@ -96,11 +117,18 @@ class CurriculumNode(Node):
                 'waiting for it to come back')
 
     def _on_assignment(self, msg) -> None:
-        if msg.role not in self.param_clients:
+        if msg.role not in self.roles:
             self.get_logger().warning(
                 f'assignment for unknown role {msg.role!r} ignored; roles: {self.roles}')
             return
-        key = (msg.role, int(msg.slot))
+        k = 0
+        if self.simulators > 1:
+            try:
+                k, _ = locate(int(msg.slot), self.sim_slots, self.simulators)
+            except ValueError as exc:
+                self.get_logger().warning(f'assignment for {msg.role} ignored: {exc}')
+                return
+        key = (f'{msg.role}/{simulator_namespace(k)}' if k else msg.role, int(msg.slot))
         if key in self.pending:
             self.counters['superseded'] += 1
         self.pending[key] = msg
@@ -126,9 +154,11 @@ class CurriculumNode(Node):
 
     def _send(self, role: str, client: AsyncParameterClient, msgs: list) -> None:
         params = []
+        # Messages carry global slots; the simulator's env_<i>.* parameters are its own.
+        offset = slot_range(self.targets[role][1], self.sim_slots).start
         for msg in msgs:
             lv = msg.level
-            i = int(msg.slot)
+            i = int(msg.slot) - (offset if self.simulators > 1 else 0)
             params += [Parameter(slot_param(i, n), value=typed_value(n, v))  # int: action_delay
                        for n, v in zip(lv.names, lv.values)]
             params += [Parameter(slot_param(i, 'level_id'), value=int(lv.level_id)),

@@ -12,14 +12,19 @@ Parameters: env, role, total_steps, checkpointing, evaluation, and every SAC hyp
 Episodes. Recording, value scoring (soft TD error by default, ``sac.value_score_td``) and the
 pairing of scores with the simulator's results are :mod:`ued_ros.core.episodes`.
 
+K simulators (``simulators``, ``ued_ros.core.simulators``): one lockstep stream per (simulator,
+slot group), keyed by the global ``StateBatch.first_slot``; simulator k's actions go out on its
+own topic (``action`` for 0, ``sim_<k>/action``). ``num_envs`` is all simulators' slots.
+
 Faults. A simulator that goes silent for ``state_timeout_s`` is logged once (and again when it
-is back); a simulator restart (state seq going back) discards the interrupted episodes: their
-partial records are dropped and any result not yet matched is forgotten, so no interrupted
-episode is ever reported as a real return. Episodes this node joined mid-way (after its own
-restart) are reported with the simulator's return but unscored. A NaN/Inf loss or action stops
-the node with exit code 3 without writing a checkpoint (the last good one stays); a checkpoint
-with non-finite weights is never written. Exit codes: 0 finished (total_steps reached), 2 bad
-input, 3 numerical fault, 130 stopped before finishing (SIGINT/SIGTERM; a checkpoint is saved).
+is back); a simulator restart (state seq going back) discards the interrupted episodes of that
+simulator's slots only (the others go on): their partial records are dropped and any result
+not yet matched is forgotten, so no interrupted episode is ever reported as a real return.
+Episodes this node joined mid-way (after its own restart) are reported with the simulator's
+return but unscored. A NaN/Inf loss or action stops the node with exit code 3 without writing
+a checkpoint (the last good one stays); a checkpoint with non-finite weights is never written.
+Exit codes: 0 finished (total_steps reached), 2 bad input, 3 numerical fault, 130 stopped
+before finishing (SIGINT/SIGTERM; a checkpoint is saved).
 Checkpoints record the byte offset of every CSV log; a resumed node cuts its logs back to it,
 so the metrics continue without gaps or duplicated steps.
 """
@@ -39,11 +44,13 @@ from rclpy.node import Node
 from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.episodes import EpisodeBook, Paired, score_episode
-from ued_ros.core.errors import CheckpointError
+from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.evaluation import evaluate
 from ued_ros.core.levels import level_space
 from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
+from ued_ros.core.simulators import (check_simulators, simulator_namespace, simulator_topic,
+                                     slot_range)
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config, declare_param,
                                 declare_run_id, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog
@@ -57,12 +64,14 @@ STREAM_LOST_MARK = 'simulator stream lost'
 
 
 class _Stream:
-    """Lockstep state of one slot group of the simulator (all slots unless it pipelines)."""
+    """Lockstep state of one slot group of one simulator (all its slots unless it pipelines)."""
 
-    __slots__ = ('first', 'last_seq', 'last_action', 'prev_obs', 'prev_act', 'prev_learn')
+    __slots__ = ('first', 'sim', 'last_seq', 'last_action', 'prev_obs', 'prev_act',
+                 'prev_learn')
 
-    def __init__(self, first: int) -> None:
+    def __init__(self, first: int, sim: int = 0) -> None:
         self.first = first
+        self.sim = sim
         self.last_seq = -1
         self.last_action = None
         self.prev_obs: 'np.ndarray | None' = None
@@ -85,7 +94,12 @@ class PolicyNode(Node):
                                 'recorded in checkpoints for the deploy node)')
         self.role = declare('role', 'protagonist', 'student role (protagonist or antagonist)')
         self.run = declare_run_id(self)
-        self.num_envs = declare('num_envs', 1, 'env slots of the simulator (replay sub-rings)')
+        self.num_envs = declare('num_envs', 1, 'env slots of all its simulators together (replay '
+                                'sub-rings): simulators x each one\'s num_envs')
+        self.simulators = declare(
+            'simulators', 1, 'simulator processes serving this policy (ued-ros train '
+            '--simulators): simulator k serves the global slots k * num_envs / simulators .. and '
+            'gets its actions on action (k = 0) or sim_<k>/action')
         self.total_steps = declare('total_steps', 0,
                                    'stop after this many env steps, all slots (0: never)')
         self.gae_lambda = declare('gae_lambda', 0.95, 'GAE lambda of the PLR value scores')
@@ -121,6 +135,12 @@ class PolicyNode(Node):
             'least per message) or single')
         read_sac = declare_config(self, 'sac', SACConfig())
         self.sac_config = read_sac()
+        check_simulators(self.simulators, 'simulators =')
+        if self.num_envs < 1 or self.num_envs % self.simulators:
+            raise UedError(f'num_envs = {self.num_envs} is not allowed with simulators = '
+                           f'{self.simulators}; allowed: a multiple of simulators (their slots '
+                           'together, the same number each)')
+        self.slots_per_sim = self.num_envs // self.simulators
 
         self.space = level_space(self.env_id)
         probe = LevelEnv(self.env_id, self.space, self.max_episode_steps or None,
@@ -156,7 +176,14 @@ class PolicyNode(Node):
         self.create_subscription(EpisodeResult, 'sim_episode',
                                  self.run.checked(self._on_sim_episode, 'sim_episode'), EVENT_QOS)
 
-        self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot
+        # One action topic per simulator, all made now: a simulator starts stepping only once
+        # a policy publishes on its action topic.
+        self.action_pubs = {0: self.action_pub}
+        for k in range(1, self.simulators):
+            self.action_pubs[k] = self.run.publisher(self.create_publisher(
+                ActionBatch, simulator_topic(k, 'action'), LOCKSTEP_QOS))
+        self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot (global slots)
+        self.sim_steps = [0] * self.simulators  # env steps per simulator (not checkpointed)
         # Episodes in flight and the pairing of their scores with sim_episode results.
         self.book = EpisodeBook(self.num_envs)
         self._soft_td = self.score_episodes and self.sac_config.value_score_td == 'soft'
@@ -169,7 +196,10 @@ class PolicyNode(Node):
         self.no_save = False
         self._rate_t, self._rate_steps = time.monotonic(), self.steps
         self._last_action_t: 'float | None' = None
-        self._silent = False
+        # Per simulator: when its last action went out, moved on by this node's own update /
+        # evaluation / checkpoint time (which is not the simulator's silence); silent ones.
+        self._sim_action_t: dict[int, float] = {}
+        self._silent: set[int] = set()
         self.create_timer(self.stats_period, self._publish_stats)
         self.create_timer(0.5, self._watchdog)
         self.get_logger().info(
@@ -261,39 +291,31 @@ class PolicyNode(Node):
         seq = int(msg.seq)
         if self.done:
             return
-        if self._silent:
-            self._silent = False
-            self.get_logger().info(f'simulator is back (state seq {seq})')
         f, n, d = int(msg.first_slot), int(msg.num_envs), int(msg.obs_dim)
-        if n < 1 or f + n > self.num_envs or d != self.obs_dim:
+        sim = int(msg.simulator)
+        mine = slot_range(sim, self.slots_per_sim)
+        if n < 1 or f < mine.start or f + n > mine.stop or d != self.obs_dim:
             self.get_logger().error(
-                f'state batch has slots {f}..{f + n - 1} x obs {d}; this policy expects slots '
-                f'within 0..{self.num_envs - 1} x obs {self.obs_dim} (check num_envs and env)')
+                f'state batch of simulator {sim} has slots {f}..{f + n - 1} x obs {d}; this '
+                f'policy expects simulators 0..{self.simulators - 1} with {self.slots_per_sim} '
+                f'slots each (simulator {sim}: within {mine.start}..{mine.stop - 1}) x obs '
+                f'{self.obs_dim} (check num_envs, simulators, simulator_index and env)')
             return
+        if sim in self._silent:
+            self._silent.discard(sim)
+            self.get_logger().info(f'simulator{self._sim_name(sim)} is back (state seq {seq})')
         st = self.streams.get(f)
         if st is None:
-            st = self.streams[f] = _Stream(f)
+            st = self.streams[f] = _Stream(f, sim)
         if seq == st.last_seq and st.last_action is not None:
             self.counters['repeats'] += 1
-            self.action_pub.publish(st.last_action)
+            self.action_pubs[sim].publish(st.last_action)
             return
         obs = as_array(msg.obs, np.float32, (n, d))
         contiguous = st.last_seq >= 0 and seq == st.last_seq + 1
         if st.last_seq >= 0 and not contiguous:
             if seq < st.last_seq:
-                self.counters['restarts'] += 1
-                self.get_logger().warning(
-                    f'state seq went back from {st.last_seq} to {seq}: simulator restarted; '
-                    'interrupted episodes discarded')
-                # Results of the dead simulator that never matched are stale: (slot, end_seq)
-                # keys repeat after a restart and must not pair with new episodes.
-                self.book.restart()
-                self.agent.reward_norm.reset()
-                # Every group of the new simulator starts again: each one's next state is a
-                # first state (its episodes in flight are partial), not another restart.
-                for other in self.streams.values():
-                    other.last_seq, other.prev_obs = -1, None
-                self._break_chains(range(self.num_envs))
+                self._simulator_restarted(st, seq)
             else:
                 self.counters['lost'] += seq - st.last_seq - 1
                 self.get_logger().error(
@@ -322,8 +344,9 @@ class PolicyNode(Node):
         # array.array: the float32 bytes go in as one block (a list is checked element-wise).
         out = self._ActionBatch(seq=seq, first_slot=f, num_envs=n, act_dim=self.act_dim,
                                 action=array.array('f', actions.tobytes()))
-        self.action_pub.publish(out)
-        self._last_action_t = time.monotonic()
+        self.action_pubs[sim].publish(out)
+        self._last_action_t = sent = time.monotonic()
+        self._sim_action_t[sim] = sent
         st.last_seq, st.last_action = seq, out
         st.prev_obs, st.prev_act = obs, actions
         st.prev_learn = np.asarray(msg.learn, bool)
@@ -335,7 +358,37 @@ class PolicyNode(Node):
             return
         self._after_step()
         # An evaluation or checkpoint just now is our own time, not the simulator's silence.
-        self._last_action_t = time.monotonic()
+        self._last_action_t = now = time.monotonic()
+        for k in self._sim_action_t:
+            self._sim_action_t[k] = now if k == sim else self._sim_action_t[k] + (now - sent)
+
+    def _sim_name(self, k: int) -> str:
+        """'' with one simulator, else ' <k> (<its namespace>)' for log lines."""
+        return '' if self.simulators == 1 else f' {k} ({simulator_namespace(k) or "role ns"})'
+
+    def _simulator_restarted(self, st: _Stream, seq: int) -> None:
+        """Simulator ``st.sim`` restarted (its seq went back): discard its episodes in flight.
+
+        Only that simulator's slots: the other simulators' streams and episodes go on.
+        """
+        k = st.sim
+        slots = slot_range(k, self.slots_per_sim)
+        self.counters['restarts'] += 1
+        # Results of the dead simulator that never matched are stale: (slot, end_seq) keys
+        # repeat after a restart and must not pair with new episodes.
+        dropped = self.book.restart(slots)
+        self.agent.reward_norm.reset(np.arange(slots.start, slots.stop))
+        # Every group of the new simulator starts again: each one's next state is a first
+        # state (its episodes in flight are partial), not another restart.
+        for other in self.streams.values():
+            if other.sim == k:
+                other.last_seq, other.prev_obs = -1, None
+        self._break_chains(slots)
+        self.get_logger().warning(
+            f'state seq went back from {st.last_seq} to {seq}: simulator{self._sim_name(k)} '
+            f'restarted; interrupted episodes discarded ({dropped} in flight on slots '
+            f'{slots.start}..{slots.stop - 1}'
+            + ('' if self.simulators == 1 else '; the other simulators go on') + ')')
 
     def _break_chains(self, slots: range) -> None:
         """End the replay chains of ``slots`` (their next stored step starts a new chain)."""
@@ -355,6 +408,7 @@ class PolicyNode(Node):
         due = self.agent.observe(st.prev_obs, st.prev_act, reward, final, term, trunc | fault,
                                  learn=learn, slots=np.arange(f, f + n))
         self.steps += n
+        self.sim_steps[st.sim] += n
         for k in range(n):
             ep = self.book.step(f + k, float(reward[k]), obs[k], ended=bool(start[k]))
             if ep is not None:
@@ -413,7 +467,7 @@ class PolicyNode(Node):
             self.counters['episodes'] += 1
             self.recent_returns.append(float(raw.episode_return))
         self._log_row('episodes', {
-            'step': step, 'time': time.time(), 'slot': raw.slot,
+            'step': step, 'time': time.time(), 'slot': raw.slot, 'simulator': raw.simulator,
             'episode_index': raw.episode_index, 'level_id': raw.level.level_id,
             'origin': raw.level.origin, 'learn': int(raw.level.learn),
             **{f'level.{n}': v for n, v in zip(raw.level.names, raw.level.values)},
@@ -467,29 +521,30 @@ class PolicyNode(Node):
                 'node resumed from (they are trained again)')
 
     def _watchdog(self) -> None:
-        t = self._last_action_t
-        if self.done or t is None:
+        if self.done:
             return
-        waited = time.monotonic() - t
-        if self.give_up_after and waited > self.give_up_after:
-            return self._give_up(waited)
-        if self._silent:
-            return
-        if waited > self.state_timeout:
-            self._silent = True
-            seqs = ', '.join(str(s.last_seq) for s in self.streams.values())
+        now = time.monotonic()
+        for k, t in self._sim_action_t.items():
+            waited = now - t
+            if self.give_up_after and waited > self.give_up_after:
+                return self._give_up(k, waited)
+            if k in self._silent or waited <= self.state_timeout:
+                continue
+            self._silent.add(k)
+            seqs = ', '.join(str(s.last_seq) for s in self.streams.values() if s.sim == k)
             self.get_logger().error(
-                f'no state from the simulator for {waited:.1f} s after action seq '
-                f'{seqs} (dead or restarting?); waiting for it, the episodes in '
-                'flight will be discarded if it restarts')
+                f'no state from the simulator{self._sim_name(k)} for {waited:.1f} s after '
+                f'action seq {seqs} (dead or restarting?); waiting for it, the episodes in '
+                'flight will be discarded if it restarts'
+                + ('' if self.simulators == 1 else '; the other simulators go on'))
 
-    def _give_up(self, waited: float) -> None:
-        """End the node with exit code 5 after the simulator's long silence, checkpoint saved."""
+    def _give_up(self, sim: int, waited: float) -> None:
+        """End the node with exit code 5 after a simulator's long silence, checkpoint saved."""
         self.get_logger().error(
-            f'{STREAM_LOST_MARK}: no state from the simulator for {waited:.1f} s '
-            f'(give_up_after_s {self.give_up_after:g}): its link or host is gone; saving a '
-            f'checkpoint at step {self.steps} and stopping with exit code {EXIT_STREAM_LOST}; '
-            'continue with ued-ros train --run-dir RUN --resume')
+            f'{STREAM_LOST_MARK}: no state from the simulator{self._sim_name(sim)} for '
+            f'{waited:.1f} s (give_up_after_s {self.give_up_after:g}): its link or host is '
+            f'gone; saving a checkpoint at step {self.steps} and stopping with exit code '
+            f'{EXIT_STREAM_LOST}; continue with ued-ros train --run-dir RUN --resume')
         self.save_checkpoint()
         self.done, self.exit_code = True, EXIT_STREAM_LOST
 
@@ -502,6 +557,8 @@ class PolicyNode(Node):
                  if self.recent_returns else float('nan'),
                  'replay_size': len(self.agent.replay), **self.counters,
                  'foreign': self.run.foreign, **self.last_metrics}
+        if self.simulators > 1:
+            stats.update({f'steps_sim_{k}': v for k, v in enumerate(self.sim_steps)})
         self.stats_pub.publish(self._Metrics(
             stamp=now_msg(self), source=f'policy/{self.role}', step=self.steps,
             names=list(stats), values=[float(v) for v in stats.values()]))

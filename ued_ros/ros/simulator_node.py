@@ -15,6 +15,12 @@ a slot's level (e.g. ``ros2 param set .../simulator env_0.gravity 12.0``) is lab
 ``manual`` with a fresh level id from ``MANUAL_LEVEL_ID_BASE`` up, so its episode is reported as
 what it is and never credited to a teacher's level (``common.label_outside_level_sets``).
 
+K simulators per student (``simulator_index: k``, ``ued_ros.core.simulators``): simulator k
+serves the global slots k * num_envs .. (k + 1) * num_envs - 1; every message carries global
+slots and ``simulator`` = k, only its ``env_<i>.*`` parameters are local. Simulator k >= 1 lives
+in ``<role ns>/sim_<k>`` (own ``action`` and ``sim_stats``) with ``state``, ``sim_episode`` and
+``level_request`` remapped to the role's topics.
+
 Pipelining: with ``pipeline_groups: G`` the slots form G contiguous groups, each its own lockstep
 stream (StateBatch.first_slot, its own seq). While the policy acts on one group's states the
 simulator steps another, so the two processes work at the same time instead of in turn. Every
@@ -40,6 +46,7 @@ from ued_ros.core.envs import EnvSlots, SlotLevel, StepResult, split_slots
 from ued_ros.core.errors import UedError
 from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_ORIGINS,
                                  level_space)
+from ued_ros.core.simulators import MAX_SIMULATORS
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, declare_param,
                                 declare_run_id, label_outside_level_sets, level_to_msg, now_msg,
                                 run_node, slot_param, validate_level_params)
@@ -65,7 +72,11 @@ class SimulatorNode(Node):
                                 'contact forces / body inertias: what a robot measures; needed '
                                 'to deploy Ant and Humanoid)')
         self.num_envs = declare('num_envs', 1, 'number of env slots stepped in lockstep')
-        self.seed = declare('seed', 0, 'seed of slot 0 (slot i uses seed + i)')
+        self.seed = declare('seed', 0, 'seed of global slot 0 (global slot i uses seed + i)')
+        self.index = declare('simulator_index', 0,
+                             'index k of this simulator among its role\'s K simulator processes '
+                             '(ued-ros train --simulators K): it serves the global slots '
+                             'k * num_envs .. (k + 1) * num_envs - 1 (0 with one simulator)')
         self.role = declare('role', 'protagonist', 'student role (protagonist or antagonist)')
         self.run = declare_run_id(self)
         max_steps = declare('max_episode_steps', 0,
@@ -94,9 +105,14 @@ class SimulatorNode(Node):
         if not 1 <= groups <= self.num_envs:
             raise UedError(f'pipeline_groups = {groups} is not allowed; allowed: 1 to num_envs '
                            f'= {self.num_envs}')
+        if not 0 <= self.index < MAX_SIMULATORS:
+            raise UedError(f'simulator_index = {self.index} is not allowed; allowed: 0 to '
+                           f'{MAX_SIMULATORS - 1}')
+        # Global slot of local slot 0: messages carry global slots, env_<i>.* parameters local.
+        self.slot_offset = self.index * self.num_envs
         self.groups = split_slots(self.num_envs, groups)
         self.space = level_space(self.env_id)
-        self.slots = EnvSlots(self.env_id, self.num_envs, self.seed, self.space,
+        self.slots = EnvSlots(self.env_id, self.num_envs, self.seed + self.slot_offset, self.space,
                               max_steps or None, self.obs_mode)
         declare_level_slots(self, self.space, self.num_envs)
         self.instance = random.getrandbits(31)
@@ -216,7 +232,8 @@ class SimulatorNode(Node):
     def _request_level(self, slot: int, episode_index: int) -> None:
         cur = self.slots.current[slot]
         msg = self._LevelAssignment(
-            stamp=now_msg(self), role=self.role, slot=slot, episode_index=episode_index,
+            stamp=now_msg(self), role=self.role, slot=self.slot_offset + slot,
+            episode_index=episode_index,
             instance=self.instance, score=float('nan'),
             level=level_to_msg(cur.level, cur.level_id, cur.learn, cur.origin))
         self.request_pub.publish(msg)
@@ -275,17 +292,20 @@ class SimulatorNode(Node):
             self._request_level(i, 1)
         for g, slots in enumerate(self.groups):
             self._publish_state(self.slots.result_of(slots), g)
-        self.get_logger().info('started stepping')
+        self.get_logger().info(
+            f'started stepping (simulator {self.index}: global slots {self.slot_offset}..'
+            f'{self.slot_offset + self.num_envs - 1})')
 
     def _on_action(self, msg) -> None:
         if not self.started:
             return
-        g = self._group_at(int(msg.first_slot))
+        g = self._group_at(int(msg.first_slot) - self.slot_offset)
         if g is None:
             self.counters['bad_actions'] += 1
             self.get_logger().error(
                 f'rejected action batch seq {msg.seq}: first_slot {msg.first_slot} is not the '
-                f'first slot of a group; allowed: {[r.start for r in self.groups]}')
+                'first slot of a group of this simulator; allowed: '
+                f'{[self.slot_offset + r.start for r in self.groups]}')
             return
         seq = self.seqs[g]
         if msg.seq < seq:
@@ -333,8 +353,9 @@ class SimulatorNode(Node):
         # The level as read back from the MuJoCo model the episode ran in.
         ran = self.space.make(end.model_values) if end.model_values else lv.level
         msg = self._EpisodeResult(
-            stamp=now_msg(self), role=self.role, slot=end.slot, episode_index=end.episode_index,
-            end_seq=end_seq, level=level_to_msg(ran, lv.level_id, lv.learn, lv.origin),
+            stamp=now_msg(self), role=self.role, slot=self.slot_offset + end.slot,
+            simulator=self.index, episode_index=end.episode_index, end_seq=end_seq,
+            level=level_to_msg(ran, lv.level_id, lv.learn, lv.origin),
             episode_return=end.episode_return, length=end.length, terminated=end.terminated,
             truncated=end.truncated, fault=end.fault, scored=False,
             l1_value_loss=float('nan'), positive_value_loss=float('nan'),
@@ -344,7 +365,8 @@ class SimulatorNode(Node):
     def _publish_state(self, r: StepResult, group: int = 0) -> None:
         msg = self._StateBatch()
         msg.seq = self.seqs[group]
-        msg.first_slot = self.groups[group].start
+        msg.first_slot = self.slot_offset + self.groups[group].start
+        msg.simulator = self.index
         msg.num_envs = len(self.groups[group])
         msg.obs_dim = self.slots.obs_dim
         # array.array skips the generated setter's per-element checks of a list (16 Humanoid
@@ -369,7 +391,8 @@ class SimulatorNode(Node):
         stats = dict(self.counters, foreign=self.run.foreign, steps_per_s=rate,
                      level_repeats=self.slots.level_repeats, seq=min(self.seqs))
         self.stats_pub.publish(self._Metrics(
-            stamp=now_msg(self), source=f'simulator/{self.role}', step=max(min(self.seqs), 0),
+            stamp=now_msg(self), step=max(min(self.seqs), 0),
+            source=f'simulator/{self.role}' + (f'/{self.index}' if self.index else ''),
             names=list(stats), values=[float(v) for v in stats.values()]))
 
     def close(self) -> None:
