@@ -67,6 +67,7 @@ def render() -> str:
     from ued_ros.ros.teacher_node import TeacherNode
 
     tmp = tempfile.TemporaryDirectory()
+    ckpt = _hopper_checkpoint(tmp.name)
 
     ctx = rclpy.Context()
     rclpy.init(args=['--ros-args', '--log-level', 'error'], context=ctx)
@@ -82,7 +83,7 @@ def render() -> str:
                  ('recorder', RecorderNode, {'bag_path': ''}),
                  ('robot', RobotNode, {}),
                  ('deploy (checkpoint of an untrained Hopper-v5 policy)', DeployNode,
-                  {'checkpoint': _hopper_checkpoint(tmp.name)})]
+                  {'checkpoint': ckpt})]
         from rclpy.parameter import Parameter
 
         for title, cls, overrides in nodes:
@@ -95,7 +96,9 @@ def render() -> str:
                         'ued_ros/ros/recorder_node.py.', '']
                 continue
             node = cls(**kwargs)
-            out += [f'## {title}', ''] + _rows(node) + ['']
+            # The deploy node's checkpoint is the temporary file above: show it as required.
+            out += [f'## {title}', ''] + [line.replace(repr(ckpt), "'' (required)")
+                                          for line in _rows(node)] + ['']
             closer = getattr(node, 'close', None)
             if closer is not None and cls is not TeacherNode:
                 closer()
