@@ -70,3 +70,23 @@ def test_a_child_in_our_own_group_is_signalled_alone_and_a_finished_one_is_left(
     assert stop_groups([proc], signal.SIGTERM) == [-signal.SIGTERM]  # and we are still here
     assert not signal_group(proc, signal.SIGKILL)  # exited: nothing to signal
     assert stop_groups([proc]) == [-signal.SIGTERM]
+
+
+def test_realtime_priority_is_checked_and_reported():
+    import os
+
+    import pytest
+
+    from ued_ros.core.errors import ConfigError
+    from ued_ros.core.procs import set_realtime_priority
+
+    with pytest.raises(ConfigError, match='realtime priority 100; allowed: 0 .* 1..99'):
+        set_realtime_priority(100)
+    assert set_realtime_priority(0) is None  # off: nothing changes
+    pid = os.fork()
+    if pid == 0:  # a child, so the test process keeps its own scheduler
+        note = set_realtime_priority(10)
+        ok = note is None and os.sched_getscheduler(0) == os.SCHED_FIFO
+        refused = note is not None and 'not granted' in note
+        os._exit(0 if ok or refused else 1)
+    assert os.waitpid(pid, 0)[1] == 0

@@ -73,6 +73,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                         'the stand-in publishes at the control rate, as a ros2_control loop '
                         'whose controller runs right after read()), or on the newest state at '
                         'each tick of its own timer (up to one control period of phase lag)')
+    p.add_argument('--realtime-priority', type=int, default=50, metavar='N',
+                   help='run the robot and deploy loops under SCHED_FIFO priority N (1-99; '
+                        'default %(default)s, as ros2_control\'s controller manager; without '
+                        'root / CAP_SYS_NICE the nodes warn and run at normal priority); 0: '
+                        'normal scheduling')
     p.add_argument('--no-bag', action='store_false', dest='bag', help='record no bag')
     p.add_argument('--out', default='', help='result file (default <run>/deploy_eval.json)')
     p.set_defaults(func=run)
@@ -181,7 +186,8 @@ def run(args: argparse.Namespace, out=None) -> int:
         'run_dir': str(run_dir) if run_dir else None, 'checkpoint': str(ckpt),
         'checkpoint_steps': policy.steps, 'episodes': args.episodes, 'eval_seed': args.seed,
         'max_episode_steps': limit, 'rate_hz': iface.rate_hz, 'trigger': args.trigger,
-        'drop_prob': args.drop_prob, 'bag': bag, 'created': time.time(),
+        'drop_prob': args.drop_prob, 'realtime_priority': args.realtime_priority, 'bag': bag,
+        'created': time.time(),
         'seconds': time.monotonic() - t0, 'command': ' '.join(sys.argv),
         'provenance': provenance.collect(), 'cells': rows}
     write_result(path, result)
@@ -229,9 +235,10 @@ class _DeployGraph:
 
         p, a = self.policy, self.args
         env_p = [f'env:={p.env_id}', f'obs_mode:={p.obs_mode}']
-        self._start('robot', 'robot_node', [*env_p, f'seed:={a.seed}', 'paused:=true',
+        rt = f'realtime_priority:={a.realtime_priority}'
+        self._start('robot', 'robot_node', [*env_p, rt, f'seed:={a.seed}', 'paused:=true',
                                             f'max_episode_steps:={self.limit or 0}'])
-        self._start('deploy', 'deploy_node', [*env_p, f'checkpoint:={self.ckpt}',
+        self._start('deploy', 'deploy_node', [*env_p, rt, f'checkpoint:={self.ckpt}',
                                               f'trigger:={a.trigger}'])
         if a.bag:
             self.bag_path = _free_bag_path(self.base).with_name('deploy_eval_bag')

@@ -59,3 +59,24 @@ def _wait(proc: subprocess.Popen, timeout_s: float) -> int | None:
         return proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
         return None
+
+
+def set_realtime_priority(priority: int) -> 'str | None':
+    """Run the calling thread (and threads it starts later) under SCHED_FIFO at ``priority``.
+
+    What control loops on robots do (ros2_control's controller manager: FIFO 50), so that a
+    busy machine delays the loop by a scheduling quantum at most instead of several. 0 leaves
+    the scheduler alone. Returns None on success, else why it was not possible (e.g. EPERM
+    without CAP_SYS_NICE) for the caller to report; a priority outside 0..99 raises.
+    """
+    from ued_ros.core.errors import ConfigError
+
+    if not 0 <= int(priority) <= 99:
+        raise ConfigError(f'realtime priority {priority}; allowed: 0 (off) or 1..99 (SCHED_FIFO)')
+    if not priority:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, AttributeError) as exc:
+        return f'SCHED_FIFO priority {priority} not granted ({exc}); running at normal priority'
+    return None

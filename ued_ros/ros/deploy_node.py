@@ -54,6 +54,7 @@ from std_msgs.msg import Float64MultiArray
 from ued_ros.core.deploy import (LEVEL_OK, LEVEL_WARN, SAFE_COMMANDS, TRIGGERS, DeployController,
                                  load_deploy_policy)
 from ued_ros.core.errors import ConfigError, UnknownNameError
+from ued_ros.core.procs import set_realtime_priority
 from ued_ros.ros.common import EVENT_QOS, declare_param, now_msg, run_node
 
 __all__ = ['DeployNode', 'SENSOR_QOS', 'COMMAND_QOS', 'main']
@@ -98,6 +99,12 @@ class DeployNode(Node):
         trigger = declare('trigger', 'timer', "'timer': act on the newest state at each "
                           "control tick; 'state': act when a new joint_states arrives (the "
                           'timer then only runs the watchdog)')
+        rt = declare('realtime_priority', 0, 'SCHED_FIFO priority of the control loop (1-99, '
+                     'as ros2_control uses 50; needs CAP_SYS_NICE), 0: normal scheduling',
+                     ints=(0, 99))
+        self.rt_note = set_realtime_priority(rt)
+        if self.rt_note:
+            self.get_logger().warning(self.rt_note)
         diag_period = declare('diagnostics_period_s', 1.0, 'seconds between /diagnostics '
                               'messages (also sent at once on a level change)',
                               floats=(0.01, 3600.0))

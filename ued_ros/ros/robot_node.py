@@ -47,6 +47,7 @@ from std_srvs.srv import Trigger
 from ued_ros.core.errors import UedError
 from ued_ros.core.levels import level_space
 from ued_ros.core.obs_mapping import OBS_MODES
+from ued_ros.core.procs import set_realtime_priority
 from ued_ros.core.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
 from ued_ros.core.transfer import DEFAULT_SEED, parse_level_spec
 from ued_ros.ros.common import EVENT_QOS, declare_param, level_to_msg, now_msg, run_node
@@ -111,6 +112,11 @@ class RobotNode(Node):
             drop_prob=declare(
                 'drop_prob', 0.0, 'probability that a received command is lost (seeded); '
                 'applied at the next reset', floats=(0.0, 1.0), read_only=False))
+        rt = declare('realtime_priority', 0, 'SCHED_FIFO priority of the physics loop (1-99; '
+                     'needs CAP_SYS_NICE), 0: normal scheduling', ints=(0, 99))
+        rt_note = set_realtime_priority(rt)
+        if rt_note:
+            self.get_logger().warning(rt_note)
         self.paused = declare(
             'paused', False, 'while true the robot keeps publishing its state at the rate but '
             'does not advance the physics (takes effect at once)', read_only=False)
