@@ -88,7 +88,8 @@ def _evaluate_cases(w):
          "unknown evaluation level of HalfCheetah-v5 'level9'; allowed: default, level1"),
         (['evaluate', f'{w}/cheetah.pt', '--set', 'gravity=100'],
          "'gravity' = 100 is outside the allowed range [4.905, 14.715]"),
-        (['evaluate', f'{w}/cheetah.pt', '--set', 'gravty=9'], "'gravty'; allowed: gear_scale"),
+        (['evaluate', f'{w}/cheetah.pt', '--set', 'gravty=9'], "'gravty'; allowed: action_delay, action_noise_std, damping_scale, friction_scale, "
+         'gear_scale, gravity'),
         (['evaluate', f'{w}/corrupt.pt'], 'corrupt or unsafe'),
         (['evaluate', f'{w}/missing_run'], 'does not exist; allowed: a run directory'),
     ]

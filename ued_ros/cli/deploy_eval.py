@@ -356,11 +356,13 @@ class _DeployGraph:
         if not result.result.successful:
             raise UedError(f'robot refused cell {cell.key}: {result.result.reason}')
         before = self._deploy_values()
-        t_reset = self.node.get_clock().now().nanoseconds
         self.episodes.clear()
         answer = self._call(self.reset.call_async(Trigger.Request()), 'the robot reset')
         if not answer.success:
             raise UedError(f'robot reset failed: {answer.message}')
+        # Episodes of the new numbering end after the reset was answered (each lasts at least
+        # one control period); anything stamped before belongs to the interrupted run.
+        t_reset = self.node.get_clock().now().nanoseconds
         steps = self.limit or 1000
         mine = []
 
@@ -377,8 +379,13 @@ class _DeployGraph:
         self._call(self.params.set_parameters([Parameter('paused', value=True)]),
                    'pausing the robot')
         after = self._deploy_values()
-        mine.sort(key=lambda m: m.episode_index)
+        mine.sort(key=lambda m: m.stamp.sec * 10**9 + m.stamp.nanosec)
         mine = mine[:episodes]
+        got = [int(m.episode_index) for m in mine]
+        if got != list(range(episodes)):
+            raise UedError(f'cell {cell.key}: the robot reported episodes {got} after its reset; '
+                           f'expected 0..{episodes - 1} (a robot restarted or reset by someone '
+                           'else during the evaluation?)')
         return {
             'returns': [float(m.episode_return) for m in mine],
             'lengths': [int(m.length) for m in mine],

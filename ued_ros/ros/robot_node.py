@@ -219,6 +219,8 @@ class RobotNode(Node):
     def _on_reset(self, request, response):
         self.robot.reset()
         self._last_tick = None
+        # The controller sees the first state before the first step, as after an episode end.
+        self._publish_state()
         level = ', '.join(f'{k}={v:g}' for k, v in self.robot.model_level.items())
         response.success = True
         response.message = (f'reset: episode 0 (seed {self.seed}) on level {self.level_name} '
