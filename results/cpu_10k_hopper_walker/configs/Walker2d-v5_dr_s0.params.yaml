@@ -1,7 +1,7 @@
 /**/simulator:
-  ros__parameters: {env: Walker2d-v5, executor: single, initial_level_timeout_s: 30.0,
-    max_episode_steps: 0, num_envs: 1, resend_period_s: 1.0, role: protagonist, seed: 0,
-    stats_period_s: 2.0}
+  ros__parameters: {env: Walker2d-v5, executor: events, initial_level_timeout_s: 30.0,
+    max_episode_steps: 0, num_envs: 1, obs_mode: full, pipeline_groups: 1, resend_period_s: 30.0,
+    role: protagonist, seed: 0, stats_period_s: 2.0}
 /**/policy:
   ros__parameters:
     checkpoint_every: 10000
@@ -9,10 +9,11 @@
     env: Walker2d-v5
     eval_episodes: 5
     eval_interval: 5000
-    executor: single
+    executor: events
     gae_lambda: 0.95
-    log_dir: /work/main/runs/cpu/Walker2d-v5_dr_s0/logs
+    log_dir: /tmp/wt_deploy/sweeps/cpu_10k/runs/Walker2d-v5_dr_s0/logs
     num_envs: 1
+    obs_mode: full
     resume: true
     role: protagonist
     sac:
@@ -35,9 +36,12 @@
       seed: 0
       tau: 0.005
       torch_threads: 1
+      update_impl: fused
       update_interval: 1000
       updates_per_interval: 1000
       value_samples: 4
+      value_score_td: soft
+    score_episodes: false
     stats_period_s: 2.0
     total_steps: 10000
 /**/curriculum:
@@ -50,10 +54,10 @@
   ros__parameters:
     algo: dr
     checkpoint_every_episodes: 100
-    checkpoint_path: /work/main/runs/cpu/Walker2d-v5_dr_s0/checkpoints/teacher.pt
+    checkpoint_path: /tmp/wt_deploy/sweeps/cpu_10k/runs/Walker2d-v5_dr_s0/checkpoints/teacher.pt
     env: Walker2d-v5
     executor: single
-    log_dir: /work/main/runs/cpu/Walker2d-v5_dr_s0/logs
+    log_dir: /tmp/wt_deploy/sweeps/cpu_10k/runs/Walker2d-v5_dr_s0/logs
     resume: true
     seed: 0
     stats_period_s: 1.0
@@ -61,7 +65,7 @@
     varied: ['']
 /**/recorder:
   ros__parameters:
-    bag_path: /work/main/runs/cpu/Walker2d-v5_dr_s0/bag
+    bag_path: /tmp/wt_deploy/sweeps/cpu_10k/runs/Walker2d-v5_dr_s0/bag
     executor: single
     split_every_s: 0.0
     storage: mcap
