@@ -86,21 +86,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def _resolve(args: argparse.Namespace):
     from ued_ros.core.errors import CheckpointError
-    from ued_ros.core.transfer import checkpoint_path, find_run_dir
+    from ued_ros.core.transfer import resolve_target
 
-    target = pathlib.Path(args.target)
-    if not target.exists():
-        raise CheckpointError(f'{str(target)!r} does not exist; allowed: a run directory or a '
-                              'policy checkpoint file')
-    run_dir = find_run_dir(target)
-    if target.is_dir():
-        if run_dir is None:
-            raise CheckpointError(f'{str(target)!r} is not a run directory (no run.json)')
-        ckpt = checkpoint_path(run_dir, args.role)
-        if not ckpt.is_file():
-            raise CheckpointError(f'run {str(run_dir)!r} has no checkpoint {ckpt.name!r}')
-    else:
-        ckpt = target
+    run_dir, ckpt = resolve_target(args.target, args.role)
+    if run_dir is not None and pathlib.Path(args.target).is_dir() and not ckpt.is_file():
+        raise CheckpointError(f'run {str(run_dir)!r} has no checkpoint {ckpt.name!r}')
     return run_dir, ckpt.resolve()
 
 

@@ -92,25 +92,14 @@ def format_result(result: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros evaluate``; return the exit code."""
-    from ued_ros.core.errors import CheckpointError
     from ued_ros.core.levels import level_space
-    from ued_ros.core.transfer import (checkpoint_path, evaluate_policy, evaluate_run,
-                                       find_run_dir, load_policy, parse_assignments,
-                                       resolve_levels, run_max_episode_steps,
-                                       transfer_path)
+    from ued_ros.core.transfer import (evaluate_policy, evaluate_run, load_policy,
+                                       parse_assignments, resolve_levels, resolve_target,
+                                       run_max_episode_steps, transfer_path)
 
     out = out or sys.stdout
     target = pathlib.Path(args.target)
-    if not target.exists():
-        raise CheckpointError(f'{str(target)!r} does not exist; allowed: a run directory or a '
-                              'policy checkpoint file')
-    run_dir = find_run_dir(target)
-    if target.is_dir():
-        if run_dir is None:
-            raise CheckpointError(f'{str(target)!r} is not a run directory (no run.json)')
-        ckpt = checkpoint_path(run_dir, args.role)
-    else:
-        ckpt = target
+    run_dir, ckpt = resolve_target(target, args.role)
     standard = not args.levels and not args.assignments
     if standard and target.is_dir() and not args.no_write:
         result = evaluate_run(run_dir, args.role, args.episodes, args.seed,

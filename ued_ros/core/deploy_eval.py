@@ -107,21 +107,13 @@ def deploy_eval_path(run_dir: 'str | os.PathLike[str]', role: str = 'protagonist
     return pathlib.Path(run_dir) / name
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
 def write_result(path: 'str | os.PathLike[str]', result: Mapping[str, Any]) -> None:
     """Write ``result`` as JSON atomically, and its table beside it (``.md``)."""
     path = pathlib.Path(path)
     tmp = path.with_suffix('.json.tmp')
-    tmp.write_text(json.dumps(_json_safe(dict(result)), indent=1))
+    from ued_ros.core.report import json_safe
+
+    tmp.write_text(json.dumps(json_safe(dict(result)), indent=1))
     os.replace(tmp, path)
     path.with_suffix('.md').write_text(format_table(result) + '\n')
 

@@ -67,6 +67,7 @@ __all__ = [
     'collect_transfer',
     'find_runs',
     'iqm',
+    'json_safe',
     'load_run',
     'normalisers',
     'provenance_lines',
@@ -1097,7 +1098,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
                 'runs': _copy_configs(list(used) + [s for s, _ in skipped if s not in used], out),
                 'skipped': [{'name': r.name, 'path': str(r.path), 'reason': why}
                             for r, why in skipped], **dict(extra or {})}
-    (out / 'manifest.json').write_text(json.dumps(_json_safe(manifest), indent=2))
+    (out / 'manifest.json').write_text(json.dumps(json_safe(manifest), indent=2))
     files.append(out / 'manifest.json')
 
     md = _report_markdown(title, tables, used, skipped, run_rows, fig1, trend_figs, out,
@@ -1115,13 +1116,14 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     return Report(out, files, tables, used, skipped, prov_lines, prov_warnings)
 
 
-def _json_safe(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
+    """``obj`` with non-finite floats as None, paths as str, numpy scalars as Python (JSON)."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if isinstance(obj, pathlib.Path):
         return str(obj)
     if isinstance(obj, np.generic):

@@ -25,7 +25,6 @@ rclpy.
 from __future__ import annotations
 
 import json
-import math
 import os
 import pathlib
 import time
@@ -53,6 +52,7 @@ __all__ = [
     'parse_assignments',
     'parse_level_spec',
     'resolve_levels',
+    'resolve_target',
     'run_max_episode_steps',
     'sim2real_levels',
     'transfer_is_current',
@@ -111,6 +111,26 @@ def find_run_dir(path: 'str | os.PathLike[str]') -> 'pathlib.Path | None':
         if (c / 'run.json').is_file():
             return c
     return None
+
+
+def resolve_target(target: 'str | os.PathLike[str]', role: str = PROTAGONIST
+                   ) -> 'tuple[pathlib.Path | None, pathlib.Path]':
+    """``(run_dir or None, checkpoint)`` of a command's RUN_DIR|CHECKPOINT argument.
+
+    A run directory gives its ``checkpoints/policy_<role>.pt`` (which may not exist yet); a
+    checkpoint file gives itself and the run directory it lies in, if any. Raises
+    :class:`CheckpointError` for a path that does not exist or a directory without run.json.
+    """
+    target = pathlib.Path(target)
+    if not target.exists():
+        raise CheckpointError(f'{str(target)!r} does not exist; allowed: a run directory or a '
+                              'policy checkpoint file')
+    run_dir = find_run_dir(target)
+    if not target.is_dir():
+        return run_dir, target
+    if run_dir is None:
+        raise CheckpointError(f'{str(target)!r} is not a run directory (no run.json)')
+    return run_dir, checkpoint_path(run_dir, role)
 
 
 def run_max_episode_steps(run_dir: 'str | os.PathLike[str]') -> 'int | None':
@@ -386,16 +406,6 @@ def transfer_is_current(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONI
     return wanted <= set(data.get('levels', {}))
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
 def evaluate_run(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONIST,
                  episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
                  max_episode_steps: 'int | None' = None, write: bool = True) -> dict[str, Any]:
@@ -425,6 +435,8 @@ def evaluate_run(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONIST,
     if write:
         path = transfer_path(run, role)
         tmp = path.with_suffix('.json.tmp')
-        tmp.write_text(json.dumps(_json_safe(result), indent=1))
+        from ued_ros.core.report import json_safe
+
+        tmp.write_text(json.dumps(json_safe(result), indent=1))
         os.replace(tmp, path)
     return result
