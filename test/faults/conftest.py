@@ -30,3 +30,14 @@ def procs(tmp_path):
 def fault_rng(request):
     """A generator seeded from FAULT_SEED and the test name (stable across runs)."""
     return np.random.default_rng([FAULT_SEED, zlib.crc32(request.node.nodeid.encode())])
+
+
+@pytest.fixture
+def ctx(ros_env):
+    """An rclpy context of its own for in-process nodes (shut down after the test)."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.shutdown(context=context)

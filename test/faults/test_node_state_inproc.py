@@ -22,14 +22,6 @@ from ued_ros.core.errors import CheckpointError  # noqa: E402
 OBS_DIM = 11
 
 
-@pytest.fixture
-def ctx(ros_env):
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.shutdown(context=context)
-
-
 def _policy(ctx, tmp_path, **extra):
     from ued_ros.ros.policy_node import PolicyNode
 

@@ -17,14 +17,6 @@ from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, ORIGINS,  
                                  SIM2REAL_PARAMS, TEACHER_ORIGINS)
 
 
-@pytest.fixture
-def ctx(ros_env):
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.shutdown(context=context)
-
-
 def _node(ctx, cls, **params):
     return cls(context=ctx, start_parameter_services=False,
                parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])

@@ -21,7 +21,7 @@ rclpy = pytest.importorskip('rclpy')
 
 pytestmark = pytest.mark.graph
 
-from ued_test_helpers import write_policy_checkpoint  # noqa: E402
+from ued_test_helpers import start_node, stop_node, write_policy_checkpoint  # noqa: E402
 
 DEPLOY = str(pathlib.Path(sys.executable).with_name('deploy'))
 MAX_AGE = 0.1
@@ -32,25 +32,7 @@ START_TIMEOUT = 60.0
 
 
 def start_deploy(env, tmp_path, name, *params):
-    argv = [DEPLOY, '--ros-args']
-    for p in params:
-        argv += ['-p', p]
-    log = open(tmp_path / f'{name}.log', 'w')
-    proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    log.close()
-    proc.log = tmp_path / f'{name}.log'
-    return proc
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    return start_node('deploy', env, tmp_path / f'{name}.log', *params)
 
 
 class Robot:
@@ -250,7 +232,7 @@ def test_deploy_node_commands_watchdog_and_diagnostics(ros_env, tmp_path, hopper
     finally:
         robot.close()
         rclpy.shutdown()
-        stop(proc)
+        stop_node(proc)
     assert proc.returncode in (0, 130, -15), proc.log.read_text()[-3000:]
 
 
@@ -290,7 +272,7 @@ def test_deploy_node_state_trigger(ros_env, tmp_path, hopper_ckpt):
     finally:
         robot.close()
         rclpy.shutdown()
-        stop(proc)
+        stop_node(proc)
 
 
 def test_deploy_node_bad_input_is_one_clear_error(ros_env, tmp_path, hopper_ckpt):
@@ -314,7 +296,7 @@ def test_deploy_node_bad_input_is_one_clear_error(ros_env, tmp_path, hopper_ckpt
         try:
             code = proc.wait(120)
         except subprocess.TimeoutExpired:
-            stop(proc)
+            stop_node(proc)
             code = 'timeout'
         text = proc.log.read_text()
         errors = [line for line in text.splitlines() if line.startswith('error:')]

@@ -18,6 +18,7 @@ rclpy = pytest.importorskip('rclpy')
 msgs = pytest.importorskip('ued_ros_msgs.msg')
 
 from ued_ros.core.levels import level_space  # noqa: E402
+from ued_test_helpers import start_node, stop_node  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
@@ -29,19 +30,10 @@ MAX_STEPS = 150
 @pytest.fixture
 def robot_proc(ros_env, tmp_path):
     log_path = tmp_path / 'robot.log'
-    log = open(log_path, 'w')
-    proc = subprocess.Popen(
-        [ROBOT, '--ros-args', '-r', '__ns:=/hw', '-p', 'env:=Hopper-v5',
-         '-p', f'max_episode_steps:={MAX_STEPS}'],
-        env=ros_env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = start_node('robot', ros_env, log_path, 'env:=Hopper-v5',
+                      f'max_episode_steps:={MAX_STEPS}', ros_args=('-r', '__ns:=/hw'))
     yield proc, log_path
-    proc.terminate()
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
-    log.close()
+    stop_node(proc)
 
 
 class Controller:
