@@ -220,7 +220,6 @@ class _DeployGraph:
         from std_srvs.srv import Trigger
         from ued_ros_msgs.msg import EpisodeResult
 
-        from ued_ros.cli.train import _free_bag_path
         from ued_ros.ros.common import EVENT_QOS, configure_ros_environment
 
         p, a = self.policy, self.args
@@ -231,7 +230,7 @@ class _DeployGraph:
         self._start('deploy', 'deploy_node', [*env_p, rt, f'checkpoint:={self.ckpt}',
                                               f'trigger:={a.trigger}'])
         if a.bag:
-            self.bag_path = _free_bag_path(self.base).with_name('deploy_eval_bag')
+            self.bag_path = self.base / 'deploy_eval_bag'
             k = 1
             while self.bag_path.exists():
                 self.bag_path = self.base / f'deploy_eval_bag_{k}'
