@@ -139,6 +139,9 @@ class SimulatorNode(Node):
         self.seqs = [-1] * len(self.groups)
         self.started = False
         self.state_msgs: list = [None] * len(self.groups)
+        # When each group's current state was first published (resends keep it): the round trip
+        # of a step runs from there to its action, stalls and resends included.
+        self._sent_at = [time.monotonic()] * len(self.groups)
         self.counters = dict(steps=0, resends=0, stale_actions=0, future_actions=0,
                              bad_actions=0, faults=0, episodes=0)
         self._t0 = time.monotonic()
@@ -327,7 +330,7 @@ class SimulatorNode(Node):
                 f'(finite: {bool(np.all(np.isfinite(actions)))})')
             return
         # State out -> its action in (the policy's acting time and the transport, both ways).
-        self.round_trips.append(time.monotonic() - self._last_publish)
+        self.round_trips.append(time.monotonic() - self._sent_at[g])
         result = self.slots.step(actions, slots)
         self.seqs[g] += 1
         self.counters['steps'] += 1
@@ -382,7 +385,7 @@ class SimulatorNode(Node):
         msg.learn = r.learn.tolist()
         self.state_msgs[group] = msg
         self.state_pub.publish(msg)
-        self._last_publish = time.monotonic()
+        self._last_publish = self._sent_at[group] = time.monotonic()
 
     def _publish_stats(self) -> None:
         now = time.monotonic()
