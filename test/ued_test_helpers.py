@@ -69,3 +69,14 @@ def run_ns(run):
     from ued_ros.core.algo_graph import run_namespace
 
     return run_namespace(json.loads((pathlib.Path(run) / 'run.json').read_text())['run_id'])
+
+
+def spawn_module(module, ns, env, log, *params):
+    """Start ``python -m ued_ros.ros.<module>`` in namespace ``ns`` with ``-p`` ``params``.
+
+    Output goes to the open file ``log``; the process stays in the test's process group.
+    """
+    argv = [sys.executable, '-m', f'ued_ros.ros.{module}', '--ros-args', '-r', f'__ns:={ns}']
+    for p in params:
+        argv += ['-p', p]
+    return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)

@@ -7,8 +7,6 @@ out-of-range level set is rejected with its reason.
 """
 
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -20,14 +18,11 @@ msgs = pytest.importorskip('ued_ros_msgs.msg')
 
 pytestmark = pytest.mark.graph
 
+from ued_test_helpers import spawn_module  # noqa: E402
+
 STEPS = 400
 
 
-def _spawn(module, ns, env, log, *params):
-    argv = [sys.executable, '-m', f'ued_ros.ros.{module}', '--ros-args', '-r', f'__ns:={ns}']
-    for p in params:
-        argv += ['-p', p]
-    return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 @pytest.fixture(params=[1, 2], ids=['one_batch', 'pipelined'])
@@ -36,14 +31,15 @@ def graph(ros_env, tmp_path, request):
     log = open(tmp_path / 'nodes.log', 'w')
     common = ['env:=Hopper-v5', 'num_envs:=2']
     procs = [
-        _spawn('simulator_node', '/ued/protagonist', ros_env, log, *common, 'seed:=3',
+        spawn_module('simulator_node', '/ued/protagonist', ros_env, log, *common, 'seed:=3',
                f'pipeline_groups:={request.param}'),
-        _spawn('policy_node', '/ued/protagonist', ros_env, log, *common,
+        spawn_module('policy_node', '/ued/protagonist', ros_env, log, *common,
                'sac.learning_starts:=100', 'sac.update_interval:=20',
                'sac.updates_per_interval:=2', 'sac.batch_size:=32', 'eval_interval:=0',
                f'total_steps:={STEPS * 2}'),
-        _spawn('curriculum_node', '/ued', ros_env, log),
-        _spawn('teacher_node', '/ued', ros_env, log, 'algo:=dr', 'env:=Hopper-v5', 'seed:=5'),
+        spawn_module('curriculum_node', '/ued', ros_env, log),
+        spawn_module('teacher_node', '/ued', ros_env, log, 'algo:=dr', 'env:=Hopper-v5',
+                     'seed:=5'),
     ]
     yield procs, tmp_path / 'nodes.log', request.param
     stop_groups(procs, signal.SIGTERM, timeout_s=10.0)

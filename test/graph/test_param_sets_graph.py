@@ -12,7 +12,6 @@ parameters through their parameter services, as ``ros2 param set`` does:
 """
 
 import subprocess
-import sys
 import time
 
 import pytest
@@ -22,14 +21,11 @@ msgs = pytest.importorskip('ued_ros_msgs.msg')
 
 pytestmark = pytest.mark.graph
 
+from ued_test_helpers import spawn_module  # noqa: E402
+
 MANUAL_GRAVITY = 12.5
 
 
-def _spawn(module, ns, env, log, *params):
-    argv = [sys.executable, '-m', f'ued_ros.ros.{module}', '--ros-args', '-r', f'__ns:={ns}']
-    for p in params:
-        argv += ['-p', p]
-    return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 @pytest.fixture
@@ -37,13 +33,14 @@ def graph(ros_env, tmp_path):
     """One simulator slot, its policy, the curriculum and a PLR teacher."""
     log = open(tmp_path / 'nodes.log', 'w')
     procs = [
-        _spawn('simulator_node', '/ued/protagonist', ros_env, log, 'env:=Hopper-v5',
+        spawn_module('simulator_node', '/ued/protagonist', ros_env, log, 'env:=Hopper-v5',
                'num_envs:=1', 'seed:=3'),
-        _spawn('policy_node', '/ued/protagonist', ros_env, log, 'env:=Hopper-v5', 'num_envs:=1',
-               'sac.learning_starts:=100', 'sac.update_interval:=20',
+        spawn_module('policy_node', '/ued/protagonist', ros_env, log, 'env:=Hopper-v5',
+                     'num_envs:=1', 'sac.learning_starts:=100', 'sac.update_interval:=20',
                'sac.updates_per_interval:=1', 'sac.batch_size:=32', 'eval_interval:=0'),
-        _spawn('curriculum_node', '/ued', ros_env, log),
-        _spawn('teacher_node', '/ued', ros_env, log, 'algo:=plr', 'env:=Hopper-v5', 'seed:=5'),
+        spawn_module('curriculum_node', '/ued', ros_env, log),
+        spawn_module('teacher_node', '/ued', ros_env, log, 'algo:=plr', 'env:=Hopper-v5',
+                     'seed:=5'),
     ]
     yield procs, tmp_path / 'nodes.log'
     for p in procs:
