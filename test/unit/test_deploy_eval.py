@@ -77,3 +77,66 @@ def test_report_section_pools_seeds(tmp_path):
     assert any(line.startswith('| Hopper-v5 | dr | timer | default | 0 | 0 | 2 | 300.0')
                for line in lines)
     assert report_section([('Hopper-v5', 'dr', tmp_path / 'missing')]) == ([], [])
+
+
+def _gap_run(root, name, cells):
+    """A run dir whose deploy_eval.json has ``cells``: {(level, latency, noise): returns}."""
+    run = root / name
+    run.mkdir()
+    space = level_space('Hopper-v5')
+    out = []
+    for (level, lat, noise), returns in cells.items():
+        cell = plan_cells({level: space.default_level()}, [lat], [noise])[0]
+        out.append(summarize_cell(cell, returns, [1] * len(returns), [False] * len(returns),
+                                  [1.0]))
+    write_result(run / 'deploy_eval.json', {'format': DEPLOY_EVAL_FORMAT, 'trigger': 'state',
+                                            'cells': out})
+    return run
+
+
+def test_gap_section_ratios_by_hand(tmp_path):
+    from ued_ros.core.deploy_eval import gap_section
+
+    nom, a, b = ('default', 0.0, 0.0), ('default', 8.0, 0.0), ('friction_scale=0.5', 0.0, 0.0)
+    # Seed 0: nominal 100, A 50 (ratio 0.5), B 100 (1.0); seed 1: nominal 200 (mean of
+    # 150 and 250), A 200 (1.0), B 100 (0.5). Per seed, mean cell = 0.75, worst cell = 0.5.
+    s0 = _gap_run(tmp_path, 'dr_s0', {nom: [100.0], a: [50.0], b: [100.0]})
+    s1 = _gap_run(tmp_path, 'dr_s1', {nom: [150.0, 250.0], a: [200.0], b: [100.0]})
+    # A second row that keeps the nominal return everywhere (ratio 1 in every cell and seed),
+    # and a run without the nominal cell, which cannot enter.
+    t0 = _gap_run(tmp_path, 'x_s0', {nom: [80.0], a: [80.0], b: [80.0]})
+    t1 = _gap_run(tmp_path, 'x_s1', {nom: [90.0], a: [90.0], b: [90.0]})
+    lost = _gap_run(tmp_path, 'x_s2', {a: [90.0]})
+    lines, rows = gap_section([('Hopper-v5', 'dr', s0), ('Hopper-v5', 'dr', s1),
+                               ('Hopper-v5', 'plr@sim2real', t0),
+                               ('Hopper-v5', 'plr@sim2real', t1),
+                               ('Hopper-v5', 'plr@sim2real', lost)])
+    by = {(r['algo'], r['cell']): r for r in rows}
+    assert by[('dr', 'default|latency=8|noise=0')]['ratio'] == 0.75  # (0.5 + 1.0) / 2
+    assert by[('dr', 'default|latency=0|noise=0')]['return'] == 150.0  # (100 + 200) / 2
+    assert by[('dr', 'mean')]['ratio'] == 0.75
+    assert by[('dr', 'mean')]['ratio_lo'] == by[('dr', 'mean')]['ratio_hi'] == 0.75
+    assert by[('dr', 'worst')]['ratio'] == 0.5
+    assert by[('plr@sim2real', 'mean')]['ratio'] == 1.0
+    assert by[('plr@sim2real', 'mean')]['seeds'] == 2  # x_s2 has no nominal cell
+    assert any(line.startswith('| Hopper-v5 | DR | state | 2 | 2 | 150.0 [') and
+               '| 0.75 [0.75, 0.75] | 0.50 [0.50, 0.50] |' in line for line in lines)
+    verdict = [line for line in lines if line.startswith('- Hopper-v5')]
+    assert verdict and 'PLR⊥' not in verdict[0] and 'PLR @sim2real' in verdict[0]
+    assert 'resolved' in verdict[0]  # CI [1, 1] lies above DR's [0.75, 0.75]
+    assert gap_section([('Hopper-v5', 'dr', lost)]) == ([], [])
+
+
+def test_gap_verdict_says_when_the_scale_cannot_tell(tmp_path):
+    from ued_ros.core.deploy_eval import gap_section
+
+    nom, a = ('default', 0.0, 0.0), ('default', 16.0, 0.02)
+    runs = []
+    for algo, ratios in (('dr', (0.2, 0.9)), ('accel', (0.5, 0.8))):
+        for seed, r in enumerate(ratios):
+            runs.append(('Hopper-v5', algo, _gap_run(tmp_path, f'{algo}_s{seed}',
+                                                     {nom: [100.0], a: [100.0 * r]})))
+    lines, _ = gap_section(runs)
+    verdict = [line for line in lines if line.startswith('- Hopper-v5')][0]
+    # ACCEL 0.65 vs DR 0.55 on the mean, but the seed CIs overlap.
+    assert 'ACCEL (0.65 [' in verdict and 'cannot tell' in verdict

@@ -24,7 +24,8 @@ from ued_ros.core.errors import ConfigError
 from ued_ros.core.levels import Level
 
 __all__ = ['DEPLOY_EVAL_FORMAT', 'Cell', 'plan_cells', 'parse_number_list', 'summarize_cell',
-           'deploy_eval_path', 'write_result', 'load_result', 'format_table']
+           'deploy_eval_path', 'write_result', 'load_result', 'format_table', 'NOMINAL_CELL',
+           'gap_section', 'report_section']
 
 DEPLOY_EVAL_FORMAT = 'ued_ros.deploy_eval/1'
 """Value of ``deploy_eval.json['format']``."""
@@ -238,3 +239,134 @@ def _pool(pooled: dict, env: str, algo: str, run: str, result: Mapping[str, Any]
         p['safe'] += int(c.get('safe_commands') or 0)
         p['fell'] += sum(bool(f) for f in c.get('fell', []))
         p['n'] += len(c.get('returns', []))
+
+
+NOMINAL_CELL = ('default', 0.0, 0.0)
+"""(level, latency ms, noise) of the cell the gap is measured against: the unmodified level
+without latency or noise."""
+
+
+def _seed_stat(values: Sequence[float]) -> 'tuple[float, float, float]':
+    """Mean and 95 % bootstrap CI over seeds of one value per seed (NaN where none)."""
+    from ued_ros.core.report import cell_stats
+
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    stats = cell_stats([[v] for v in vals]) if vals else None
+    if stats is None:
+        return math.nan, math.nan, math.nan
+    return stats.mean, stats.mean_lo, stats.mean_hi
+
+
+def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
+                role: str = 'protagonist', nominal: tuple[str, float, float] = NOMINAL_CELL
+                ) -> tuple[list[str], list[dict[str, Any]]]:
+    """The sim-to-real gap of each (env, algorithm row, trigger) over its deploy-eval cells.
+
+    Per seed (run) and cell: the mean real-time return of its episodes, and its *ratio to the
+    nominal cell* (:data:`NOMINAL_CELL`) of the same seed. Over the cells that every seed of
+    the row has, excluding the nominal one: the *mean cell* (per seed the mean over cells of
+    the ratio) and the *worst cell* (per seed the lowest cell ratio). Every number is the mean
+    over seeds with a 95 % bootstrap CI over seeds (one value per seed). The row that *closes
+    the gap best* has the highest mean-cell ratio; the verdict says whether its CI lies above
+    every other row's CI of that env ('resolved') or overlaps one ('this scale cannot tell').
+    Returns markdown lines and CSV rows (one per row x cell, plus cell ``'mean'`` and
+    ``'worst'``); ``([], [])`` when no run has a nominal cell.
+    """
+    per: dict[tuple[str, str, str], dict[str, dict[tuple, list[float]]]] = {}
+    for env, algo, run_dir in run_dirs:
+        for result in load_results(run_dir, role):
+            trig = str(result.get('trigger'))
+            cells = per.setdefault((env, algo, trig), {}).setdefault(str(run_dir), {})
+            for c in result.get('cells', []):
+                key = (str(c['level']), float(c['latency_ms']), float(c['noise']))
+                cells.setdefault(key, []).extend(
+                    float(r) for r in c.get('returns', []) if r is not None)
+    nominal = (nominal[0], float(nominal[1]), float(nominal[2]))
+    rows: list[dict[str, Any]] = []
+    summary: dict[tuple[str, str, str], dict[str, tuple[float, float, float]]] = {}
+    grids: dict[tuple[str, str, str], list[tuple]] = {}
+    for group, seeds in sorted(per.items()):
+        seeds = {run: cells for run, cells in seeds.items()
+                 if cells.get(nominal) and abs(float(np.mean(cells[nominal]))) > 1e-9}
+        if not seeds:
+            continue
+        common = set.intersection(*(set(c) for c in seeds.values())) - {nominal}
+        grid = sorted(common, key=lambda k: (k[0] != 'default', k[0], k[1], k[2]))
+        grids[group] = grid
+        base = {run: float(np.mean(cells[nominal])) for run, cells in seeds.items()}
+        ratio = {run: {k: float(np.mean(cells[k])) / base[run] for k in grid}
+                 for run, cells in seeds.items()}
+        env, algo, trig = group
+        common_row = {'env': env, 'algo': algo, 'trigger': trig, 'seeds': len(seeds)}
+        for k in [nominal] + grid:
+            ret = _seed_stat([float(np.mean(cells[k])) for cells in seeds.values()])
+            rat = (1.0, 1.0, 1.0) if k == nominal else _seed_stat([ratio[r][k] for r in seeds])
+            rows.append({**common_row, 'cell': f'{k[0]}|latency={k[1]:g}|noise={k[2]:g}',
+                         'return': ret[0], 'return_lo': ret[1], 'return_hi': ret[2],
+                         'ratio': rat[0], 'ratio_lo': rat[1], 'ratio_hi': rat[2]})
+        summary[group] = {'nominal': _seed_stat(list(base.values())), 'n': len(seeds)}
+        if grid:
+            summary[group]['mean'] = _seed_stat([float(np.mean(list(ratio[r].values())))
+                                                 for r in seeds])
+            summary[group]['worst'] = _seed_stat([min(ratio[r].values()) for r in seeds])
+            worst_ret = [min(float(np.mean(cells[k])) for k in grid) for cells in seeds.values()]
+            summary[group]['worst_return'] = _seed_stat(worst_ret)
+            for name in ('mean', 'worst'):
+                m, lo, hi = summary[group][name]
+                rows.append({**common_row, 'cell': name, 'ratio': m, 'ratio_lo': lo,
+                             'ratio_hi': hi})
+    if not summary:
+        return [], []
+
+    def ci(t: 'tuple[float, float, float] | None', digits: int = 2) -> str:
+        return '–' if t is None else f'{_f(t[0], digits)} [{_f(t[1], digits)}, {_f(t[2], digits)}]'
+
+    from ued_ros.core.report import algo_label
+
+    lines = ['## Sim-to-real gap over the deploy-eval cells', '',
+             f'Per seed, each cell\'s mean real-time return divided by that seed\'s return on '
+             f'the nominal cell ({nominal[0]}, latency {nominal[1]:g} ms, noise {nominal[2]:g}); '
+             '*mean cell* = the mean of a seed\'s cell ratios, *worst cell* = its lowest cell '
+             'ratio, over the cells every seed of the row has (nominal excluded). Mean over '
+             'seeds [95 % bootstrap CI over seeds]. Ratios compare a row with itself: a row '
+             'that learned less on the nominal cell can keep a higher ratio, so read them next '
+             'to the nominal return.', '',
+             '| env | row | trigger | seeds | cells | nominal return | mean-cell ratio | '
+             'worst-cell ratio | worst-cell return |', '|---|---|---|---|---|---|---|---|---|']
+    for (env, algo, trig), s in summary.items():
+        lines.append(f'| {env} | {algo_label(algo)} | {trig} | '
+                     f'{s["n"]} | {len(grids[(env, algo, trig)])} | '
+                     f'{ci(s["nominal"], 1)} | {ci(s.get("mean"))} | {ci(s.get("worst"))} | '
+                     f'{ci(s.get("worst_return"), 1)} |')
+    lines.append('')
+    for env in sorted({g[0] for g in summary}):
+        for trig in sorted({g[2] for g in summary if g[0] == env}):
+            groups = [g for g in summary if g[0] == env and g[2] == trig and 'mean' in summary[g]]
+            if len(groups) < 2:
+                continue
+            best = max(groups, key=lambda g: summary[g]['mean'][0])
+            lo = summary[best]['mean'][1]
+            others = [summary[g]['mean'][2] for g in groups if g != best]
+            resolved = all(math.isfinite(lo) and math.isfinite(o) and lo > o for o in others)
+            lines.append(
+                f'- {env}, trigger {trig}: the highest mean-cell ratio is '
+                f'{algo_label(best[1])} ({ci(summary[best]["mean"])}); '
+                + ('its CI lies above every other row\'s: resolved.' if resolved else
+                   'its CI overlaps another row\'s: this scale cannot tell which row closes '
+                   'the gap best.'))
+        # Per-cell ratios, one column per row (algorithm @ training space).
+        groups = sorted((g for g in summary if g[0] == env),
+                        key=lambda g: (g[2], g[1]))
+        cells = sorted({r['cell'] for r in rows if r['env'] == env and '|' in r['cell']},
+                       key=lambda c: (not c.startswith('default|'), c))
+        by = {(r['algo'], r['trigger'], r['cell']): r for r in rows if r['env'] == env}
+        lines += ['', f'Per-cell ratio to the nominal cell, {env} (mean over seeds [95 % CI]):',
+                  '', '| cell | ' + ' | '.join(f'{algo_label(g[1])} ({g[2]})' for g in groups)
+                  + ' |', '|---|' + '---|' * len(groups)]
+        for c in cells:
+            vals = []
+            for g in groups:
+                r = by.get((g[1], g[2], c))
+                vals.append('–' if r is None else ci((r['ratio'], r['ratio_lo'], r['ratio_hi'])))
+            lines.append(f'| {c} | ' + ' | '.join(vals) + ' |')
+    return lines + [''], rows

@@ -76,7 +76,9 @@ __all__ = [
     'savgol_window',
     'score_tables',
     'smooth',
+    'space_rows',
     'tables_markdown',
+    'training_space',
 ]
 
 PAPER_ALGOS: tuple[str, ...] = ('dr', 'plr', 'plr_robust', 'accel', 'paired', 'repaired',
@@ -97,11 +99,15 @@ SAVGOL_ORDER = 3
 PROTAGONIST = 'protagonist'
 _COLORS = ('#1f77b4', '#ff7f0e', '#2ca02c', '#d62728', '#9467bd', '#8c564b', '#e377c2',
            '#7f7f7f', '#bcbd22', '#17becf')
+_SPACE_COLORS = ('#393b79', '#8c6d31', '#637939', '#843c39', '#7b4173', '#3182bd',
+                 '#e6550d', '#31a354', '#756bb1', '#636363')
 
 
 def algo_label(algo: str) -> str:
-    """Display name of an algorithm (paper spelling)."""
-    return ALGO_LABELS.get(algo, algo)
+    """Display name of an algorithm (paper spelling); a row trained on another level space
+    keeps its suffix (``dr@sim2real`` -> ``DR @sim2real``, see :func:`space_rows`)."""
+    base, at, space = algo.partition('@')
+    return ALGO_LABELS.get(base, base) + (f' @{space}' if at else '')
 
 
 def env_label(env: str) -> str:
@@ -110,14 +116,22 @@ def env_label(env: str) -> str:
 
 
 def _order(names: Iterable[str], canonical: Sequence[str]) -> tuple[str, ...]:
-    names = set(names)
-    return tuple([n for n in canonical if n in names] + sorted(names - set(canonical)))
+    """``names`` in ``canonical`` order; ``algo@space`` rows right after their algorithm."""
+    rank = {n: i for i, n in enumerate(canonical)}
+
+    def key(n: str) -> tuple[int, str, str]:
+        base, _, space = n.partition('@')
+        return (rank.get(base, len(rank)), base if base not in rank else '', space)
+
+    return tuple(sorted(set(names), key=key))
 
 
 def _color(algo: str) -> str:
     order = list(PAPER_ALGOS)
-    i = order.index(algo) if algo in order else len(order) + (sum(map(ord, algo)) % 3)
-    return _COLORS[i % len(_COLORS)]
+    base, at, _ = algo.partition('@')
+    i = order.index(base) if base in order else len(order) + (sum(map(ord, base)) % 3)
+    # Another level space (``algo@space``): a second palette, one colour per algorithm.
+    return (_SPACE_COLORS if at else _COLORS)[i % len(_SPACE_COLORS if at else _COLORS)]
 
 
 # ------------------------------------------------------------------------------- statistics
@@ -917,6 +931,36 @@ def _varied_params(run: RunRecord, space: Any) -> list[str]:
     return list(resolve_varied(names, space.params, space.varied)) or list(space.varied)
 
 
+def training_space(run: RunRecord) -> str:
+    """The level space a run's curriculum varied, as a row suffix: '' for the env's default
+    (the paper's gravity and gear), else the :data:`~ued_ros.core.levels.VARY_PRESETS` name
+    whose parameters it varied (``sim2real``), else the parameters joined by '+'."""
+    from ued_ros.core.levels import VARY_PRESETS, level_space, resolve_varied
+
+    try:
+        space = level_space(run.env)
+    except Exception:  # noqa: BLE001 - an env without a schema has only the default space
+        return ''
+    names = tuple(_varied_params(run, space))
+    if set(names) == set(space.varied):
+        return ''
+    for preset in VARY_PRESETS:
+        if set(names) == set(resolve_varied([preset], space.params, space.varied)):
+            return preset
+    return '+'.join(names)
+
+
+def space_rows(runs: Sequence[RunRecord]) -> list[RunRecord]:
+    """Runs with ``algo`` renamed ``algo@<space>`` where their curriculum varied another level
+    space than the env's default (:func:`training_space`), so a report of DR on the paper's
+    space and DR on the ``sim2real`` preset shows two rows instead of pooling them."""
+    out = []
+    for r in runs:
+        space = training_space(r)
+        out.append(dataclasses.replace(r, algo=f'{r.algo}@{space}') if space else r)
+    return out
+
+
 def _level_trends(runs: Sequence[RunRecord], role: str
                   ) -> dict[str, tuple[dict[str, dict[str, dict[str, Any]]], dict[str, Any],
                                  float]]:
@@ -1008,6 +1052,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    runs = space_rows(runs)
     used: list[RunRecord] = []
     skipped: list[tuple[RunRecord, str]] = []
     transfers: list[dict[str, Any]] = []
@@ -1103,12 +1148,18 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
 
     md = _report_markdown(title, tables, used, skipped, run_rows, fig1, trend_figs, out,
                           extra)
-    from ued_ros.core.deploy_eval import report_section
+    from ued_ros.core.deploy_eval import gap_section, report_section
 
     deploy_md, deploy_rows = report_section([(r.env, r.algo, r.path) for r in used], role)
     if deploy_rows:
         md += '\n'.join(['', *deploy_md])
         files.append(_write_rows(out / 'deploy_eval.csv', deploy_rows, tuple(deploy_rows[0])))
+    gap_md, gap_rows = gap_section([(r.env, r.algo, r.path) for r in used], role)
+    if gap_rows:
+        md += '\n'.join(['', *gap_md])
+        files.append(_write_rows(out / 'deploy_gap.csv', gap_rows, (
+            'env', 'algo', 'trigger', 'seeds', 'cell', 'return', 'return_lo', 'return_hi',
+            'ratio', 'ratio_lo', 'ratio_hi')))
     md += '\n'.join(['', '## Provenance', ''] + [f'- **warning:** {w}' for w in prov_warnings]
                      + [f'- `{line}`' for line in prov_lines] + [''])
     (out / 'report.md').write_text(md)
