@@ -60,6 +60,9 @@ def test_deploy_eval_table_bag_and_lockstep_ratio(ros_env, tmp_path):
     (['--level', 'gravity=100'], '100'),
     (['--level', 'level7'], 'level7'),
     (['--episodes', '0'], '--episodes 0'),
+    # The same level twice (here spelled two ways) would overwrite the first one's cells.
+    (['--level', 'friction_scale=0.7', '--level', 'friction_scale=0.70'],
+     "'friction_scale=0.7' again"),
 ])
 def test_deploy_eval_bad_input_is_one_clear_error(ros_env, tmp_path, args, named):
     ckpt = write_policy_checkpoint(tmp_path / 'policy_protagonist.pt')

@@ -302,7 +302,8 @@ def test_weak_level_reports_real_effort():
     ('default', 'default', {'gravity': 9.81, 'gear_scale': 1.0}),
     ('level1', 'level1', {'gravity': 9.81, 'gear_scale': 0.78}),
     ('2', 'level2', {'gravity': 9.81 * 1.11, 'gear_scale': 0.55}),
-    ('gravity=12.0,gear_scale=0.6', 'custom', {'gravity': 12.0, 'gear_scale': 0.6}),
+    ('gravity=12.0,gear_scale=0.6', 'gravity=12,gear_scale=0.6',
+     {'gravity': 12.0, 'gear_scale': 0.6}),
     (' level2 , gravity=12 ', 'level2+gravity=12', {'gravity': 12.0, 'gear_scale': 0.55}),
 ])
 def test_parse_level_spec(text, name, values):

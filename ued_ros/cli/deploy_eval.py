@@ -122,7 +122,13 @@ def run(args: argparse.Namespace, out=None) -> int:
     space = level_space(policy.env_id)
     assignments = parse_assignments(getattr(args, 'assignments', []), space)
     if args.levels:
-        levels = dict(parse_level_spec(space, text) for text in args.levels)
+        levels = {}
+        for text in args.levels:
+            name, level = parse_level_spec(space, text)
+            if name in levels:  # a repeat would silently replace the first level's cells
+                raise ConfigError(f'--level {text!r} is level {name!r} again; allowed: each '
+                                  'level once')
+            levels[name] = level
         if assignments:  # --set on top of every level, named as resolve_levels does
             suffix = ','.join(f'{k}={v:g}' for k, v in assignments.items())
             levels = {f'{k}+{suffix}': space.make({**lv.as_dict(), **assignments})

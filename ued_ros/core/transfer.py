@@ -276,7 +276,7 @@ def parse_level_spec(space: LevelSpace, text: str) -> tuple[str, Level]:
 
     Accepted: a named level ('default', 'level1'..'level3', '1'..'3' for 'level<k>', Swimmer's
     'level1_density'.., 'sim2real1'..'sim2real3'), assignments ('gravity=12.0,gear_scale=0.6':
-    named 'custom'), or a named level first and assignments on top ('level2,gravity=12':
+    named by them, 'gravity=12,gear_scale=0.6'), or a named level first and assignments on top ('level2,gravity=12':
     'level2+gravity=12').
     Raises :class:`LevelError` for malformed text or a value outside the schema's allowed range,
     :class:`UnknownNameError` for an unknown level or parameter name.
@@ -300,6 +300,8 @@ def parse_level_spec(space: LevelSpace, text: str) -> tuple[str, Level]:
         name = f'level{name}'
     assignments = parse_assignments([p for p in parts if '=' in p], space)
     ((key, level),) = resolve_levels(space, [name] if name else None, assignments).items()
+    if name is None:  # named by its assignments, so two user levels never share a name
+        key = ','.join(f'{k}={v:g}' for k, v in assignments.items())
     return key, level
 
 
