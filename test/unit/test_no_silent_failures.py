@@ -17,7 +17,7 @@ from ued_ros.core.teachers.base import EpisodeOutcome
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize('name', ['evaluate', 'report', 'sweep', 'bench'])
+@pytest.mark.parametrize('name', ['evaluate', 'robustness', 'report', 'sweep', 'bench'])
 def test_a_subcommand_that_cannot_be_imported_raises_its_import_error(monkeypatch, name):
     monkeypatch.delattr(ued_ros.cli, name, raising=False)
     monkeypatch.setitem(sys.modules, f'ued_ros.cli.{name}', None)
@@ -29,7 +29,7 @@ def test_a_subcommand_that_cannot_be_imported_raises_its_import_error(monkeypatc
 
 def test_every_subcommand_is_registered():
     sub = next(a for a in cli_main.build_parser()._actions if a.dest == 'command')
-    assert {'train', 'evaluate', 'report', 'sweep', 'bench'} <= set(sub.choices)
+    assert {'train', 'evaluate', 'robustness', 'report', 'sweep', 'bench'} <= set(sub.choices)
 
 
 def test_every_teacher_is_registered():

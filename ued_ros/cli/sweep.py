@@ -4,7 +4,9 @@ Every run is a ``ued-ros train`` subprocess (``python -m ued_ros.cli.main train 
 own run directory ``OUT/runs/<env>_<algo>_s<seed>``. Up to ``--jobs`` runs go in parallel, each
 on its own ROS domain (``--domain-base`` + job slot) with localhost-only discovery, so parallel
 runs never see each other's topics. After training, each run's final protagonist checkpoint is
-evaluated on the unmodified env and Table 3's transfer levels (``transfer.json``); finally the
+evaluated on the unmodified env and Table 3's transfer levels (``transfer.json``) and, with
+``--robustness POINTS``, on a grid over the allowed level range (``robustness.json``, see
+:mod:`ued_ros.core.robustness`; on by default only at the paper scale); finally the
 report (``OUT/report``: report.md, CSV tables, PNG figures, configs/, manifest.json) is written.
 
 Resumable: a run whose status.json says exit code 0 and whose checkpoint exists is skipped; a
@@ -25,10 +27,12 @@ Scales (see :data:`SCALES`; ``--list-scales`` prints them):
   laptop core (PAIRED, REPAIRED, CLUTR train two students: twice the CPU), ~15 core-hours in
   all (not measured end to end). On the shared 2-core CI box a Hopper run made ~22 steps/s
   (~75 min per run) and its evaluation return was already 1,005 at 5,000 steps; SAC usually
-  reaches a few thousand on Hopper by 100,000 steps (literature, not checked here).
+  reaches a few thousand on Hopper by 100,000 steps (literature, not checked here). No
+  robustness grid unless ``--robustness 7``.
 - ``paper``: Table 2. The six MuJoCo envs, 5,760,000 steps, 16 env slots (``--num-envs 16``),
   update interval 16,000 / 16,000 updates, level buffer 10,000 (``paper`` preset), seeds 0-4:
-  210 runs of roughly 40 CPU-days each.
+  210 runs of roughly 40 CPU-days each; each final checkpoint also on the 7 x 7 robustness
+  grid (3 rollouts per level).
 
 Parallel jobs default to cores // 2 (a run's 5-7 node processes), or to all cores for composed
 runs; each job slot k uses ROS domain ``--domain-base + k`` (0-101 stays outside the Linux
@@ -81,6 +85,10 @@ class Scale:
     """``--set node.param=value`` overrides passed to every run."""
     eval_episodes: int = 10
     """Transfer-evaluation rollouts per model and level (paper: 10)."""
+    robustness_points: int = 0
+    """Robustness grid points per axis after the transfer evaluation (0: off; ``--robustness``)."""
+    robustness_episodes: int = 3
+    """Rollouts per robustness grid level (``--robustness-episodes``)."""
     description: str = ''
     """One line for ``--list-scales``."""
 
@@ -96,6 +104,7 @@ SCALES: dict[str, Scale] = {
     'paper': Scale(
         'paper', 'paper', ('HalfCheetah-v5', 'Ant-v5', 'Swimmer-v5', 'Hopper-v5', 'Walker2d-v5',
                            'Humanoid-v5'), 5_760_000, (0, 1, 2, 3, 4), num_envs=16,
+        robustness_points=7,
         description='Table 2: 5.76M steps, 16 env slots, level buffer 10,000, 5 seeds'),
 }
 PAPER_ALGOS = ('dr', 'plr', 'plr_robust', 'accel', 'paired', 'repaired', 'clutr')
@@ -171,6 +180,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                         '%(default)s)')
     p.add_argument('--eval-episodes', type=int, default=0,
                    help="transfer rollouts per model and level (default: the scale's, 10)")
+    p.add_argument('--robustness', type=int, default=None, metavar='POINTS',
+                   help='after the transfer evaluation, evaluate each run on a POINTS x POINTS '
+                        "grid over the allowed range (ued-ros robustness; 0: off; default: "
+                        "the scale's: 7 for paper, off for smoke and cpu)")
+    p.add_argument('--robustness-episodes', type=int, default=0,
+                   help='rollouts per robustness grid level (default: 3)')
     p.add_argument('--run-timeout', type=float, default=0.0,
                    help='seconds before a run is stopped and counted failed (0: none)')
     p.add_argument('--summary-period', type=float, default=30.0,
@@ -210,7 +225,15 @@ def resolve_scale(args: argparse.Namespace) -> Scale:
         changes['overrides'] = s.overrides + tuple(args.overrides)
     if args.eval_episodes:
         changes['eval_episodes'] = args.eval_episodes
+    if args.robustness is not None:
+        changes['robustness_points'] = args.robustness
+    if args.robustness_episodes:
+        changes['robustness_episodes'] = args.robustness_episodes
     s = replace(s, **changes)
+    if s.robustness_points == 1 or s.robustness_points < 0 or s.robustness_episodes < 1:
+        raise ConfigError(f'--robustness {s.robustness_points}, --robustness-episodes '
+                          f'{s.robustness_episodes}; allowed: --robustness 0 (off) or >= 2 '
+                          'points per axis, --robustness-episodes >= 1')
     if s.steps < 1 or s.num_envs < 1 or s.eval_episodes < 1:
         raise ConfigError(f'steps {s.steps}, num-envs {s.num_envs}, eval-episodes '
                           f'{s.eval_episodes}; allowed: each >= 1')
@@ -395,6 +418,13 @@ class _Sweep:
         else:
             ok, text = eval_pool.submit(evaluate_quiet, str(plan.run_dir), 'protagonist',
                                         self.scale.eval_episodes).result()
+            if ok and self.scale.robustness_points:
+                from ued_ros.cli.robustness import evaluate_quiet as robustness_quiet
+
+                ok, more = eval_pool.submit(robustness_quiet, str(plan.run_dir), 'protagonist',
+                                            self.scale.robustness_points,
+                                            self.scale.robustness_episodes).result()
+                text += '; ' + more
             plan.status = 'done' if ok else 'failed'
             plan.note = (plan.note + '; ' if plan.note else '') + text
         with self.lock:
@@ -576,6 +606,11 @@ def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],
     runs = [load_run(p.run_dir) for p in plans if (p.run_dir / 'run.json').is_file()]
     ensure_transfer([r for r in runs if r.finished], 'protagonist', scale.eval_episodes, jobs,
                     stream)
+    if scale.robustness_points:
+        from ued_ros.cli.robustness import ensure_robustness
+
+        ensure_robustness([r for r in runs if r.finished], 'protagonist',
+                          scale.robustness_points, scale.robustness_episodes, jobs, stream)
     t = time.time()
     extra = {'sweep': {**config, 'runs': len(plans), 'wall_s': wall,
                        'trained': sum(p.status in ('done', 'failed') for p in plans),

@@ -1160,6 +1160,14 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
         files.append(_write_rows(out / 'deploy_gap.csv', gap_rows, (
             'env', 'algo', 'trigger', 'seeds', 'cell', 'return', 'return_lo', 'return_hi',
             'ratio', 'ratio_lo', 'ratio_hi')))
+    from ued_ros.core import robustness
+
+    rob_md, rob_rows, rob_files = robustness.report_section(
+        [(r.env, r.algo, r.path) for r in used], out, role, tables.normalisers, confidence,
+        n_resamples, seed)
+    if rob_rows:
+        md += '\n'.join(['', *rob_md])
+        files += [*rob_files, _write_rows(out / 'robustness.csv', rob_rows, tuple(rob_rows[0]))]
     md += '\n'.join(['', '## Provenance', ''] + [f'- **warning:** {w}' for w in prov_warnings]
                      + [f'- `{line}`' for line in prov_lines] + [''])
     (out / 'report.md').write_text(md)
