@@ -101,6 +101,11 @@ SCALES: dict[str, Scale] = {
     'cpu': Scale(
         'cpu', 'cpu', ('Hopper-v5', 'Walker2d-v5'), 100_000, (0, 1, 2),
         description='a few hours on an 8-core laptop; learning and transfer drops are visible'),
+    'study': Scale(
+        'study', 'cpu', ('Hopper-v5',), 50_000, (0, 1, 2, 3, 4), composed=True, record=False,
+        overrides=('policy.eval_interval=2000',), robustness_points=7,
+        description='the cpu preset at 50k steps x 5 seeds on Hopper, 25 evaluation points, '
+                    'a 7x7 robustness grid: the first study that can rank (two runs at a time)'),
     'paper': Scale(
         'paper', 'paper', ('HalfCheetah-v5', 'Ant-v5', 'Swimmer-v5', 'Hopper-v5', 'Walker2d-v5',
                            'Humanoid-v5'), 5_760_000, (0, 1, 2, 3, 4), num_envs=16,
