@@ -12,7 +12,10 @@ report (``OUT/report``: report.md, CSV tables, PNG figures, configs/, manifest.j
 Resumable: a run whose status.json says exit code 0 and whose checkpoint exists is skipped; a
 run directory left by an interrupted or failed run is deleted and the run restarted. A finished
 run whose run.json disagrees with the requested configuration stops the sweep before anything
-starts (choose another ``--out``).
+starts (choose another ``--out``). ``sweep.json`` keeps every invocation (``invocations``: its
+start, wall time, runs trained, and the machine load: ``os.getloadavg()`` at the start, at every
+summary and at the end, with the min / mean / max of the 1-minute value), which ``ued-ros
+report`` sums into the study's wall time.
 
 Scales (see :data:`SCALES`; ``--list-scales`` prints them):
 
@@ -369,6 +372,7 @@ class _Sweep:
         self.stopping = threading.Event()
         self.procs: dict[str, subprocess.Popen] = {}
         self.started = time.time()
+        self.load_samples = [_loadavg()]  # at the start, every summary and the end
         self.total = sum(p.status == 'todo' for p in plans)
         self.finished = 0
 
@@ -492,6 +496,7 @@ class _Sweep:
                     if pending and time.time() - last >= summary_period:
                         last = time.time()
                         self.say(self.summary())
+                        self.load_samples.append(_loadavg())
             except KeyboardInterrupt:
                 self.stopping.set()
                 self.say('interrupted: stopping the running runs (they restart on resume) ...')
@@ -561,10 +566,13 @@ def run(args: argparse.Namespace, out=None) -> int:
             print(f'  {p.status:<5} {p.name}: {" ".join(p.argv[1:])}', file=stream)
         return 0
     out_dir.mkdir(parents=True, exist_ok=True)
+    from ued_ros.core.study import read_sweep_invocations
+
+    previous = read_sweep_invocations(out_dir / 'sweep.json')
     config = {'scale': asdict(scale), 'algos': list(algos), 'jobs': jobs,
               'domain_base': args.domain_base, 'params_files': args.params_files,
               'argv': sys.argv, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
-              'provenance': provenance.collect()}
+              'provenance': provenance.collect(), 'invocations': previous}
     (out_dir / 'sweep.json').write_text(json.dumps(config, indent=2, default=str))
     sweep = _Sweep(plans, scale, out_dir, jobs, args.domain_base, args.run_timeout, stream)
     # Explicit handlers: a sweep started in the background of a script inherits an ignored
@@ -581,6 +589,12 @@ def run(args: argparse.Namespace, out=None) -> int:
     wall = time.time() - sweep.started
     failed = [p for p in plans if p.status == 'failed']
     print(sweep.summary(), file=stream)
+    sweep.load_samples.append(_loadavg())
+    config['invocations'] = previous + [{
+        'started': config['started'], 'wall_s': wall, 'argv': sys.argv,
+        'trained': sum(p.status in ('done', 'failed', 'stopped') for p in plans),
+        'interrupted': interrupted, 'load': _load_summary(sweep.load_samples,
+                                                          args.summary_period)}]
     config.update(wall_s=wall, runs=[{'name': p.name, 'status': p.status, 'seconds': p.seconds,
                                       'domain': p.domain, 'returncode': p.returncode,
                                       'note': p.note, 'run_dir': str(p.run_dir),
@@ -596,6 +610,26 @@ def run(args: argparse.Namespace, out=None) -> int:
           f'{len(plans)} runs ok' + (f'; failed: {", ".join(p.name for p in failed)} (logs in '
                                      f'{out_dir / "logs"})' if failed else ''), file=stream)
     return 1 if failed else 0
+
+
+def _loadavg() -> 'list[float] | None':
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
+def _load_summary(samples: Sequence['list[float] | None'],
+                  period: float) -> 'dict[str, Any] | None':
+    """Machine load of one invocation: the 1/5/15-min load average at its start and end and
+    the min / mean / max of the 1-min value over every sample (one per summary period)."""
+    ok = [s for s in samples if s]
+    if not ok:
+        return None
+    ones = [s[0] for s in ok]
+    return {'start': ok[0], 'end': ok[-1], 'samples': len(ones), 'period_s': period,
+            'min': min(ones), 'mean': sum(ones) / len(ones), 'max': max(ones),
+            'cpus': os.cpu_count()}
 
 
 def _raise_interrupt(signum, frame) -> None:

@@ -17,6 +17,11 @@ unmodified env scores 1.0. Beyond the paper, every cell also has:
   their rollouts: a cluster bootstrap, so the interval reflects seed-to-seed variation as in
   rliable); with one model it resamples that model's rollouts (``ci_over`` says which). The
   normaliser is treated as a constant.
+- rliable's statistics (Agarwal et al. 2021): the run scores (a model's score = the mean of its
+  rollouts), their IQM and its 95 % percentile CI from the stratified bootstrap over seeds
+  (:func:`stratified_bootstrap_ci`, which the probability of improvement and the claims of
+  :mod:`ued_ros.core.study` share). The markdown IQM table shows these with >= 2 seeds.
+- The paper's own number (:mod:`ued_ros.core.paper`, Tables 4-6) beside ours, where it has one.
 
 Figure 1: periodic deterministic evaluation on the unmodified env (``logs/<role>/eval.csv``),
 mean and 95 % bootstrap CI over seeds per algorithm, one panel per environment. Seeds are
@@ -67,16 +72,19 @@ __all__ = [
     'collect_transfer',
     'find_runs',
     'iqm',
+    'iqm_of_runs',
     'json_safe',
     'load_run',
     'normalisers',
     'provenance_lines',
     'read_eval_curve',
     'read_level_trace',
+    'run_scores',
     'savgol_window',
     'score_tables',
     'smooth',
     'space_rows',
+    'stratified_bootstrap_ci',
     'tables_markdown',
     'training_space',
 ]
@@ -161,8 +169,6 @@ def bootstrap_ci(per_model: Sequence['np.ndarray | Sequence[float]'], statistic:
     model its rollouts are resampled. Returns ``(low, high, over)`` with ``over`` 'models',
     'rollouts' or 'none' (too little data: NaN bounds).
     """
-    from scipy.stats import bootstrap
-
     if statistic not in _STATISTICS:
         raise ConfigError(f'statistic {statistic!r}; allowed: {", ".join(_STATISTICS)}')
     if not 0.0 < confidence < 1.0:
@@ -187,11 +193,60 @@ def bootstrap_ci(per_model: Sequence['np.ndarray | Sequence[float]'], statistic:
         data, over, fn = (arrays[0],), 'rollouts', stat
     else:
         return math.nan, math.nan, 'none'
+    return (*_percentile_bootstrap(data, fn, kwargs), over)
+
+
+def _percentile_bootstrap(data: tuple[np.ndarray, ...], fn: Callable[..., Any],
+                          kwargs: Mapping[str, Any]) -> tuple[float, float]:
+    """``scipy.stats.bootstrap(data, fn, **kwargs)``'s interval: the one bootstrap call of the
+    reports (each array of ``data`` is resampled on its own: ``paired`` stays False)."""
+    from scipy.stats import bootstrap
+
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')
         res = bootstrap(data, fn, **kwargs)
-    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    return lo, hi, over
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def run_scores(per_model: Sequence['np.ndarray | Sequence[float]']) -> np.ndarray:
+    """rliable's per-run score of a cell: the mean of each model's (seed's) rollouts."""
+    arrays = [np.asarray(a, dtype=np.float64).ravel() for a in per_model]
+    return np.array([a.mean() for a in arrays if a.size], dtype=np.float64)
+
+
+def iqm_of_runs(*strata: np.ndarray, axis: int = -1) -> 'float | np.ndarray':
+    """rliable's aggregate IQM: the IQM of every run score of every task pooled (the runs x
+    tasks matrix flattened), one array of run scores per task; vectorised over leading axes."""
+    return iqm(np.concatenate([np.asarray(s, np.float64) for s in strata], axis=axis), axis=axis)
+
+
+def stratified_bootstrap_ci(strata: Sequence['np.ndarray | Sequence[float]'],
+                            statistic: Callable[..., Any], confidence: float = 0.95,
+                            n_resamples: int = 5000, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile CI of ``statistic(*strata)`` by rliable's stratified bootstrap.
+
+    ``strata`` holds one array of run scores per stratum: rliable's runs of one algorithm on
+    one task (one stratum per task; for a statistic of two algorithms, such as the probability
+    of improvement, X's tasks and then Y's). Each stratum's runs are resampled with
+    replacement on their own, independently of every other stratum (rliable's
+    ``StratifiedBootstrap`` / ``StratifiedIndependentBootstrap``, ``task_bootstrap=False``):
+    with one task this is the plain bootstrap over seeds. ``statistic(*resampled, axis=-1)``
+    must be vectorised over leading axes. Computed with ``scipy.stats.bootstrap`` (method
+    'percentile', each stratum one of its independent samples). Returns NaN bounds when a
+    stratum has fewer than 2 runs: with one seed there is no seed-to-seed variation to
+    resample.
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ConfigError(f'confidence {confidence!r}; allowed: a number in (0, 1)')
+    data = tuple(np.asarray(s, dtype=np.float64).ravel() for s in strata)
+    if not data or min(a.size for a in data) < 2:
+        return math.nan, math.nan
+    if all(np.all(a == a[0]) for a in data):         # nothing varies: the point, exactly
+        value = float(statistic(*data, axis=-1))
+        return value, value
+    return _percentile_bootstrap(data, statistic, dict(
+        n_resamples=int(n_resamples), confidence_level=confidence, method='percentile',
+        vectorized=True, rng=np.random.default_rng(seed)))
 
 
 @dataclass(frozen=True)
@@ -216,16 +271,32 @@ class CellStats:
     """Upper bound of the 95 % bootstrap CI of the IQM."""
     ci_over: str
     """What the bootstrap resampled: 'models', 'rollouts' or 'none'."""
+    run_scores: tuple[float, ...] = ()
+    """Score of each model (seed): the mean of its rollouts (rliable's per-run score)."""
+    run_iqm: float = math.nan
+    """IQM of :attr:`run_scores` (rliable's interquartile mean over runs, one task)."""
+    run_iqm_lo: float = math.nan
+    """Lower bound of the 95 % stratified bootstrap CI of :attr:`run_iqm` (over seeds; NaN
+    with one seed)."""
+    run_iqm_hi: float = math.nan
+    """Upper bound of that CI."""
 
     def scaled(self, factor: float) -> 'CellStats':
         """Every value multiplied by ``factor`` (the counts and ci_over are kept)."""
-        names = ('mean', 'mean_lo', 'mean_hi', 'iqm', 'iqm_lo', 'iqm_hi')
-        return dataclasses.replace(self, **{n: getattr(self, n) * factor for n in names})
+        names = ('mean', 'mean_lo', 'mean_hi', 'iqm', 'iqm_lo', 'iqm_hi', 'run_iqm',
+                 'run_iqm_lo', 'run_iqm_hi')
+        return dataclasses.replace(self, **{n: getattr(self, n) * factor for n in names},
+                                   run_scores=tuple(v * factor for v in self.run_scores))
 
 
 def cell_stats(per_model: Sequence['np.ndarray | Sequence[float]'], confidence: float = 0.95,
                n_resamples: int = 5000, seed: int = 0) -> 'CellStats | None':
-    """Mean, IQM and their bootstrap CIs of one cell; None when there are no rollouts."""
+    """Mean, IQM and their bootstrap CIs of one cell; None when there are no rollouts.
+
+    Pooled rollouts (the paper's mean; cluster bootstrap, :func:`bootstrap_ci`) and, as
+    rliable, the run scores (one per model), their IQM and its stratified bootstrap CI over
+    seeds (:func:`stratified_bootstrap_ci`).
+    """
     arrays = [np.asarray(a, dtype=np.float64).ravel() for a in per_model]
     arrays = [a for a in arrays if a.size]
     if not arrays:
@@ -233,9 +304,13 @@ def cell_stats(per_model: Sequence['np.ndarray | Sequence[float]'], confidence: 
     pooled = np.concatenate(arrays)
     m_lo, m_hi, over = bootstrap_ci(arrays, 'mean', confidence, n_resamples, seed)
     i_lo, i_hi, _ = bootstrap_ci(arrays, 'iqm', confidence, n_resamples, seed)
+    runs = run_scores(arrays)
+    r_lo, r_hi = stratified_bootstrap_ci([runs], iqm_of_runs, confidence, n_resamples, seed)
     return CellStats(n_models=len(arrays), n_rollouts=int(pooled.size),
                      mean=float(pooled.mean()), mean_lo=m_lo, mean_hi=m_hi,
-                     iqm=float(iqm(pooled)), iqm_lo=i_lo, iqm_hi=i_hi, ci_over=over)
+                     iqm=float(iqm(pooled)), iqm_lo=i_lo, iqm_hi=i_hi, ci_over=over,
+                     run_scores=tuple(float(v) for v in runs), run_iqm=float(iqm(runs)),
+                     run_iqm_lo=r_lo, run_iqm_hi=r_hi)
 
 
 def normalisers(default_means: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
@@ -673,15 +748,30 @@ def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> lis
     return lines
 
 
-def tables_markdown(t: ScoreTables) -> str:
-    """Markdown of every table: the paper's normalised means (best per column in bold), then
-    the IQM with its 95 % CI, and the raw normalisers."""
+def _paper_columns(table: str, cols: Sequence[Column]) -> set[Column]:
+    """The columns of ``table`` that the paper has numbers for (``core.paper``)."""
+    from ued_ros.core.paper import PAPER_SCORES
+
+    return {c for c in cols if not c.variant and any(
+        (table, c.env, a) in PAPER_SCORES for a in PAPER_ALGOS)}
+
+
+def tables_markdown(t: ScoreTables, paper: bool = False) -> str:
+    """Markdown of every table: the paper's normalised means (best per column in bold; with
+    ``paper``, the paper's own number in a 'paper <env>' column beside each env it has), then
+    the IQM over seeds with its 95 % stratified bootstrap CI (rliable), and the normalisers."""
+    from ued_ros.core.paper import paper_score, paper_table_ref
+
     lines: list[str] = []
     for table in TABLE_LEVELS:
         cols = t.columns[table]
+        beside = _paper_columns(table, cols) if paper else set()
         lines += [f'### {_table_title(table)}', '',
                   'Normalised mean score (1.0 = best mean on the unmodified env; bold = best '
-                  'in the column; n/a = no normaliser; — = no runs).', '']
+                  'in the column; n/a = no normaliser; — = no runs)'
+                  + (f'; "paper" columns: the paper\'s {paper_table_ref(table)}, its 5 seeds x '
+                     f'5.76M steps' if beside else '; the paper has no table of this level'
+                     if paper and table == 'default' else '') + '.', '']
         rows = []
         best = {}
         for col in cols:
@@ -699,13 +789,21 @@ def tables_markdown(t: ScoreTables) -> str:
                 row.append(f'**{text}**' if best[col] is not None and s.mean == best[col]
                            else text)
             rows.append(row)
-        lines += _markdown_table([''] + [c.label for c in cols], rows) + ['']
+            for i in sorted((cols.index(c) for c in beside), reverse=True):
+                value = paper_score(table, cols[i].env, algo)
+                row.insert(i + 2, _fmt(value) if value is not None else '')
+        header = [c.label for c in cols]
+        for i in sorted((cols.index(c) for c in beside), reverse=True):
+            header.insert(i + 1, f'paper {cols[i].label}')
+        lines += _markdown_table([''] + header, rows) + ['']
         sizes = [(c.n_models, c.n_rollouts) for c in (t.raw[(table, col, a)] for col in cols
                                                        for a in t.algos) if c is not None]
         common = max(set(sizes), key=sizes.count) if sizes else (0, 0)
-        lines += [f'IQM of the normalised scores [95 % bootstrap CI over seeds; † over the '
-                  f'rollouts of a single seed]. Cells pool {common[0]} seed(s), {common[1]} '
-                  'rollouts unless marked (seeds/rollouts).', '']
+        lines += ['IQM over seeds of the normalised scores (rliable: a seed\'s score is the '
+                  'mean of its rollouts; IQM of the seed scores) [95 % stratified bootstrap CI '
+                  'over seeds]; † a single seed: IQM of its rollouts [CI over its rollouts]. '
+                  f'Cells pool {common[0]} seed(s), {common[1]} rollouts unless marked '
+                  '(seeds/rollouts).', '']
         rows = []
         for algo in t.algos:
             row = [algo_label(algo)]
@@ -714,8 +812,11 @@ def tables_markdown(t: ScoreTables) -> str:
                 if s is None:
                     row.append('—')
                     continue
-                text = f'{_fmt(s.iqm)} [{_fmt(s.iqm_lo)}, {_fmt(s.iqm_hi)}]'
-                text += '†' if s.ci_over == 'rollouts' else ''
+                if s.n_models >= 2:
+                    text = f'{_fmt(s.run_iqm)} [{_fmt(s.run_iqm_lo)}, {_fmt(s.run_iqm_hi)}]'
+                else:
+                    text = f'{_fmt(s.iqm)} [{_fmt(s.iqm_lo)}, {_fmt(s.iqm_hi)}]'
+                    text += '†' if s.ci_over == 'rollouts' else ''
                 if (s.n_models, s.n_rollouts) != common:
                     text += f' ({s.n_models}/{s.n_rollouts})'
                 row.append(text)
@@ -729,10 +830,13 @@ def tables_markdown(t: ScoreTables) -> str:
 
 _CSV_FIELDS = ('table', 'level', 'env', 'column', 'algo', 'n_models', 'n_rollouts', 'ci_over',
                'normaliser', 'mean', 'mean_lo', 'mean_hi', 'iqm', 'iqm_lo', 'iqm_hi',
-               'raw_mean', 'raw_mean_lo', 'raw_mean_hi', 'raw_iqm', 'raw_iqm_lo', 'raw_iqm_hi')
+               'raw_mean', 'raw_mean_lo', 'raw_mean_hi', 'raw_iqm', 'raw_iqm_lo', 'raw_iqm_hi',
+               'run_iqm', 'run_iqm_lo', 'run_iqm_hi', 'run_scores', 'paper', 'paper_ref')
 
 
 def _write_tables_csv(t: ScoreTables, out: pathlib.Path) -> list[pathlib.Path]:
+    from ued_ros.core.paper import paper_score, paper_table_ref
+
     stats = ('mean', 'mean_lo', 'mean_hi', 'iqm', 'iqm_lo', 'iqm_hi')
     long_path = out / 'scores.csv'
     with open(long_path, 'w', newline='') as f:
@@ -752,6 +856,13 @@ def _write_tables_csv(t: ScoreTables, out: pathlib.Path) -> list[pathlib.Path]:
                     for s in stats:
                         row[s] = getattr(norm, s) if norm else ''
                         row[f'raw_{s}'] = getattr(raw, s) if raw else ''
+                    for s in ('run_iqm', 'run_iqm_lo', 'run_iqm_hi'):
+                        row[s] = getattr(norm, s) if norm else ''
+                    row['run_scores'] = ' '.join(f'{v:.6g}' for v in norm.run_scores) \
+                        if norm else ''
+                    value = None if col.variant else paper_score(table, col.env, algo)
+                    row['paper'] = value if value is not None else ''
+                    row['paper_ref'] = paper_table_ref(table) if value is not None else ''
                     w.writerow(row)
     paths = [long_path]
     for table in TABLE_LEVELS:
@@ -1137,9 +1248,14 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     files.append(_write_rows(out / 'runs.csv', run_rows, tuple(run_rows[0]) if run_rows
                              else ('name',)))
     prov_lines, prov_warnings = provenance_lines(used)
+    from ued_ros.core import study
+
+    study_part = study.build(tables, used, transfer_of, out, role, confidence, n_resamples, seed)
+    files += study_part.files
     manifest = {'created': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'role': role,
                 'confidence': confidence, 'n_resamples': n_resamples,
                 'report_provenance': prov.collect(), 'warnings': prov_warnings,
+                'study': study_part.manifest,
                 'runs': _copy_configs(list(used) + [s for s, _ in skipped if s not in used], out),
                 'skipped': [{'name': r.name, 'path': str(r.path), 'reason': why}
                             for r, why in skipped], **dict(extra or {})}
@@ -1168,6 +1284,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     if rob_rows:
         md += '\n'.join(['', *rob_md])
         files += [*rob_files, _write_rows(out / 'robustness.csv', rob_rows, tuple(rob_rows[0]))]
+    md += '\n'.join(['', *study_part.markdown])
     md += '\n'.join(['', '## Provenance', ''] + [f'- **warning:** {w}' for w in prov_warnings]
                      + [f'- `{line}`' for line in prov_lines] + [''])
     (out / 'report.md').write_text(md)
@@ -1227,11 +1344,21 @@ def _report_markdown(title: str, tables: ScoreTables, used: Sequence[RunRecord],
               'Swimmer density columns apply the fluid change to density instead of viscosity.',
               '- Normalisation (paper): per environment every cell is divided by the highest '
               'mean score on the unmodified environment.',
-              '- Beyond the paper: IQM (25 % trimmed mean) and 95 % percentile bootstrap CIs '
-              '(`scipy.stats.bootstrap`); with >= 2 seeds the bootstrap resamples seeds (cluster '
-              'bootstrap), with one seed it resamples rollouts and says nothing about seed '
-              'variation.', '',
-              '## Score tables', '', tables_markdown(tables), '',
+              '- Beyond the paper, rliable\'s method (Agarwal et al. 2021): a seed\'s score in '
+              'a cell is the mean of its normalised rollouts; the IQM (25 % trimmed mean) is '
+              'taken over the seed scores (over seeds x levels for several levels), with a 95 % '
+              'percentile CI from the *stratified* bootstrap (seeds resampled within each '
+              'level, independently per algorithm); probability of improvement and the '
+              'claims below use the same bootstrap. Computed with `scipy.stats.bootstrap` '
+              '(`ued_ros.core.report.stratified_bootstrap_ci`), not the `rliable` package: '
+              'rliable 1.2.0 pulls arch, statsmodels, pandas, seaborn, formulaic, patsy and '
+              'absl-py (~170 MB the project does not otherwise need) and, as pip resolves it '
+              'today (pandas 3), fails on import (arch 7.2 vs pandas 3); with pandas < 3 it '
+              'gives the same IQM, probability of improvement and CIs as this code (checked '
+              'once, outside the tests). The mean\'s CI resamples seeds with their '
+              'rollouts (cluster bootstrap). With one seed the IQM and its CI are over that '
+              'seed\'s rollouts (†) and say nothing about seed variation.', '',
+              '## Score tables', '', tables_markdown(tables, paper=True), '',
               '## Learning curves (Figure 1)', '', f'![learning curves]({fig1.name})', '',
               '## Level parameter trends (Figure 2)', '']
     lines += [f'![{p.stem}]({p.name})' for p in trend_figs] + ['']
