@@ -257,6 +257,14 @@ def _seed_stat(values: Sequence[float]) -> 'tuple[float, float, float]':
     return stats.mean, stats.mean_lo, stats.mean_hi
 
 
+def _cell_order(cell: str) -> tuple:
+    """Sort key of ``level|latency=L|noise=N``: the default level first, then by level name,
+    latency and noise as numbers."""
+    level, _, rest = cell.partition('|')
+    nums = [float(part.partition('=')[2]) for part in rest.split('|') if '=' in part]
+    return (level != 'default', level, *nums)
+
+
 def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
                 role: str = 'protagonist', nominal: tuple[str, float, float] = NOMINAL_CELL
                 ) -> tuple[list[str], list[dict[str, Any]]]:
@@ -348,17 +356,20 @@ def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
             lo = summary[best]['mean'][1]
             others = [summary[g]['mean'][2] for g in groups if g != best]
             resolved = all(math.isfinite(lo) and math.isfinite(o) and lo > o for o in others)
+            no_ci = not math.isfinite(lo) or not all(math.isfinite(o) for o in others)
             lines.append(
                 f'- {env}, trigger {trig}: the highest mean-cell ratio is '
                 f'{algo_label(best[1])} ({ci(summary[best]["mean"])}); '
                 + ('its CI lies above every other row\'s: resolved.' if resolved else
+                   'a row has fewer than 2 seeds, so no CI: this scale cannot tell which row '
+                   'closes the gap best.' if no_ci else
                    'its CI overlaps another row\'s: this scale cannot tell which row closes '
                    'the gap best.'))
         # Per-cell ratios, one column per row (algorithm @ training space).
         groups = sorted((g for g in summary if g[0] == env),
                         key=lambda g: (g[2], g[1]))
         cells = sorted({r['cell'] for r in rows if r['env'] == env and '|' in r['cell']},
-                       key=lambda c: (not c.startswith('default|'), c))
+                       key=_cell_order)
         by = {(r['algo'], r['trigger'], r['cell']): r for r in rows if r['env'] == env}
         lines += ['', f'Per-cell ratio to the nominal cell, {env} (mean over seeds [95 % CI]):',
                   '', '| cell | ' + ' | '.join(f'{algo_label(g[1])} ({g[2]})' for g in groups)
