@@ -2,6 +2,7 @@
 path): a policy checkpoint in the policy node's layout, and node processes started and stopped
 the way the tests do it."""
 
+import csv
 import pathlib
 import subprocess
 import sys
@@ -80,3 +81,12 @@ def spawn_module(module, ns, env, log, *params):
     for p in params:
         argv += ['-p', p]
     return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def write_csv(path, header, rows):
+    """Write ``rows`` under ``header`` to ``path`` (parents created), as the run logs are."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ued_ros.core import report as R
+from ued_test_helpers import write_csv
 from ued_ros.core import transfer as T
 from ued_ros.core.errors import ConfigError, LevelError, UnknownNameError
 from ued_ros.core.levels import level_space
@@ -284,14 +285,6 @@ def test_evaluate_run_writes_transfer_json(tmp_path):
 
 
 # --------------------------------------------------------------------------- whole report
-def _write_csv(path, header, rows):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, 'w', newline='') as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
-
-
 def _synthetic_run(root, algo, seed, finished=True, rng=None, commit='c' * 40):
     run = root / f'Hopper-v5_{algo}_s{seed}'
     (run / 'checkpoints').mkdir(parents=True)
@@ -305,14 +298,14 @@ def _synthetic_run(root, algo, seed, finished=True, rng=None, commit='c' * 40):
     if finished:
         (run / 'status.json').write_text(json.dumps({'exit_code': 0, 'seconds': 12.0}))
     steps = np.arange(100, 4001, 100)
-    _write_csv(run / 'logs' / 'protagonist' / 'eval.csv',
+    write_csv(run / 'logs' / 'protagonist' / 'eval.csv',
                ['step', 'time', 'mean_return', 'std_return', 'returns', 'seconds'],
                [[s, 0, s / 10 + rng.normal(), 0, '[]', 0] for s in steps])
     ep_steps = np.arange(20, 4001, 20)
-    _write_csv(run / 'logs' / 'protagonist' / 'episodes.csv',
+    write_csv(run / 'logs' / 'protagonist' / 'episodes.csv',
                ['step', 'slot', 'episode_index', 'learn', 'return'],
                [[s, 0, i, 1, 1.0] for i, s in enumerate(ep_steps)])
-    _write_csv(run / 'logs' / 'teacher_levels.csv',
+    write_csv(run / 'logs' / 'teacher_levels.csv',
                ['time', 'role', 'slot', 'episode_index', 'level_id', 'origin', 'learn', 'score',
                 'gravity', 'gear_scale'],
                [[0, 'protagonist', 0, i, i + 1, 'dr', 1, 0, rng.uniform(6.9, 12.7),
@@ -438,7 +431,7 @@ def test_level_trends_have_one_panel_per_varied_parameter(tmp_path, monkeypatch)
         '/**/policy:\n  ros__parameters:\n    eval_interval: 100\n'
         '/**/teacher:\n  ros__parameters:\n    varied: [sim2real]\n')
     n = 203
-    _write_csv(run / 'logs' / 'teacher_levels.csv',
+    write_csv(run / 'logs' / 'teacher_levels.csv',
                ['role', 'slot', 'episode_index', 'level_id', 'origin', 'learn', *names],
                [['protagonist', 0, i, i + 1, 'dr', 1, rng.uniform(0.7, 1.3),
                  rng.uniform(0.7, 1.3), rng.uniform(0.7, 1.3), int(rng.integers(3)),

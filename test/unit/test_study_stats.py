@@ -11,6 +11,7 @@ import pytest
 
 from ued_ros.core import paper as P
 from ued_ros.core import report as R
+from ued_test_helpers import write_csv
 from ued_ros.core import study as S
 
 PAPER_TEXT = pathlib.Path('/work/shared/reference/paper-beyond-discrete-environments.txt')
@@ -195,14 +196,6 @@ def test_claims_without_enough_runs_are_not_resolvable():
 
 
 # --------------------------------------------------------------------------- the report
-def _write_csv(path, header, rows):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, 'w', newline='') as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
-
-
 def _run(root, algo, seed, rng, learn_share=1.0):
     from ued_ros.core.transfer import TRANSFER_FORMAT
 
@@ -221,10 +214,10 @@ def _run(root, algo, seed, rng, learn_share=1.0):
         '{capacity: 2000, min_fill_ratio: 0.025}\n')
     (run / 'status.json').write_text(json.dumps({'exit_code': 0, 'seconds': 100.0}))
     (run / 'command.txt').write_text(f'ued-ros train --algo {algo} --seed {seed}')
-    _write_csv(run / 'logs' / 'protagonist' / 'eval.csv', ['step', 'mean_return'],
+    write_csv(run / 'logs' / 'protagonist' / 'eval.csv', ['step', 'mean_return'],
                [[s, s / 10 + rng.normal()] for s in range(1000, 4001, 1000)])
     n_learn = int(40 * learn_share)
-    _write_csv(run / 'logs' / 'protagonist' / 'episodes.csv',
+    write_csv(run / 'logs' / 'protagonist' / 'episodes.csv',
                ['step', 'slot', 'episode_index', 'learn', 'return', 'length'],
                [[100 * (i + 1), 0, i, int(i < n_learn), 1.0, 100] for i in range(40)])
     shift = {'accel': 40.0, 'clutr': -40.0}.get(algo, 0.0)
