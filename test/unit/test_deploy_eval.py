@@ -124,6 +124,7 @@ def test_gap_section_ratios_by_hand(tmp_path):
     verdict = [line for line in lines if line.startswith('- Hopper-v5')]
     assert verdict and 'PLR⊥' not in verdict[0] and 'PLR @sim2real' in verdict[0]
     assert 'resolved' in verdict[0]  # CI [1, 1] lies above DR's [0.75, 0.75]
+    assert 'worst-cell ratio is PLR @sim2real (1.00' in verdict[1] and 'resolved' in verdict[1]
     assert gap_section([('Hopper-v5', 'dr', lost)]) == ([], [])
 
 

@@ -257,6 +257,11 @@ def _seed_stat(values: Sequence[float]) -> 'tuple[float, float, float]':
     return stats.mean, stats.mean_lo, stats.mean_hi
 
 
+def _short(commit: str) -> str:
+    """12 characters of a commit, keeping a '+dirty' mark."""
+    return commit[:12] + ('+dirty' if commit.endswith('+dirty') else '')
+
+
 def _cell_order(cell: str) -> tuple:
     """Sort key of ``level|latency=L|noise=N``: the default level first, then by level name,
     latency and noise as numbers."""
@@ -275,14 +280,19 @@ def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
     the row has, excluding the nominal one: the *mean cell* (per seed the mean over cells of
     the ratio) and the *worst cell* (per seed the lowest cell ratio). Every number is the mean
     over seeds with a 95 % bootstrap CI over seeds (one value per seed). The row that *closes
-    the gap best* has the highest mean-cell ratio; the verdict says whether its CI lies above
-    every other row's CI of that env ('resolved') or overlaps one ('this scale cannot tell').
+    the gap best* has the highest mean-cell (and, a second verdict, worst-cell) ratio; each
+    verdict says whether its CI lies above every other row's CI of that env ('resolved') or
+    overlaps one ('this scale cannot tell'). The commits of the deploy-eval results are listed.
     Returns markdown lines and CSV rows (one per row x cell, plus cell ``'mean'`` and
     ``'worst'``); ``([], [])`` when no run has a nominal cell.
     """
+    from ued_ros.core.provenance import commit_of
+
     per: dict[tuple[str, str, str], dict[str, dict[tuple, list[float]]]] = {}
+    commits: dict[str, None] = {}
     for env, algo, run_dir in run_dirs:
         for result in load_results(run_dir, role):
+            commits[commit_of(result.get('provenance'))] = None
             trig = str(result.get('trigger'))
             cells = per.setdefault((env, algo, trig), {}).setdefault(str(run_dir), {})
             for c in result.get('cells', []):
@@ -338,7 +348,9 @@ def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
              'ratio, over the cells every seed of the row has (nominal excluded). Mean over '
              'seeds [95 % bootstrap CI over seeds]. Ratios compare a row with itself: a row '
              'that learned less on the nominal cell can keep a higher ratio, so read them next '
-             'to the nominal return.', '',
+             'to the nominal return. Deploy-eval results written at commit(s) '
+             f'{", ".join(_short(c) for c in commits)}.',
+             '',
              '| env | row | trigger | seeds | cells | nominal return | mean-cell ratio | '
              'worst-cell ratio | worst-cell return |', '|---|---|---|---|---|---|---|---|---|']
     for (env, algo, trig), s in summary.items():
@@ -352,19 +364,20 @@ def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
             groups = [g for g in summary if g[0] == env and g[2] == trig and 'mean' in summary[g]]
             if len(groups) < 2:
                 continue
-            best = max(groups, key=lambda g: summary[g]['mean'][0])
-            lo = summary[best]['mean'][1]
-            others = [summary[g]['mean'][2] for g in groups if g != best]
-            resolved = all(math.isfinite(lo) and math.isfinite(o) and lo > o for o in others)
-            no_ci = not math.isfinite(lo) or not all(math.isfinite(o) for o in others)
-            lines.append(
-                f'- {env}, trigger {trig}: the highest mean-cell ratio is '
-                f'{algo_label(best[1])} ({ci(summary[best]["mean"])}); '
-                + ('its CI lies above every other row\'s: resolved.' if resolved else
-                   'a row has fewer than 2 seeds, so no CI: this scale cannot tell which row '
-                   'closes the gap best.' if no_ci else
-                   'its CI overlaps another row\'s: this scale cannot tell which row closes '
-                   'the gap best.'))
+            for stat in ('mean', 'worst'):
+                best = max(groups, key=lambda g: summary[g][stat][0])
+                lo = summary[best][stat][1]
+                others = [summary[g][stat][2] for g in groups if g != best]
+                resolved = all(math.isfinite(lo) and math.isfinite(o) and lo > o for o in others)
+                no_ci = not math.isfinite(lo) or not all(math.isfinite(o) for o in others)
+                lines.append(
+                    f'- {env}, trigger {trig}: the highest {stat}-cell ratio is '
+                    f'{algo_label(best[1])} ({ci(summary[best][stat])}); '
+                    + ('its CI lies above every other row\'s: resolved.' if resolved else
+                       'a row has fewer than 2 seeds, so no CI: this scale cannot tell which '
+                       'row closes the gap best.' if no_ci else
+                       'its CI overlaps another row\'s: this scale cannot tell which row '
+                       'closes the gap best.'))
         # Per-cell ratios, one column per row (algorithm @ training space).
         groups = sorted((g for g in summary if g[0] == env),
                         key=lambda g: (g[2], g[1]))
