@@ -150,7 +150,7 @@ def test_report_section_tables_and_heatmaps(tmp_path):
     assert by['plr']['seeds'] == 1 and math.isnan(by['plr']['mean_lo'])
     text = '\n'.join(lines)
     assert '## Robustness over the level box' in text and 'ceil(10 % of the levels)' in text
-    assert '| dr | 2 | 1.40 [0.40, 2.40] | 1.00 [' in text
+    assert '| DR | 2 | 1.40 [0.40, 2.40] | 1.00 [' in text
     assert '![robustness Hopper-v5](robustness_Hopper-v5.png)' in text
     assert '- left out: `broken`: robustness file' in text  # said, not silently dropped
     # No normaliser: raw returns.

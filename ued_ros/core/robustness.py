@@ -536,7 +536,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     heat-map per algorithm of the seed-mean level means, one colour scale per env. Returns
     ``([], [], [])`` when no run has a robustness result.
     """
-    from ued_ros.core.report import PAPER_ALGOS, PAPER_ENVS, _order, cell_stats
+    from ued_ros.core.report import PAPER_ALGOS, PAPER_ENVS, _order, algo_label, cell_stats
 
     out = pathlib.Path(out_dir)
     by_env: dict[str, list[tuple[str, str, dict[str, Any]]]] = {}
@@ -627,7 +627,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
             rows.append(row)
             d = 2 if scaled else 1
             lines.append(
-                f'| {algo} | {len(mats)} | ' + ' | '.join(
+                f'| {algo_label(algo)} | {len(mats)} | ' + ' | '.join(
                     f'{_num(cells[k].mean, d)} [{_num(cells[k].mean_lo, d)}, '
                     f'{_num(cells[k].mean_hi, d)}]' for k in ('mean', 'worst', 'cvar'))
                 + f' | {row["worst_level"]} ({_num(row["worst_level_mean"], d)}) |')
