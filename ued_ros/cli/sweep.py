@@ -6,7 +6,7 @@ on its own ROS domain (``--domain-base`` + job slot) with localhost-only discove
 runs never see each other's topics. After training, each run's final protagonist checkpoint is
 evaluated on the unmodified env and Table 3's transfer levels (``transfer.json``) and, with
 ``--robustness POINTS``, on a grid over the allowed level range (``robustness.json``, see
-:mod:`ued_ros.core.robustness`; on by default only at the paper scale); finally the
+:mod:`ued_ros.core.robustness`; on by default at the study and paper scales); finally the
 report (``OUT/report``: report.md, CSV tables, PNG figures, configs/, manifest.json) is written.
 
 Resumable: a run whose status.json says exit code 0 and whose checkpoint exists is skipped; a
@@ -191,7 +191,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument('--robustness', type=int, default=None, metavar='POINTS',
                    help='after the transfer evaluation, evaluate each run on a POINTS x POINTS '
                         "grid over the allowed range (ued-ros robustness; 0: off; default: "
-                        "the scale's: 7 for paper, off for smoke and cpu)")
+                        "the scale's: 7 for study and paper, off for smoke and cpu)")
     p.add_argument('--robustness-episodes', type=int, default=0,
                    help='rollouts per robustness grid level (default: 3)')
     p.add_argument('--run-timeout', type=float, default=0.0,
