@@ -74,7 +74,7 @@ def test_report_section_pools_seeds(tmp_path):
     assert r['mean'] == 300.0  # (100 + 200 + 300 + 400 + 500) / 5
     assert r['lockstep_mean'] == 250.0 and r['ratio'] == 1.2  # 300 / 250
     assert r['ci_over'] == 'models'
-    assert any(line.startswith('| Hopper-v5 | dr | timer | default | 0 | 0 | 2 | 300.0')
+    assert any(line.startswith('| Hopper-v5 | DR | timer | default | 0 | 0 | 2 | 300.0')
                for line in lines)
     assert report_section([('Hopper-v5', 'dr', tmp_path / 'missing')]) == ([], [])
 

@@ -183,7 +183,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     real-time mean [95 % bootstrap CI, over seeds when there are two or more], the lockstep mean
     and their ratio. Returns ``([], [])`` when no run has a deploy_eval.json.
     """
-    from ued_ros.core.report import cell_stats
+    from ued_ros.core.report import algo_label, cell_stats
 
     pooled: dict[tuple, dict[str, Any]] = {}
     for env, algo, run_dir in run_dirs:
@@ -216,7 +216,8 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
              '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         lines.append(
-            f'| {r["env"]} | {r["algo"]} | {r["trigger"]} | {r["level"]} | {r["latency_ms"]:g} | '
+            f'| {r["env"]} | {algo_label(r["algo"])} | {r["trigger"]} | {r["level"]} | '
+            f'{r["latency_ms"]:g} | '
             f'{r["noise"]:g} | '
             f'{r["seeds"]} | {_f(r["mean"])} [{_f(r["ci_low"])}, {_f(r["ci_high"])}] | '
             f'{_f(r["lockstep_mean"])} | {_f(r["ratio"], 2)} | {r["fell"]}/{r["episodes"]} | '
