@@ -294,3 +294,37 @@ def test_sweep_json_keeps_every_invocation(tmp_path):
     assert (load['min'], load['mean'], load['max'], load['samples']) == (1.0, 2.0, 3.0, 2)
     assert load['start'] == [1.0, 1, 1] and load['end'] == [3.0, 2, 2]
     assert _load_summary([None], 30.0) is None
+
+
+def test_seeds_can_separate_by_hand():
+    # Exact chance of a complete separation: 1 / C(n_x + n_y, n_x); 95 % two-sided needs < 2.5 %.
+    assert not S.seeds_can_separate(2, 3)  # 1 / 10
+    assert not S.seeds_can_separate(3, 3)  # 1 / 20
+    assert not S.seeds_can_separate(3, 4)  # 1 / 35 = 2.9 %
+    assert S.seeds_can_separate(4, 4)      # 1 / 70
+    assert S.seeds_can_separate(3, 5)      # 1 / 56
+    assert S.seeds_can_separate(5, 5)      # 1 / 252
+    assert not S.seeds_can_separate(0, 5)
+
+
+def test_a_complete_separation_of_two_and_three_seeds_is_not_a_verdict():
+    # REPAIRED's 2 seeds below all 3 of DR's on levels 2-3: P = 0 with CI [0, 0], yet 1 in 10
+    # orderings of 5 seeds is such a separation by chance.
+    samples = {}
+    for lv in R.TABLE_LEVELS:
+        samples[(lv, 'Hopper-v5', 'dr')] = [np.full(10, v) for v in (500.0, 600.0, 700.0)]
+        samples[(lv, 'Hopper-v5', 'repaired')] = [np.full(10, v) for v in (100.0, 200.0)]
+    t = R.score_tables(samples, n_resamples=200)
+    (res,) = S.check_claims(t, [_claim('repaired_best_hopper')], n_resamples=200)
+    assert res.details[0]['lo'] == res.details[0]['hi'] == 0.0
+    assert res.verdict == S.UNRESOLVED
+    assert 'contradicted by the CIs alone' in res.numbers
+    assert '2 seed(s) of REPAIRED' in res.numbers
+    # With 4 + 4 seeds the same separation is a verdict.
+    for lv in R.TABLE_LEVELS:
+        samples[(lv, 'Hopper-v5', 'dr')] = [np.full(10, v) for v in (500.0, 600.0, 700.0, 800.0)]
+        samples[(lv, 'Hopper-v5', 'repaired')] = [np.full(10, v) for v in (100.0, 200.0, 300.0,
+                                                                           400.0)]
+    t = R.score_tables(samples, n_resamples=200)
+    (res,) = S.check_claims(t, [_claim('repaired_best_hopper')], n_resamples=200)
+    assert res.verdict == S.CONTRADICTED

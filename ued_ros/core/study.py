@@ -32,7 +32,12 @@ Verdict rule of a claim (:func:`verdict`; ``rule`` of :data:`CLAIM_RULES` in the
 - 'X lowest': the mirror image (supported: every CI below 0.5; contradicted: some CI above).
 - 'X narrowest spread': for every Y in R the difference spread(Y) - spread(X) with its CI:
   supported when every CI lies above 0; contradicted when some CI lies below 0.
-- Missing algorithms or fewer than 2 seeds in a cell: not resolvable. The CIs are per
+- Too few seeds: not resolvable. A comparison of X and Y needs enough seeds that even a
+  complete separation of their seeds could not be chance at the 95 % level, i.e. the exact
+  Mann-Whitney probability 1 / C(n_X + n_Y, n_X) of a complete separation under no difference
+  must be below 2.5 % (:func:`seeds_can_separate`: 4 + 4 or 3 + 5 seeds and more; 2 + 3 seeds
+  give 10 %, and their bootstrap CI collapses to [0, 0] on a complete separation). Missing
+  algorithms or fewer than 2 seeds in a cell: not resolvable either. The CIs are per
   comparison, 95 % each, with no multiple-comparison correction (a conjunction over rivals is
   only stricter). The IQM rank of X and whether its CI clears the runner-up's are shown
   beside the verdict (descriptive, not part of the rule).
@@ -54,8 +59,8 @@ from ued_ros.core.paper import PAPER_CLAIMS, PAPER_CONFIG, Claim, paper_score, p
 
 __all__ = ['CLAIM_RULES', 'CONTRADICTED', 'SUPPORTED', 'UNRESOLVED', 'ClaimResult',
            'StudySection', 'build', 'check_claims', 'poi_ci', 'poi_rows', 'poi_statistic',
-           'probability_of_improvement', 'read_sweep_invocations', 'spread', 'update_counts',
-           'verdict']
+           'probability_of_improvement', 'read_sweep_invocations', 'seeds_can_separate',
+           'spread', 'update_counts', 'verdict']
 
 SUPPORTED = 'supported'
 CONTRADICTED = 'contradicted'
@@ -127,6 +132,15 @@ def _spread_gap(x: np.ndarray, y: np.ndarray, axis: int = -1) -> 'float | np.nda
 
 def _spread_alone(x: np.ndarray, axis: int = -1) -> 'float | np.ndarray':
     return spread(x, axis)
+
+
+def seeds_can_separate(n_x: int, n_y: int, confidence: float = 0.95) -> bool:
+    """Whether n_x and n_y seeds can show a difference at ``confidence`` at all: a complete
+    separation of the two sets of seeds has the exact (Mann-Whitney) probability
+    1 / C(n_x + n_y, n_x) under no difference, which must be below (1 - confidence) / 2."""
+    if n_x < 1 or n_y < 1:
+        return False
+    return 1.0 / math.comb(n_x + n_y, n_x) < (1.0 - confidence) / 2.0
 
 
 def verdict(intervals: Sequence[tuple[float, float]], threshold: float,
@@ -304,6 +318,18 @@ def check_claims(tables: Any, claims: Sequence[Claim] = PAPER_CLAIMS, confidence
             if missing:
                 notes.append(f'no runs of {", ".join(algo_label(a) for a in missing)}')
                 v = UNRESOLVED if v == SUPPORTED else v
+            n_x = min(t.size for t in tasks[claim.algo])
+            thin = [y for y in present
+                    if not seeds_can_separate(n_x, min(t.size for t in tasks[y]), confidence)]
+            if thin and v != UNRESOLVED:
+                notes.append(
+                    f'{v} by the CIs alone, but with {n_x} seed(s) of '
+                    f'{algo_label(claim.algo)} against '
+                    + ', '.join(f'{min(t.size for t in tasks[y])} of {algo_label(y)}'
+                                for y in thin)
+                    + ' even a complete separation can be chance (exact probability >= 2.5 %): '
+                    'not resolvable before 4 + 4 or 3 + 5 seeds')
+                v = UNRESOLVED
             if few:
                 notes.append(f'fewer than 2 seeds: {", ".join(algo_label(a) for a in few)}')
             if notes:
@@ -686,8 +712,10 @@ def build(tables: Any, runs: Sequence[Any], transfer_of: Mapping[Any, Mapping[st
     md = ['## Probability of improvement over DR', '',
           'P(X > DR) per level and over all four levels as tasks (rliable; 95 % stratified '
           'bootstrap CI, seeds of X and DR resampled independently per level). 0.5 = no '
-          'difference; a CI that excludes 0.5 is a reliable difference at this number of '
-          'seeds.', '']
+          'difference. A CI that excludes 0.5 is evidence only with enough seeds: below 4 + 4 '
+          '(or 3 + 5) seeds even a complete separation of the two sets of seeds has an exact '
+          'chance probability of 2.5 % or more, and the bootstrap CI then collapses to [0, 0] '
+          'or [1, 1] (the claims below take this into account).', '']
     md += _poi_markdown(poi) if poi else ['No algorithm beside DR, or no DR runs.', '']
     md += _claims_markdown(claims) if claims else []
     md += _schedule_markdown(runs, counts) if runs else []
