@@ -289,17 +289,18 @@ def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
     """
     from ued_ros.core.provenance import commit_of
 
-    per: dict[tuple[str, str, str], dict[str, dict[tuple, list[float]]]] = {}
+    pooled: dict[tuple, dict[str, Any]] = {}
     commits: dict[str, None] = {}
     for env, algo, run_dir in run_dirs:
         for result in load_results(run_dir, role):
             commits[commit_of(result.get('provenance'))] = None
-            trig = str(result.get('trigger'))
-            cells = per.setdefault((env, algo, trig), {}).setdefault(str(run_dir), {})
-            for c in result.get('cells', []):
-                key = (str(c['level']), float(c['latency_ms']), float(c['noise']))
-                cells.setdefault(key, []).extend(
-                    float(r) for r in c.get('returns', []) if r is not None)
+            _pool(pooled, env, algo, str(run_dir), result)
+    # (env, algo, trigger) -> run -> (level, latency, noise) -> that run's returns in the cell
+    per: dict[tuple[str, str, str], dict[str, dict[tuple, list[float]]]] = {}
+    for (env, algo, level, lat, noise, trig), p in pooled.items():
+        for run, returns in p['real'].items():
+            per.setdefault((env, algo, trig), {}).setdefault(run, {})[(level, lat, noise)] = \
+                [float(r) for r in returns]
     nominal = (nominal[0], float(nominal[1]), float(nominal[2]))
     rows: list[dict[str, Any]] = []
     summary: dict[tuple[str, str, str], dict[str, tuple[float, float, float]]] = {}
