@@ -115,11 +115,19 @@ def test_outside_sets_are_labelled_or_refused(graph):
         manual_ids = {e.level.level_id for e in manual_eps()}
         # The teacher's answer to it, and teacher levels again after it.
         first = manual_eps()[0]
+
+        def seen():  # what arrived, for a failure's message (the first ones matter most)
+            ran = [(e.episode_index, e.level.origin, e.level.level_id) for e in sim_eps]
+            return (f'sim episodes (index, origin, level id): {ran[:40]}\n'
+                    f'scored: {[(e.episode_index, e.level.origin) for e in scored][:40]}\n'
+                    f'teacher events: {[(e.kind, e.level_id) for e in events][:60]}\n'
+                    + log_path.read_text()[-3000:])
+
         assert _spin_until(
             node, lambda: any(e.kind == 'manual_ignored' and e.level_id in manual_ids
                               for e in events)
             and any(e.level.origin in TEACHER_ORIGINS and e.episode_index > first.episode_index
-                    for e in sim_eps), procs, log_path, 60), log_path.read_text()[-3000:]
+                    for e in sim_eps), procs, log_path, 60), seen()
 
         res = set_one('protagonist/simulator', 'env_0.origin', 'bogus')
         assert not res.successful

@@ -7,6 +7,7 @@ import math
 import os
 import sys
 import tempfile
+import time
 import typing
 from typing import Any, Callable, Sequence
 
@@ -42,6 +43,8 @@ __all__ = [
     'make_executor',
     'RunGuard',
     'declare_run_id',
+    'DISCOVERY_SETTLE_S',
+    'Connected',
 ]
 
 # Lockstep topics: reliable, keep the newest few (a lost message is detected by seq).
@@ -52,6 +55,36 @@ LOCKSTEP_QOS = QoSProfile(depth=16, reliability=QoSReliabilityPolicy.RELIABLE,
 EVENT_QOS = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST,
                        durability=QoSDurabilityPolicy.VOLATILE)
+
+DISCOVERY_SETTLE_S = 0.3
+"""Seconds between one side of a topic seeing the other and counting the link as up.
+
+Endpoint discovery runs both ways: a subscription can see a publisher a moment before that
+publisher has matched the subscription, and a volatile topic drops what is published in
+between. The nodes wait this long before sending what must not be lost."""
+
+
+class Connected:
+    """Whether a topic's other side has been present for :data:`DISCOVERY_SETTLE_S`.
+
+    ``count`` is the endpoint's ``get_publisher_count`` (a subscription) or
+    ``get_subscription_count`` (a publisher). The link counts as up once ``count()`` has been
+    non-zero for ``settle`` seconds without a break; a break starts the wait again.
+    """
+
+    def __init__(self, count: Callable[[], int], settle: float = DISCOVERY_SETTLE_S):
+        self._count, self._settle = count, settle
+        self._since: 'float | None' = None
+
+    def up(self, now: 'float | None' = None) -> bool:
+        """True once the other side has been there for ``settle`` seconds (monotonic clock)."""
+        now = time.monotonic() if now is None else now
+        if self._count() == 0:
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = now
+        return now - self._since >= self._settle
 
 
 def configure_ros_environment(environ: 'dict[str, str] | os._Environ' = os.environ) -> None:

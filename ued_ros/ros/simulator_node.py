@@ -47,15 +47,12 @@ from ued_ros.core.errors import UedError
 from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_ORIGINS,
                                  level_space)
 from ued_ros.core.simulators import MAX_SIMULATORS
-from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, declare_level_slots, declare_param,
-                                declare_run_id, label_outside_level_sets, level_to_msg, now_msg,
-                                run_node, slot_param, validate_level_params)
+from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, Connected, declare_level_slots,
+                                declare_param, declare_run_id, label_outside_level_sets,
+                                level_to_msg, now_msg, run_node, slot_param,
+                                validate_level_params)
 
 __all__ = ['SimulatorNode', 'main']
-
-POLICY_SETTLE_S = 0.3
-"""Seconds between discovering the policy's action publisher and sending state 0."""
-
 
 class SimulatorNode(Node):
     """Steps ``num_envs`` level envs once per received action batch."""
@@ -145,7 +142,7 @@ class SimulatorNode(Node):
         self.counters = dict(steps=0, resends=0, stale_actions=0, future_actions=0,
                              bad_actions=0, faults=0, episodes=0)
         self._t0 = time.monotonic()
-        self._policy_seen: 'float | None' = None
+        self._policy = Connected(self.action_sub.get_publisher_count)
         self._last_publish = time.monotonic()
         self.round_trips: collections.deque = collections.deque(maxlen=100000)
         self._stats_steps = 0
@@ -254,12 +251,8 @@ class SimulatorNode(Node):
             waited = now - self._t0
             # Step only once a policy is there (state 0 would otherwise go unanswered until the
             # resend), and give the other direction of endpoint discovery (its subscription to
-            # our state) POLICY_SETTLE_S to complete too.
-            if self.action_sub.get_publisher_count() == 0:
-                self._policy_seen = None
-            elif self._policy_seen is None:
-                self._policy_seen = now
-            policy = self._policy_seen is not None and now - self._policy_seen >= POLICY_SETTLE_S
+            # our state) DISCOVERY_SETTLE_S to complete too.
+            policy = self._policy.up(now)
             if (ready or waited > self.initial_level_timeout) and policy:
                 if not ready:
                     self.get_logger().warning(

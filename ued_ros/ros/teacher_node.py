@@ -9,6 +9,10 @@ Topics (relative to the node's namespace, e.g. /ued):
 Parameters: ``algo`` (one of the registry), ``env``, ``seed``, ``varied``, checkpointing, and
 the algorithm's own hyperparameters as ``algo_config.<field>``.
 
+Start. A slot's first level (episode 0) is answered once every role's simulator has asked
+for it and every role's policy has published on ``<role>/episode`` for ``DISCOVERY_SETTLE_S``
+(simulators repeat the request until then), so no early result is lost to endpoint discovery.
+
 Resume. With ``resume`` the teacher state (level buffer, generator, VAE, RNG: the teacher's
 ``state_dict``) is restored from ``checkpoint_path``; a checkpoint of another algorithm or env,
 or a malformed one, is rejected with exit code 2. Level ids continue after the largest id in
@@ -29,7 +33,7 @@ from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.levels import MANUAL_ORIGIN, level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
-from ued_ros.ros.common import (EVENT_QOS, declare_config, declare_param, declare_run_id,
+from ued_ros.ros.common import (EVENT_QOS, Connected, declare_config, declare_param, declare_run_id,
                                 level_to_msg, msg_to_level, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog, read_rows
 
@@ -104,6 +108,8 @@ class TeacherNode(Node):
 
         self._LevelAssignment, self._Metrics, self._Event = LevelAssignment, Metrics, TeacherEvent
         pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
+        # role -> the link from its policy's episode results to us (see _on_request).
+        self._results_link: dict[str, Connected] = {}
         self.assign_pub = pub(LevelAssignment, 'level_assignment', EVENT_QOS)
         self.event_pub = pub(TeacherEvent, 'teacher_events', EVENT_QOS)
         self.state_pub = pub(Metrics, 'teacher_state', EVENT_QOS)
@@ -112,8 +118,9 @@ class TeacherNode(Node):
             self.create_subscription(LevelAssignment, topic,
                                      self.run.checked(self._on_request, topic), EVENT_QOS)
             topic = f'{role}/episode'
-            self.create_subscription(EpisodeResult, topic,
-                                     self.run.checked(self._on_episode, topic), EVENT_QOS)
+            sub = self.create_subscription(EpisodeResult, topic,
+                                           self.run.checked(self._on_episode, topic), EVENT_QOS)
+            self._results_link[role] = Connected(sub.get_publisher_count)
         # (role, simulator instance, slot, episode_index) -> assignment message (idempotent
         # answers to repeated requests, one propose() call per episode).
         self._answers: dict[tuple, object] = {}
@@ -135,9 +142,15 @@ class TeacherNode(Node):
         # of a slot is handed out once every role's simulator has asked for it (a simulator
         # repeats its request until answered). Otherwise a protagonist whose processes came up
         # first could run far ahead of an antagonist still starting.
+        # Nor does a slot start before every role's policy can deliver its episode results
+        # here: the first episodes of Hopper end within a second, and a result published
+        # before the policy's publisher has matched our subscription is lost (volatile topic),
+        # its level never scored.
         ready = self._roles_ready.setdefault(int(msg.slot), set())
         ready.add(msg.role)
-        if msg.episode_index == 0 and not ready >= set(self.teacher.roles):
+        if msg.episode_index == 0 and not (
+                ready >= set(self.teacher.roles)
+                and all([link.up() for link in self._results_link.values()])):
             return
         key = (msg.role, msg.instance, msg.slot, msg.episode_index)
         answer = self._answers.get(key)
