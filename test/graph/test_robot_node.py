@@ -236,11 +236,7 @@ def test_floating_base_odometry(ros_env, tmp_path):
     finally:
         node.destroy_node()
         rclpy.shutdown()
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_node(proc)
     odom, js = got['odom'], got['js']
     assert (odom.header.frame_id, odom.child_frame_id) == ('odom', 'base_link')
     q = odom.pose.pose.orientation

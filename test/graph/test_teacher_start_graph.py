@@ -8,7 +8,6 @@ would be lost on the volatile topic, their levels never scored. Once the publish
 there for ``DISCOVERY_SETTLE_S``, the next request is answered.
 """
 
-import subprocess
 import time
 
 import pytest
@@ -18,7 +17,7 @@ msgs = pytest.importorskip('ued_ros_msgs.msg')
 
 pytestmark = pytest.mark.graph
 
-from ued_test_helpers import spawn_module  # noqa: E402
+from ued_test_helpers import spawn_module, stop_node  # noqa: E402
 
 
 def test_first_level_waits_for_the_results_link(ros_env, tmp_path):
@@ -68,8 +67,4 @@ def test_first_level_waits_for_the_results_link(ros_env, tmp_path):
         finally:
             node.destroy_node()
             rclpy.shutdown()
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_node(proc)
