@@ -263,3 +263,25 @@ def test_sweep_robustness_options():
     with pytest.raises(ConfigError, match='--robustness 1, .*allowed: --robustness 0 .off. or '
                                           '>= 2'):
         scale('--robustness', '1')
+
+
+def test_a_result_is_current_only_for_the_checkpoint_it_was_computed_from(tmp_path):
+    import os
+
+    from ued_ros.core import checkpoint
+    from ued_ros.core.transfer import computed_from
+
+    ckpt = tmp_path / 'policy_protagonist.pt'
+    checkpoint.save(ckpt, {'steps': 500})
+    made = ckpt.stat().st_mtime
+    result = {'created': made + 1.0, 'checkpoint_steps': 500}
+    assert computed_from(result, ckpt)  # the checkpoint is older than the result
+    os.utime(ckpt, (made + 5.0, made + 5.0))
+    assert computed_from(result, ckpt)  # newer, same policy (copied or re-saved)
+    checkpoint.save(ckpt, {'steps': 900})  # trained on: the result is stale
+    os.utime(ckpt, (made + 5.0, made + 5.0))
+    assert not computed_from(result, ckpt)
+    assert computed_from({'created': made + 10.0, 'checkpoint_steps': 500}, ckpt)
+    ckpt.write_bytes(b'not a checkpoint')
+    os.utime(ckpt, (made + 5.0, made + 5.0))
+    assert not computed_from(result, ckpt)

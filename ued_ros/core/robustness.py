@@ -338,25 +338,9 @@ def load_robustness(path: 'str | os.PathLike[str]',
         path = robustness_path(path, role)
     if not path.is_file():
         return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f'robustness file {str(path)!r} is not valid JSON: {exc}') \
-            from None
-    if not isinstance(data, dict) or data.get('format') != ROBUSTNESS_FORMAT:
-        got = data.get('format') if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(f'robustness file {str(path)!r} has format {got!r}; allowed: '
-                              f'{ROBUSTNESS_FORMAT!r}')
-    return data
+    from ued_ros.core.transfer import read_result_file
 
-
-def _checkpoint_steps(ckpt: pathlib.Path) -> int:
-    from ued_ros.core import checkpoint
-
-    try:
-        return int(checkpoint.load(ckpt).get('steps', -1))
-    except CheckpointError:
-        return -1
+    return read_result_file(path, 'robustness', ROBUSTNESS_FORMAT)
 
 
 def robustness_is_current(path: 'str | os.PathLike[str]', grid: Grid, episodes: int,
@@ -364,7 +348,7 @@ def robustness_is_current(path: 'str | os.PathLike[str]', grid: Grid, episodes: 
                           max_episode_steps: 'int | None' = None) -> bool:
     """Whether the result at ``path`` has this grid, episodes, seed and time limit and was
     computed from ``checkpoint`` as it is now (same file, or newer with the same step count)."""
-    from ued_ros.core.transfer import DEFAULT_SEED
+    from ued_ros.core.transfer import DEFAULT_SEED, computed_from
 
     try:
         data = load_robustness(path)
@@ -381,11 +365,7 @@ def robustness_is_current(path: 'str | os.PathLike[str]', grid: Grid, episodes: 
                 and len(data.get('levels', {})) == grid.size)
     except (KeyError, TypeError, ValueError):
         return False
-    if not same:
-        return False
-    if os.path.getmtime(ckpt) > float(data.get('created', 0.0)):
-        return _checkpoint_steps(ckpt) == int(data.get('checkpoint_steps', -2))
-    return True
+    return same and computed_from(data, ckpt)
 
 
 @dataclass(frozen=True)

@@ -366,16 +366,35 @@ def load_transfer(run_dir: 'str | os.PathLike[str]',
                   role: str = PROTAGONIST) -> 'dict[str, Any] | None':
     """The run's transfer result, or None when there is none (a corrupt file raises)."""
     path = transfer_path(run_dir, role)
-    if not path.is_file():
-        return None
+    return read_result_file(path, 'transfer', TRANSFER_FORMAT) if path.is_file() else None
+
+
+def computed_from(data: Mapping[str, Any], ckpt: pathlib.Path) -> bool:
+    """Whether a result (``created``, ``checkpoint_steps``) was computed from ``ckpt`` as it
+    is now: the checkpoint is not newer than the result, or newer with the same step count
+    (the same policy copied or re-saved)."""
+    if os.path.getmtime(ckpt) <= float(data.get('created', 0.0)):
+        return True
+    from ued_ros.core import checkpoint
+
+    try:
+        steps = int(checkpoint.load(ckpt).get('steps', -1))
+    except CheckpointError:
+        return False
+    return steps == int(data.get('checkpoint_steps', -2))
+
+
+def read_result_file(path: pathlib.Path, what: str, fmt: str) -> dict[str, Any]:
+    """A result file (JSON object with ``format: fmt``); anything else raises
+    :class:`CheckpointError` naming the ``what`` file, its path and the allowed format."""
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
-        raise CheckpointError(f'transfer file {str(path)!r} is not valid JSON: {exc}') from None
-    if not isinstance(data, dict) or data.get('format') != TRANSFER_FORMAT:
+        raise CheckpointError(f'{what} file {str(path)!r} is not valid JSON: {exc}') from None
+    if not isinstance(data, dict) or data.get('format') != fmt:
         got = data.get('format') if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(f'transfer file {str(path)!r} has format {got!r}; allowed: '
-                              f'{TRANSFER_FORMAT!r}')
+        raise CheckpointError(f'{what} file {str(path)!r} has format {got!r}; allowed: '
+                              f'{fmt!r}')
     return data
 
 
@@ -392,15 +411,8 @@ def transfer_is_current(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONI
         return False
     if int(data.get('episodes', 0)) < episodes:
         return False
-    if os.path.getmtime(ckpt) > float(data.get('created', 0.0)):
-        from ued_ros.core import checkpoint
-
-        try:
-            steps = int(checkpoint.load(ckpt).get('steps', -1))
-        except CheckpointError:
-            return False
-        if steps != int(data.get('checkpoint_steps', -2)):
-            return False
+    if not computed_from(data, ckpt):
+        return False
     try:
         wanted = set(named_levels(level_space(str(data['env']))))
     except (KeyError, LevelError):
