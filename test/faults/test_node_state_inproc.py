@@ -144,11 +144,12 @@ def _teacher(ctx, tmp_path, algo, **extra):
 
 def test_teacher_resume_checks_the_algorithm_and_never_reuses_level_ids(ctx, tmp_path):
     t = _teacher(ctx, tmp_path, 'plr')
-    for i in range(5):
+    # From episode 1: episode 0 waits for a policy's results link (test_teacher_start_graph).
+    for i in range(1, 6):
         t._on_request(msgs.LevelAssignment(role='protagonist', slot=0, episode_index=i,
                                            instance=1))
     t.save_checkpoint()
-    for i in range(5, 9):  # handed out after the checkpoint, then the teacher dies
+    for i in range(6, 10):  # handed out after the checkpoint, then the teacher dies
         t._on_request(msgs.LevelAssignment(role='protagonist', slot=0, episode_index=i,
                                            instance=1))
     t.logs['levels'].close()
