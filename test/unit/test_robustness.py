@@ -131,6 +131,16 @@ def test_report_section_tables_and_heatmaps(tmp_path):
     (tmp_path / 'broken').mkdir()
     (tmp_path / 'broken' / 'robustness.json').write_text('{broken')
     runs.append(('Hopper-v5', 'accel', tmp_path / 'broken'))
+    # A result from a checkpoint that was trained on since: said, and left out.
+    from ued_ros.core import checkpoint
+
+    stale = tmp_path / 'stale'
+    (stale / 'checkpoints').mkdir(parents=True)
+    checkpoint.save(stale / 'checkpoints' / 'policy_protagonist.pt', {'steps': 900})
+    old = dict(_synthetic(offset=50.0), checkpoint_steps=500,
+               created=(stale / 'checkpoints' / 'policy_protagonist.pt').stat().st_mtime - 10)
+    R.write_robustness(stale / 'robustness.json', old)
+    runs.append(('Hopper-v5', 'accel', stale))
     out = tmp_path / 'report'
     out.mkdir()
     lines, rows, files = R.report_section(runs, out, normalisers={'Hopper-v5': 10.0},
@@ -153,6 +163,8 @@ def test_report_section_tables_and_heatmaps(tmp_path):
     assert '| DR | 2 | 1.40 [0.40, 2.40] | 1.00 [' in text
     assert '![robustness Hopper-v5](robustness_Hopper-v5.png)' in text
     assert '- left out: `broken`: robustness file' in text  # said, not silently dropped
+    assert '- left out: `stale`: robustness.json is stale (computed from the checkpoint at ' \
+        '500 steps' in text
     # No normaliser: raw returns.
     _, raw, _ = R.report_section(runs[:1], out)
     assert raw[0]['units'] == 'raw' and raw[0]['mean'] == pytest.approx(4.0)
@@ -168,7 +180,8 @@ def test_build_report_adds_the_section_and_robustness_csv(tmp_path):
     (run / 'run.json').write_text(json.dumps({'env': 'Hopper-v5', 'algo': 'dr', 'seed': 0,
                                               'steps': 10, 'roles': ['protagonist']}))
     (run / 'status.json').write_text(json.dumps({'exit_code': 0}))
-    R.write_robustness(run / 'robustness.json', _synthetic())
+    made = (run / 'checkpoints' / 'policy_protagonist.pt').stat().st_mtime
+    R.write_robustness(run / 'robustness.json', dict(_synthetic(), created=made + 1.0))
     rep = build_report([load_run(run)], tmp_path / 'report', n_resamples=200)
     assert (tmp_path / 'report' / 'robustness.csv').is_file()
     assert tmp_path / 'report' / 'robustness_Hopper-v5.png' in rep.files

@@ -507,7 +507,8 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     ``(env, algo, run_dir)``.
 
     Per env, the runs with a robustness.json of the most common grid (parameters, axes,
-    episodes) enter; others are listed as left out. Each run (seed) gives per-level mean
+    episodes), computed from the run's checkpoint as it is now, enter; others are listed as
+    left out. Each run (seed) gives per-level mean
     returns; per algorithm the table shows, for the mean over levels, the worst level and
     CVaR@10 %, the mean over seeds of the per-seed value with a 95 % bootstrap CI over seeds
     (:func:`~ued_ros.core.report.cell_stats`; 'none' with one seed). Values are divided by
@@ -517,6 +518,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     ``([], [], [])`` when no run has a robustness result.
     """
     from ued_ros.core.report import PAPER_ALGOS, PAPER_ENVS, _order, algo_label, cell_stats
+    from ued_ros.core.transfer import checkpoint_path, computed_from
 
     out = pathlib.Path(out_dir)
     by_env: dict[str, list[tuple[str, str, dict[str, Any]]]] = {}
@@ -528,6 +530,12 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
             notes.append(f'`{pathlib.Path(run_dir).name}`: {exc}')
             continue
         if data is None:
+            continue
+        ckpt = checkpoint_path(run_dir, role)
+        if ckpt.is_file() and not computed_from(data, ckpt):
+            notes.append(f'`{pathlib.Path(run_dir).name}`: robustness.json is stale (computed '
+                         f'from the checkpoint at {data.get("checkpoint_steps")} steps, which '
+                         'has changed since); rerun `ued-ros robustness` on it')
             continue
         try:
             _grid_key(data)
