@@ -1,7 +1,7 @@
 /**/simulator:
   ros__parameters: {env: Hopper-v5, executor: events, initial_level_timeout_s: 30.0,
     max_episode_steps: 0, num_envs: 1, obs_mode: full, pipeline_groups: 1, resend_period_s: 30.0,
-    role: protagonist, run_id: hopper_v5_repaired_s2_b6a680, seed: 2, simulator_index: 0,
+    role: protagonist, run_id: hopper_v5_repaired_s2_c28dd2, seed: 2, simulator_index: 0,
     stats_period_s: 2.0}
 /**/policy:
   ros__parameters:
@@ -17,7 +17,7 @@
     obs_mode: full
     resume: true
     role: protagonist
-    run_id: hopper_v5_repaired_s2_b6a680
+    run_id: hopper_v5_repaired_s2_c28dd2
     sac:
       actor_lr: 0.0003
       alpha_lr: 0.0003
@@ -52,7 +52,7 @@
     executor: single
     num_envs: 1
     roles: [protagonist, antagonist]
-    run_id: hopper_v5_repaired_s2_b6a680
+    run_id: hopper_v5_repaired_s2_c28dd2
     set_timeout_s: 5.0
     simulator_name: simulator
     simulators: 1
@@ -96,7 +96,7 @@
     executor: single
     log_dir: /work/main/sweeps/study_hopper/runs/Hopper-v5_repaired_s2/logs
     resume: true
-    run_id: hopper_v5_repaired_s2_b6a680
+    run_id: hopper_v5_repaired_s2_c28dd2
     seed: 2
     stats_period_s: 1.0
     torch_threads: 1
@@ -105,7 +105,7 @@
   ros__parameters:
     bag_path: /work/main/sweeps/study_hopper/runs/Hopper-v5_repaired_s2/bag
     executor: single
-    run_id: hopper_v5_repaired_s2_b6a680
+    run_id: hopper_v5_repaired_s2_c28dd2
     split_every_s: 0.0
     storage: mcap
     topics: [level_assignment, teacher_events, teacher_state, curriculum_events, protagonist/episode,
