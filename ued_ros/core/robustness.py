@@ -508,8 +508,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
 
     Per env, the runs with a robustness.json of the most common grid (parameters, axes,
     episodes), computed from the run's checkpoint as it is now, enter; others are listed as
-    left out. Each run (seed) gives per-level mean
-    returns; per algorithm the table shows, for the mean over levels, the worst level and
+    left out. Each run (seed) gives per-level mean returns; per algorithm the table shows, for the mean over levels, the worst level and
     CVaR@10 %, the mean over seeds of the per-seed value with a 95 % bootstrap CI over seeds
     (:func:`~ued_ros.core.report.cell_stats`; 'none' with one seed). Values are divided by
     ``normalisers[env]`` (the score tables' best default-level mean) when it is a positive

@@ -54,6 +54,7 @@ from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, Connected, declare_leve
 
 __all__ = ['SimulatorNode', 'main']
 
+
 class SimulatorNode(Node):
     """Steps ``num_envs`` level envs once per received action batch."""
 

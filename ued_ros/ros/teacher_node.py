@@ -148,10 +148,10 @@ class TeacherNode(Node):
         # its level never scored.
         ready = self._roles_ready.setdefault(int(msg.slot), set())
         ready.add(msg.role)
-        if msg.episode_index == 0 and not (
-                ready >= set(self.teacher.roles)
-                and all([link.up() for link in self._results_link.values()])):
-            return
+        if msg.episode_index == 0:
+            links_up = [link.up() for link in self._results_link.values()]  # each wait runs
+            if not (ready >= set(self.teacher.roles) and all(links_up)):
+                return
         key = (msg.role, msg.instance, msg.slot, msg.episode_index)
         answer = self._answers.get(key)
         if answer is None:
