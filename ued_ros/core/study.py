@@ -253,8 +253,9 @@ def check_claims(tables: Any, claims: Sequence[Claim] = PAPER_CLAIMS, confidence
                      for a in [claim.algo, *rivals]}
             missing = [a for a, ts in tasks.items() if a not in algos
                        or any(t.size == 0 for t in ts)]
-            few = [a for a, ts in tasks.items() if a not in missing
-                   and any(t.size < 2 for t in ts)]
+            # Seeds of each algorithm present: its fewest over the claim's levels.
+            seeds = {a: min(t.size for t in ts) for a, ts in tasks.items() if a not in missing}
+            few = [a for a, n in seeds.items() if n < 2]
             paper = _paper_text(claim, env)
             if claim.algo in missing:
                 out.append(ClaimResult(claim, env, UNRESOLVED,
@@ -318,15 +319,13 @@ def check_claims(tables: Any, claims: Sequence[Claim] = PAPER_CLAIMS, confidence
             if missing:
                 notes.append(f'no runs of {", ".join(algo_label(a) for a in missing)}')
                 v = UNRESOLVED if v == SUPPORTED else v
-            n_x = min(t.size for t in tasks[claim.algo])
-            thin = [y for y in present
-                    if not seeds_can_separate(n_x, min(t.size for t in tasks[y]), confidence)]
+            n_x = seeds[claim.algo]
+            thin = [y for y in present if not seeds_can_separate(n_x, seeds[y], confidence)]
             if thin and v != UNRESOLVED:
                 notes.append(
                     f'{v} by the CIs alone, but with {n_x} seed(s) of '
                     f'{algo_label(claim.algo)} against '
-                    + ', '.join(f'{min(t.size for t in tasks[y])} of {algo_label(y)}'
-                                for y in thin)
+                    + ', '.join(f'{seeds[y]} of {algo_label(y)}' for y in thin)
                     + ' even a complete separation can be chance (exact probability >= 2.5 %): '
                     'not resolvable before 4 + 4 or 3 + 5 seeds')
                 v = UNRESOLVED
