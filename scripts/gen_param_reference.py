@@ -112,7 +112,7 @@ def render() -> str:
 def _hopper_checkpoint(directory: str) -> str:
     """An untrained Hopper-v5 policy checkpoint (the deploy node needs one to start)."""
     from ued_ros.core import checkpoint
-    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.robot.obs_mapping import robot_interface
     from ued_ros.core.sac.agent import SACAgent
     from ued_ros.core.sac.config import SACConfig
 

@@ -20,7 +20,7 @@ def write_policy_checkpoint(path, env_id='Hopper-v5', obs_mode=None, seed=1, obs
     ``obs_mode`` None writes no ``obs_mode`` key (a checkpoint from before it existed).
     """
     from ued_ros.core import checkpoint
-    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.robot.obs_mapping import robot_interface
     from ued_ros.core.sac.agent import SACAgent
     from ued_ros.core.sac.config import SACConfig
 

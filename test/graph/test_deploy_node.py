@@ -102,7 +102,7 @@ class Robot:
 
 def expected_command(ckpt, names, pos, vel):
     """The pure controller's command for one state (what the node must send)."""
-    from ued_ros.core.deploy import DeployController, load_deploy_policy
+    from ued_ros.robot.deploy import DeployController, load_deploy_policy
 
     controller = DeployController(load_deploy_policy(ckpt))
     controller.joint_state(names, pos, vel, 0.0)
@@ -117,7 +117,7 @@ def hopper_ckpt(tmp_path):
 
 
 def test_deploy_node_commands_watchdog_and_diagnostics(ros_env, tmp_path, hopper_ckpt):
-    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.robot.obs_mapping import robot_interface
 
     iface = robot_interface('Hopper-v5')
     names = list(iface.joints)
@@ -238,7 +238,7 @@ def test_deploy_node_commands_watchdog_and_diagnostics(ros_env, tmp_path, hopper
 
 def test_deploy_node_state_trigger(ros_env, tmp_path, hopper_ckpt):
     """trigger:=state acts on each arriving state; the timer alone sends safe commands."""
-    from ued_ros.core.obs_mapping import robot_interface
+    from ued_ros.robot.obs_mapping import robot_interface
 
     names = list(robot_interface('Hopper-v5').joints)
     pos, vel = [0.0, 1.25, 0.0, 0.1, -0.1, 0.2], [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]

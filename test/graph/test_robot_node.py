@@ -214,7 +214,7 @@ def test_floating_base_odometry(ros_env, tmp_path):
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
 
-    from ued_ros.core.obs_mapping import JointStateMapper, robot_interface
+    from ued_ros.robot.obs_mapping import JointStateMapper, robot_interface
 
     log_path = tmp_path / 'robot.log'
     with open(log_path, 'w') as log:

@@ -1,13 +1,13 @@
-"""ued_ros.core.deploy: the acting-only policy loader and the watchdog controller (no ROS)."""
+"""ued_ros.robot.deploy: the acting-only policy loader and the watchdog controller (no ROS)."""
 
 import numpy as np
 import pytest
 
 from ued_ros.core import checkpoint
-from ued_ros.core.deploy import (LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SAFE_REASONS,
+from ued_ros.robot.deploy import (LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SAFE_REASONS,
                                  DeployController, load_deploy_policy)
 from ued_ros.core.errors import CheckpointError, UedError
-from ued_ros.core.obs_mapping import DeployError, JointStateMapper, robot_state
+from ued_ros.robot.obs_mapping import DeployError, JointStateMapper, robot_state
 from ued_ros.core.sac.agent import SACAgent
 from ued_ros.core.sac.networks import NumpyActor
 from ued_test_helpers import write_policy_checkpoint
@@ -33,7 +33,7 @@ def hopper_state(rng, iface):
 # -- loader --------------------------------------------------------------------------------
 
 def test_loader_acts_like_the_full_agent(hopper_ckpt, policy):
-    from ued_ros.core.transfer import load_policy
+    from ued_ros.analysis.transfer import load_policy
 
     ref = load_policy(hopper_ckpt)
     rng = np.random.default_rng(0)

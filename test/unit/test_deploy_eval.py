@@ -4,11 +4,11 @@ import math
 
 import pytest
 
-from ued_ros.core.deploy_eval import (DEPLOY_EVAL_FORMAT, load_result, parse_number_list,
+from ued_ros.analysis.deploy_eval import (DEPLOY_EVAL_FORMAT, load_result, parse_number_list,
                                       plan_cells, report_section, summarize_cell, write_result)
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.levels import level_space
-from ued_ros.core.transfer import named_levels
+from ued_ros.analysis.transfer import named_levels
 
 
 def test_grid_is_level_x_latency_x_noise_levels_outermost():
@@ -95,7 +95,7 @@ def _gap_run(root, name, cells):
 
 
 def test_gap_section_ratios_by_hand(tmp_path):
-    from ued_ros.core.deploy_eval import gap_section
+    from ued_ros.analysis.deploy_eval import gap_section
 
     nom, a, b = ('default', 0.0, 0.0), ('default', 8.0, 0.0), ('friction_scale=0.5', 0.0, 0.0)
     # Seed 0: nominal 100, A 50 (ratio 0.5), B 100 (1.0); seed 1: nominal 200 (mean of
@@ -129,7 +129,7 @@ def test_gap_section_ratios_by_hand(tmp_path):
 
 
 def test_gap_verdict_says_when_the_scale_cannot_tell(tmp_path):
-    from ued_ros.core.deploy_eval import gap_section
+    from ued_ros.analysis.deploy_eval import gap_section
 
     nom, a = ('default', 0.0, 0.0), ('default', 16.0, 0.02)
     runs = []

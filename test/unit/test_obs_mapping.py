@@ -6,7 +6,7 @@ import pytest
 
 from ued_ros.core.envs import EnvSlots, make_gym_env
 from ued_ros.core.errors import UnknownNameError
-from ued_ros.core.obs_mapping import (DeployError, JointStateMapper, MissingJointError,
+from ued_ros.robot.obs_mapping import (DeployError, JointStateMapper, MissingJointError,
                                       gym_kwargs, quat_to_matrix, robot_interface, robot_state)
 
 DEPLOYABLE = [('Hopper-v5', 'full', 11), ('Walker2d-v5', 'full', 17),

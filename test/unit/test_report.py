@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from ued_ros.core import report as R
+from ued_ros.analysis import report as R
 from ued_test_helpers import write_csv
-from ued_ros.core import transfer as T
+from ued_ros.analysis import transfer as T
 from ued_ros.core.errors import ConfigError, LevelError, UnknownNameError
 from ued_ros.core.levels import level_space
 

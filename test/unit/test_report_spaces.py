@@ -2,7 +2,7 @@
 
 import json
 
-from ued_ros.core import report as R
+from ued_ros.analysis import report as R
 
 
 def _run(root, name, varied=None):

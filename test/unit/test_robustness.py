@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ued_ros.core import robustness as R
+from ued_ros.analysis import robustness as R
 from ued_ros.core.errors import ConfigError, UnknownNameError
 from ued_ros.core.levels import level_space
 
@@ -172,7 +172,7 @@ def test_report_section_tables_and_heatmaps(tmp_path):
 
 
 def test_build_report_adds_the_section_and_robustness_csv(tmp_path):
-    from ued_ros.core.report import build_report, load_run
+    from ued_ros.analysis.report import build_report, load_run
 
     run = tmp_path / 'runs' / 'Hopper-v5_dr_s0'
     (run / 'checkpoints').mkdir(parents=True)
@@ -251,7 +251,7 @@ def test_bad_cli_input_is_one_error_line_and_exit_2(tmp_path, capsys, extra, fra
 def test_sweep_worker_evaluates_once_and_then_keeps_the_result(tmp_path, capsys):
     pytest.importorskip('mujoco')
     from ued_ros.cli.robustness import ensure_robustness, evaluate_quiet
-    from ued_ros.core.report import load_run
+    from ued_ros.analysis.report import load_run
 
     run = _tiny_run(tmp_path)
     ok, text = evaluate_quiet(str(run), 'protagonist', 2, 1)
@@ -282,7 +282,7 @@ def test_a_result_is_current_only_for_the_checkpoint_it_was_computed_from(tmp_pa
     import os
 
     from ued_ros.core import checkpoint
-    from ued_ros.core.transfer import computed_from
+    from ued_ros.analysis.transfer import computed_from
 
     ckpt = tmp_path / 'policy_protagonist.pt'
     checkpoint.save(ckpt, {'steps': 500})

@@ -3,7 +3,7 @@
 Physics (friction, mass, damping) are checked against the MuJoCo model by hand-derived rules;
 delay and noise through the one :class:`~ued_ros.core.sim2real.SignalChain`, in the lockstep
 slots (:class:`~ued_ros.core.envs.EnvSlots`) and in the robot stand-in
-(:class:`~ued_ros.core.robot_sim.RealTimeRobot`).
+(:class:`~ued_ros.robot.robot_sim.RealTimeRobot`).
 """
 
 import math
@@ -14,7 +14,7 @@ import pytest
 from ued_ros.core.envs import EnvSlots, LevelEnv, SlotLevel
 from ued_ros.core.errors import LevelError
 from ued_ros.core.levels import level_space
-from ued_ros.core.robot_sim import RealTimeRobot, RobotSettings
+from ued_ros.robot.robot_sim import RealTimeRobot, RobotSettings
 from ued_ros.core.sim2real import ActionDelay, SignalChain
 
 mujoco = pytest.importorskip('mujoco')

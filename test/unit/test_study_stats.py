@@ -9,10 +9,10 @@ import re
 import numpy as np
 import pytest
 
-from ued_ros.core import paper as P
-from ued_ros.core import report as R
+from ued_ros.analysis import paper as P
+from ued_ros.analysis import report as R
 from ued_test_helpers import write_csv
-from ued_ros.core import study as S
+from ued_ros.analysis import study as S
 
 PAPER_TEXT = pathlib.Path('/work/shared/reference/paper-beyond-discrete-environments.txt')
 
@@ -197,7 +197,7 @@ def test_claims_without_enough_runs_are_not_resolvable():
 
 # --------------------------------------------------------------------------- the report
 def _run(root, algo, seed, rng, learn_share=1.0):
-    from ued_ros.core.transfer import TRANSFER_FORMAT
+    from ued_ros.analysis.transfer import TRANSFER_FORMAT
 
     run = root / 'runs' / f'Hopper-v5_{algo}_s{seed}'
     (run / 'checkpoints').mkdir(parents=True)

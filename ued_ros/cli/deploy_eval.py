@@ -37,7 +37,7 @@ __all__ = ['add_parser', 'run']
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Register the ``deploy-eval`` subcommand on ``sub``."""
-    from ued_ros.core.transfer import DEFAULT_EPISODES, DEFAULT_SEED
+    from ued_ros.analysis.transfer import DEFAULT_EPISODES, DEFAULT_SEED
 
     p = sub.add_parser(
         'deploy-eval', help='real-time deployment (deploy node -> robot stand-in) vs lockstep',
@@ -86,7 +86,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def _resolve(args: argparse.Namespace):
     from ued_ros.core.errors import CheckpointError
-    from ued_ros.core.transfer import resolve_target
+    from ued_ros.analysis.transfer import resolve_target
 
     run_dir, ckpt = resolve_target(args.target, args.role)
     if run_dir is not None and pathlib.Path(args.target).is_dir() and not ckpt.is_file():
@@ -99,13 +99,13 @@ def run(args: argparse.Namespace, out=None) -> int:
     import json
 
     from ued_ros.core import provenance
-    from ued_ros.core.deploy_eval import (DEPLOY_EVAL_FORMAT, deploy_eval_path, format_table,
+    from ued_ros.analysis.deploy_eval import (DEPLOY_EVAL_FORMAT, deploy_eval_path, format_table,
                                           parse_number_list, plan_cells, summarize_cell,
                                           write_result)
     from ued_ros.core.errors import ConfigError
     from ued_ros.core.levels import level_space
-    from ued_ros.core.obs_mapping import robot_interface
-    from ued_ros.core.transfer import (evaluate_policy, load_policy, named_levels,
+    from ued_ros.robot.obs_mapping import robot_interface
+    from ued_ros.analysis.transfer import (evaluate_policy, load_policy, named_levels,
                                        parse_assignments, parse_level_spec,
                                        run_max_episode_steps)
 
@@ -242,7 +242,7 @@ class _DeployGraph:
                 self.bag_path = self.base / f'deploy_eval_bag_{k}'
                 k += 1
             topics = ['joint_states', 'effort_controller/commands', 'robot_episode']
-            from ued_ros.core.obs_mapping import robot_interface
+            from ued_ros.robot.obs_mapping import robot_interface
 
             if robot_interface(p.env_id, p.obs_mode).free_joint:
                 topics.append('odom')
@@ -394,6 +394,6 @@ class _DeployGraph:
         }
 
     def policy_dt(self) -> float:
-        from ued_ros.core.obs_mapping import robot_interface
+        from ued_ros.robot.obs_mapping import robot_interface
 
         return robot_interface(self.policy.env_id, self.policy.obs_mode).dt

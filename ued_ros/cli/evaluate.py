@@ -24,7 +24,7 @@ __all__ = ['add_parser', 'run', 'format_result']
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Register the ``evaluate`` subcommand on ``sub`` (an argparse subparsers object)."""
-    from ued_ros.core.transfer import DEFAULT_EPISODES, DEFAULT_SEED
+    from ued_ros.analysis.transfer import DEFAULT_EPISODES, DEFAULT_SEED
 
     p = sub.add_parser(
         'evaluate', help='evaluate a checkpoint on default / transfer / user levels',
@@ -93,7 +93,7 @@ def format_result(result: dict[str, Any]) -> str:
 def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros evaluate``; return the exit code."""
     from ued_ros.core.levels import level_space
-    from ued_ros.core.transfer import (evaluate_policy, evaluate_run, load_policy,
+    from ued_ros.analysis.transfer import (evaluate_policy, evaluate_run, load_policy,
                                        parse_assignments, resolve_levels, resolve_target,
                                        run_max_episode_steps, transfer_path)
 

@@ -60,7 +60,7 @@ def default_out(paths: Sequence[str]) -> pathlib.Path:
 def evaluate_quiet(run_dir: str, role: str, episodes: int) -> tuple[bool, str]:
     """Evaluate one run (in a worker process); return (ok, one-line summary or error)."""
     try:
-        from ued_ros.core.transfer import evaluate_run
+        from ued_ros.analysis.transfer import evaluate_run
 
         result = evaluate_run(run_dir, role, episodes)
     except Exception as exc:  # noqa: BLE001 - reported per run, the others go on
@@ -79,7 +79,7 @@ def ensure_transfer(runs: Sequence[Any], role: str = 'protagonist', episodes: in
     """
     import multiprocessing
 
-    from ued_ros.core.transfer import transfer_is_current
+    from ued_ros.analysis.transfer import transfer_is_current
 
     out = out or sys.stdout
     todo = [r for r in runs if r.has_checkpoint and role in r.roles
@@ -106,7 +106,7 @@ def ensure_transfer(runs: Sequence[Any], role: str = 'protagonist', episodes: in
 
 def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros report``; return the exit code."""
-    from ued_ros.core.report import build_report, find_runs, load_run
+    from ued_ros.analysis.report import build_report, find_runs, load_run
 
     out = out or sys.stdout
     runs = [load_run(p) for p in find_runs(args.runs)]

@@ -7,7 +7,7 @@ Examples::
     ued-ros robustness runs/x --points 5 --episodes 5 --params gravity,gear_scale
     ued-ros robustness runs/x/checkpoints/policy_protagonist.pt --params mass_scale,action_delay
 
-Writes ``<run>/robustness.json`` (see :mod:`ued_ros.core.robustness` for the grid, the seeds and
+Writes ``<run>/robustness.json`` (:mod:`ued_ros.analysis.robustness` has the grid, the seeds and
 the statistics); a run whose file already has the same grid, episodes, seed, time limit and
 checkpoint is skipped. ``ued-ros report`` adds the heat-maps and the table.
 """
@@ -24,8 +24,8 @@ __all__ = ['add_parser', 'run', 'evaluate_quiet', 'ensure_robustness']
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Register the ``robustness`` subcommand on ``sub`` (an argparse subparsers object)."""
-    from ued_ros.core.robustness import DEFAULT_EPISODES, DEFAULT_POINTS
-    from ued_ros.core.transfer import DEFAULT_SEED
+    from ued_ros.analysis.robustness import DEFAULT_EPISODES, DEFAULT_POINTS
+    from ued_ros.analysis.transfer import DEFAULT_SEED
 
     p = sub.add_parser(
         'robustness', help='evaluate checkpoints on a grid over the allowed level range',
@@ -67,7 +67,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 def _run_job(job: Any, force: bool) -> tuple[bool, str, bool]:
     """One job in a worker: ``(ok, summary line or error, skipped)``."""
     try:
-        from ued_ros.core.robustness import format_summary, run_job
+        from ued_ros.analysis.robustness import format_summary, run_job
 
         result, skipped = run_job(job, force)
         return True, format_summary(result), skipped
@@ -78,7 +78,7 @@ def _run_job(job: Any, force: bool) -> tuple[bool, str, bool]:
 def evaluate_quiet(run_dir: str, role: str, points: int, episodes: int) -> tuple[bool, str]:
     """Robustness evaluation of one run (the sweep's worker); ``(ok, one line)``."""
     try:
-        from ued_ros.core.robustness import plan_job
+        from ued_ros.analysis.robustness import plan_job
 
         job = plan_job(run_dir, role, None, points, episodes)
     except Exception as exc:  # noqa: BLE001 - reported per run
@@ -117,9 +117,9 @@ def _execute(jobs: Sequence[Any], workers: int, force: bool, out) -> list[tuple[
 
 def ensure_robustness(runs: Sequence[Any], role: str = 'protagonist', points: int = 7,
                       episodes: int = 3, jobs: int = 1, out=None) -> list[tuple[Any, str]]:
-    """Evaluate every run (a :class:`~ued_ros.core.report.RunRecord`) whose robustness.json is
+    """Evaluate every run (a :class:`~ued_ros.analysis.report.RunRecord`) whose robustness.json is
     missing or not current; return the failures ``(job, text)``."""
-    from ued_ros.core.robustness import plan_job, robustness_is_current
+    from ued_ros.analysis.robustness import plan_job, robustness_is_current
 
     out = out or sys.stdout
     todo, failures = [], []
@@ -145,7 +145,7 @@ def ensure_robustness(runs: Sequence[Any], role: str = 'protagonist', points: in
 def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros robustness``; return 0, or 1 when an evaluation failed."""
     from ued_ros.core.errors import ConfigError
-    from ued_ros.core.robustness import plan_job
+    from ued_ros.analysis.robustness import plan_job
 
     out = out or sys.stdout
     if args.jobs < 1:

@@ -6,7 +6,7 @@ on its own ROS domain (``--domain-base`` + job slot) with localhost-only discove
 runs never see each other's topics. After training, each run's final protagonist checkpoint is
 evaluated on the unmodified env and Table 3's transfer levels (``transfer.json``) and, with
 ``--robustness POINTS``, on a grid over the allowed level range (``robustness.json``, see
-:mod:`ued_ros.core.robustness`; on by default at the study and paper scales); finally the
+:mod:`ued_ros.analysis.robustness`; on by default at the study and paper scales); finally the
 report (``OUT/report``: report.md, CSV tables, PNG figures, configs/, manifest.json) is written.
 
 Resumable: a run whose status.json says exit code 0 and whose checkpoint exists is skipped; a
@@ -284,7 +284,7 @@ def train_argv(scale: Scale, env: str, algo: str, seed: int, run_dir: pathlib.Pa
 
 def _finished(run_dir: pathlib.Path) -> bool:
     from ued_ros.core.errors import ConfigError
-    from ued_ros.core.report import load_run
+    from ued_ros.analysis.report import load_run
 
     try:
         return (run_dir / 'run.json').is_file() and load_run(run_dir).finished
@@ -566,7 +566,7 @@ def run(args: argparse.Namespace, out=None) -> int:
             print(f'  {p.status:<5} {p.name}: {" ".join(p.argv[1:])}', file=stream)
         return 0
     out_dir.mkdir(parents=True, exist_ok=True)
-    from ued_ros.core.study import read_sweep_invocations
+    from ued_ros.analysis.study import read_sweep_invocations
 
     previous = read_sweep_invocations(out_dir / 'sweep.json')
     config = {'scale': asdict(scale), 'algos': list(algos), 'jobs': jobs,
@@ -640,7 +640,7 @@ def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],
             out_dir: pathlib.Path, jobs: int, wall: float, config: dict[str, Any],
             stream) -> None:
     from ued_ros.cli.report import ensure_transfer, print_provenance
-    from ued_ros.core.report import build_report, load_run
+    from ued_ros.analysis.report import build_report, load_run
 
     runs = [load_run(p.run_dir) for p in plans if (p.run_dir / 'run.json').is_file()]
     ensure_transfer([r for r in runs if r.finished], 'protagonist', scale.eval_episodes, jobs,

@@ -5,7 +5,7 @@ The level parameters ``action_delay``, ``obs_noise_std`` and ``action_noise_std`
 the policy and the model. :class:`SignalChain` applies them; :class:`ued_ros.core.envs.LevelEnv`
 owns one, so the lockstep simulator (:class:`~ued_ros.core.envs.EnvSlots`), the evaluation
 (:mod:`ued_ros.core.evaluation`) and the ``robot`` stand-in
-(:class:`~ued_ros.core.robot_sim.RealTimeRobot`) all run this code. No rclpy.
+(:class:`~ued_ros.robot.robot_sim.RealTimeRobot`) all run this code. No rclpy.
 
 - **Delay** (``action_delay`` = d, whole control periods): a FIFO of d actions. The action
   applied at step t of an episode is the one given at step t - d; during the first d steps it

@@ -1,6 +1,6 @@
 """The ``deploy`` node: a trained policy driving a robot through standard ROS interfaces.
 
-A thin shell around :class:`ued_ros.core.deploy.DeployController` (policy, watchdog and
+A thin shell around :class:`ued_ros.robot.deploy.DeployController` (policy, watchdog and
 statistics live there, pure and unit-tested)::
 
     deploy --ros-args -p checkpoint:=runs/Hopper-v5_dr_s0/checkpoints/policy_protagonist.pt
@@ -23,7 +23,7 @@ Topics (relative names, remappable):
   newest state lacks joints or is non-finite / malformed). Values: ``achieved_rate_hz``,
   ``period_p50_ms``, ``period_p99_ms``, ``period_max_ms``, ``state_age_ms``, ``commands``,
   ``policy_commands``, ``safe_commands``, ``safe_<reason>`` for each reason of
-  :data:`ued_ros.core.deploy.SAFE_REASONS`, ``trigger``, ``rate_hz``. Published every
+  :data:`ued_ros.robot.deploy.SAFE_REASONS`, ``trigger``, ``rate_hz``. Published every
   ``diagnostics_period_s`` and at once when the level changes (checked at every control
   tick), so a dead robot shows WARN/ERROR within ``max_state_age_s`` plus one control period.
 
@@ -51,7 +51,7 @@ from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReli
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ued_ros.core.deploy import (LEVEL_OK, LEVEL_WARN, SAFE_COMMANDS, TRIGGERS, DeployController,
+from ued_ros.robot.deploy import (LEVEL_OK, LEVEL_WARN, SAFE_COMMANDS, TRIGGERS, DeployController,
                                  load_deploy_policy)
 from ued_ros.core.errors import ConfigError, UnknownNameError
 from ued_ros.core.procs import set_realtime_priority

@@ -1,6 +1,6 @@
 """robot node: a real-time MuJoCo stand-in for robot hardware (sim-to-real handoff).
 
-The node runs :class:`~ued_ros.core.robot_sim.RealTimeRobot` on the wall clock, free-running:
+The node runs :class:`~ued_ros.robot.robot_sim.RealTimeRobot` on the wall clock, free-running:
 a timer at ``rate_hz`` (default 1/dt: Hopper-v5 125 Hz) steps the physics one control period
 per tick with the newest effort command that came through the delay line, whatever the
 controller did, and publishes what the robot measures. It speaks what a ros2_control robot
@@ -46,10 +46,10 @@ from std_srvs.srv import Trigger
 
 from ued_ros.core.errors import UedError
 from ued_ros.core.levels import level_space
-from ued_ros.core.obs_mapping import OBS_MODES
+from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.core.procs import set_realtime_priority
-from ued_ros.core.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
-from ued_ros.core.transfer import DEFAULT_SEED, parse_level_spec
+from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
+from ued_ros.analysis.transfer import DEFAULT_SEED, parse_level_spec
 from ued_ros.ros.common import EVENT_QOS, declare_param, level_to_msg, now_msg, run_node
 
 __all__ = ['RobotNode', 'main']

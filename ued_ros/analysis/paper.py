@@ -90,7 +90,7 @@ def paper_table_ref(level: str) -> str:
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim of the paper, in the form :mod:`ued_ros.core.study` tests."""
+    """One claim of the paper, in the form :mod:`ued_ros.analysis.study` tests."""
 
     key: str
     """Identifier (CSV, manifest)."""
@@ -158,4 +158,4 @@ PAPER_CLAIMS: tuple[Claim, ...] = (
              'tested as the seed-to-seed spread of the final policies on the unmodified env '
              'against those four.'),
 )
-"""The claims ``ued-ros report`` checks (:func:`ued_ros.core.study.check_claims`)."""
+"""The claims ``ued-ros report`` checks (:func:`ued_ros.analysis.study.check_claims`)."""

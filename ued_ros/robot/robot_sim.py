@@ -27,13 +27,13 @@ a *robot* rather than a lockstep simulator:
   The level's observation noise and ``obs_noise_std`` of the settings are independent
   Gaussians on the same readings: one draw of std ``hypot(settings std, level std)``.
 - **Actuator mismatch.** Commands are efforts in joint units; they become env actions with the
-  model's *nominal* gear (:meth:`~ued_ros.core.obs_mapping.RobotInterface.effort_to_action`),
+  model's *nominal* gear (:meth:`~ued_ros.robot.obs_mapping.RobotInterface.effort_to_action`),
   and MuJoCo multiplies by the level's gear, so ``gear_scale`` acts as motors that are weaker
   or stronger than the controller believes.
 
 Episodes: episode ``j`` of a numbering starts from ``env.reset(seed=seed + j)`` (default seed
-:data:`~ued_ros.core.transfer.DEFAULT_SEED`, the initial states of the lockstep evaluation
-:func:`~ued_ros.core.transfer.evaluate_policy`). An episode ends when the robot falls
+:data:`~ued_ros.analysis.transfer.DEFAULT_SEED`, the initial states of the lockstep evaluation
+:func:`~ued_ros.analysis.transfer.evaluate_policy`). An episode ends when the robot falls
 (``terminated``), at the time limit (``truncated``) or on a numerical fault; the step that ends
 it returns a :class:`RobotEpisode` and resets at once with the pending level and settings, which
 are applied only at a reset, so one episode never mixes levels or settings. Every reset clears
@@ -57,9 +57,9 @@ import numpy as np
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.levels import Level, LevelSpace, level_space
-from ued_ros.core.obs_mapping import RobotInterface, RobotState, robot_interface, robot_state
+from ued_ros.robot.obs_mapping import RobotInterface, RobotState, robot_interface, robot_state
 from ued_ros.core.sim2real import gaussian_noise
-from ued_ros.core.transfer import DEFAULT_SEED
+from ued_ros.analysis.transfer import DEFAULT_SEED
 
 __all__ = [
     'TIME_EPS',
@@ -145,7 +145,7 @@ class RealTimeRobot:
 
         ``joints`` is the order of the values of a command (default: the actuated joints in
         actuator order); it must name every actuated joint once
-        (:meth:`~ued_ros.core.obs_mapping.RobotInterface.command_order` raises otherwise).
+        (:meth:`~ued_ros.robot.obs_mapping.RobotInterface.command_order` raises otherwise).
         """
         self.iface: RobotInterface = robot_interface(env_id, obs_mode)
         self.env_id = env_id

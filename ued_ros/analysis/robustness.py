@@ -16,9 +16,9 @@ odd number of points the unmodified env is a grid level. Every other parameter k
 default.
 
 Rollouts. Each grid level gets ``episodes`` deterministic rollouts (default 3) through
-:func:`ued_ros.core.transfer.evaluate_policy`, the transfer evaluation's own loop: episode
+:func:`ued_ros.analysis.transfer.evaluate_policy`, the transfer evaluation's own loop: episode
 ``j`` of *every* level is seeded ``seed + j`` (``seed`` default
-:data:`ued_ros.core.transfer.DEFAULT_SEED` = 10,000), for every model, so cells are paired
+:data:`ued_ros.analysis.transfer.DEFAULT_SEED` = 10,000), for every model, so cells are paired
 across levels, seeds and algorithms. The time limit is the run's own evaluation limit. When
 the default level is not on the grid (even ``points``) it is rolled out too, as
 ``default``, for the relative numbers below.
@@ -41,7 +41,7 @@ per algorithm (mean over seeds of each level's mean return; divided by the score
 normaliser when there is one, else raw; one colour scale for all algorithms of the env) and a
 table per algorithm: mean over levels, worst level and CVaR@10 %, each the mean over seeds of
 the per-seed statistic with a 95 % bootstrap CI over seeds
-(:func:`ued_ros.core.report.cell_stats`).
+(:func:`ued_ros.analysis.report.cell_stats`).
 
 Pure Python: no rclpy.
 """
@@ -281,12 +281,12 @@ def summarize(levels: Mapping[str, Mapping[str, Any]], grid_params: Sequence[str
 def evaluate_grid(policy: Any, grid: Grid, episodes: int = DEFAULT_EPISODES,
                   seed: 'int | None' = None,
                   max_episode_steps: 'int | None' = None) -> dict[str, Any]:
-    """Roll ``policy`` (a :class:`~ued_ros.core.transfer.LoadedPolicy`) out on every grid level.
+    """Roll ``policy`` (:class:`~ued_ros.analysis.transfer.LoadedPolicy`) out on every grid level.
 
-    One :func:`~ued_ros.core.transfer.evaluate_policy` call (one env for every level); episode
+    One :func:`~ued_ros.analysis.transfer.evaluate_policy` call (one env for every level); episode
     ``j`` of every level is seeded ``seed + j``. Returns the JSON-ready result (no file).
     """
-    from ued_ros.core.transfer import DEFAULT_SEED, evaluate_policy
+    from ued_ros.analysis.transfer import DEFAULT_SEED, evaluate_policy
 
     episodes = _check_episodes(episodes)
     seed = DEFAULT_SEED if seed is None else int(seed)
@@ -318,7 +318,7 @@ def robustness_path(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONIST) 
 
 def write_robustness(path: 'str | os.PathLike[str]', result: Mapping[str, Any]) -> pathlib.Path:
     """Write ``result`` as JSON atomically (NaN as null)."""
-    from ued_ros.core.report import json_safe
+    from ued_ros.analysis.report import json_safe
 
     path = pathlib.Path(path)
     tmp = path.with_name(path.name + '.tmp')
@@ -338,7 +338,7 @@ def load_robustness(path: 'str | os.PathLike[str]',
         path = robustness_path(path, role)
     if not path.is_file():
         return None
-    from ued_ros.core.transfer import read_result_file
+    from ued_ros.analysis.transfer import read_result_file
 
     return read_result_file(path, 'robustness', ROBUSTNESS_FORMAT)
 
@@ -348,7 +348,7 @@ def robustness_is_current(path: 'str | os.PathLike[str]', grid: Grid, episodes: 
                           max_episode_steps: 'int | None' = None) -> bool:
     """Whether the result at ``path`` has this grid, episodes, seed and time limit and was
     computed from ``checkpoint`` as it is now (same file, or newer with the same step count)."""
-    from ued_ros.core.transfer import DEFAULT_SEED, computed_from
+    from ued_ros.analysis.transfer import DEFAULT_SEED, computed_from
 
     try:
         data = load_robustness(path)
@@ -409,11 +409,11 @@ def plan_job(target: 'str | os.PathLike[str]', role: str = PROTAGONIST,
     """Check one RUN_DIR|CHECKPOINT target and its options; nothing is evaluated.
 
     The target is resolved as ``ued-ros evaluate`` does
-    (:func:`ued_ros.core.transfer.resolve_target`). ``out`` defaults to the run's
+    (:func:`ued_ros.analysis.transfer.resolve_target`). ``out`` defaults to the run's
     robustness.json (a checkpoint inside a run: the run's file of that checkpoint's role; a
     lone checkpoint: ``<checkpoint stem>.robustness.json`` beside it).
     """
-    from ued_ros.core.transfer import DEFAULT_SEED, resolve_target, run_max_episode_steps
+    from ued_ros.analysis.transfer import DEFAULT_SEED, resolve_target, run_max_episode_steps
 
     episodes = _check_episodes(episodes)
     _check_points(points)
@@ -452,7 +452,7 @@ def run_job(job: RobustnessJob, force: bool = False) -> tuple[dict[str, Any], bo
     if not force and robustness_is_current(job.out, job.grid, job.episodes, job.checkpoint,
                                            job.seed, job.max_episode_steps):
         return load_robustness(job.out) or {}, True
-    from ued_ros.core.transfer import load_policy
+    from ued_ros.analysis.transfer import load_policy
 
     policy = load_policy(job.checkpoint)
     result = evaluate_grid(policy, job.grid, job.episodes, job.seed, job.max_episode_steps)
@@ -510,14 +510,14 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     episodes), computed from the run's checkpoint as it is now, enter; others are listed as
     left out. Each run (seed) gives per-level mean returns; per algorithm the table shows, for the mean over levels, the worst level and
     CVaR@10 %, the mean over seeds of the per-seed value with a 95 % bootstrap CI over seeds
-    (:func:`~ued_ros.core.report.cell_stats`; 'none' with one seed). Values are divided by
+    (:func:`~ued_ros.analysis.report.cell_stats`; 'none' with one seed). Values are divided by
     ``normalisers[env]`` (the score tables' best default-level mean) when it is a positive
     finite number, else raw returns. Writes ``robustness_<env>.png`` into ``out_dir``: one
     heat-map per algorithm of the seed-mean level means, one colour scale per env. Returns
     ``([], [], [])`` when no run has a robustness result.
     """
-    from ued_ros.core.report import PAPER_ALGOS, PAPER_ENVS, _order, algo_label, cell_stats
-    from ued_ros.core.transfer import checkpoint_path, computed_from
+    from ued_ros.analysis.report import PAPER_ALGOS, PAPER_ENVS, _order, algo_label, cell_stats
+    from ued_ros.analysis.transfer import checkpoint_path, computed_from
 
     out = pathlib.Path(out_dir)
     by_env: dict[str, list[tuple[str, str, dict[str, Any]]]] = {}
@@ -655,7 +655,7 @@ def _plot_heatmaps(env: str, grid: Mapping[str, Any], maps: Mapping[str, np.ndar
     """One panel per algorithm; shared colour scale; default level and training box marked."""
     from matplotlib.patches import Rectangle
 
-    from ued_ros.core.report import _new_figure, algo_label
+    from ued_ros.analysis.report import _new_figure, algo_label
 
     params = list(grid['params'])
     axes_v = [np.asarray(a, dtype=np.float64) for a in grid['axes']]

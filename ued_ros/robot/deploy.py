@@ -28,7 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ued_ros.core.errors import CheckpointError, UnknownNameError
-from ued_ros.core.obs_mapping import (OBS_MODES, DeployError, JointStateMapper, MissingJointError,
+from ued_ros.robot.obs_mapping import (OBS_MODES, DeployError, JointStateMapper, MissingJointError,
                                       RobotInterface, robot_interface)
 
 __all__ = [

@@ -20,8 +20,8 @@ unmodified env scores 1.0. Beyond the paper, every cell also has:
 - rliable's statistics (Agarwal et al. 2021): the run scores (a model's score = the mean of its
   rollouts), their IQM and its 95 % percentile CI from the stratified bootstrap over seeds
   (:func:`stratified_bootstrap_ci`, which the probability of improvement and the claims of
-  :mod:`ued_ros.core.study` share). The markdown IQM table shows these with >= 2 seeds.
-- The paper's own number (:mod:`ued_ros.core.paper`, Tables 4-6) beside ours, where it has one.
+  :mod:`ued_ros.analysis.study` share). The markdown IQM table shows these with >= 2 seeds.
+- The paper's own number (:mod:`ued_ros.analysis.paper`, Tables 4-6) beside ours, where it has one.
 
 Figure 1: periodic deterministic evaluation on the unmodified env (``logs/<role>/eval.csv``),
 mean and 95 % bootstrap CI over seeds per algorithm, one panel per environment. Seeds are
@@ -749,8 +749,8 @@ def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> lis
 
 
 def _paper_columns(table: str, cols: Sequence[Column]) -> set[Column]:
-    """The columns of ``table`` that the paper has numbers for (``core.paper``)."""
-    from ued_ros.core.paper import PAPER_SCORES
+    """The columns of ``table`` that the paper has numbers for (``analysis.paper``)."""
+    from ued_ros.analysis.paper import PAPER_SCORES
 
     return {c for c in cols if not c.variant and any(
         (table, c.env, a) in PAPER_SCORES for a in PAPER_ALGOS)}
@@ -760,7 +760,7 @@ def tables_markdown(t: ScoreTables, paper: bool = False) -> str:
     """Markdown of every table: the paper's normalised means (best per column in bold; with
     ``paper``, the paper's own number in a 'paper <env>' column beside each env it has), then
     the IQM over seeds with its 95 % stratified bootstrap CI (rliable), and the normalisers."""
-    from ued_ros.core.paper import paper_score, paper_table_ref
+    from ued_ros.analysis.paper import paper_score, paper_table_ref
 
     lines: list[str] = []
     for table in TABLE_LEVELS:
@@ -835,7 +835,7 @@ _CSV_FIELDS = ('table', 'level', 'env', 'column', 'algo', 'n_models', 'n_rollout
 
 
 def _write_tables_csv(t: ScoreTables, out: pathlib.Path) -> list[pathlib.Path]:
-    from ued_ros.core.paper import paper_score, paper_table_ref
+    from ued_ros.analysis.paper import paper_score, paper_table_ref
 
     stats = ('mean', 'mean_lo', 'mean_hi', 'iqm', 'iqm_lo', 'iqm_hi')
     long_path = out / 'scores.csv'
@@ -1159,7 +1159,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     tables). ``algos`` / ``envs`` fix the rows / columns (so missing runs show as '—').
     ``extra`` is stored in manifest.json (e.g. the sweep's configuration).
     """
-    from ued_ros.core.transfer import load_transfer
+    from ued_ros.analysis.transfer import load_transfer
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -1248,7 +1248,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     files.append(_write_rows(out / 'runs.csv', run_rows, tuple(run_rows[0]) if run_rows
                              else ('name',)))
     prov_lines, prov_warnings = provenance_lines(used)
-    from ued_ros.core import study
+    from ued_ros.analysis import study
 
     study_part = study.build(tables, used, transfer_of, out, role, confidence, n_resamples, seed)
     files += study_part.files
@@ -1264,7 +1264,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
 
     md = _report_markdown(title, tables, used, skipped, run_rows, fig1, trend_figs, out,
                           extra)
-    from ued_ros.core.deploy_eval import gap_section, report_section
+    from ued_ros.analysis.deploy_eval import gap_section, report_section
 
     deploy_md, deploy_rows = report_section([(r.env, r.algo, r.path) for r in used], role)
     if deploy_rows:
@@ -1276,7 +1276,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
         files.append(_write_rows(out / 'deploy_gap.csv', gap_rows, (
             'env', 'algo', 'trigger', 'seeds', 'cell', 'return', 'return_lo', 'return_hi',
             'ratio', 'ratio_lo', 'ratio_hi')))
-    from ued_ros.core import robustness
+    from ued_ros.analysis import robustness
 
     rob_md, rob_rows, rob_files = robustness.report_section(
         [(r.env, r.algo, r.path) for r in used], out, role, tables.normalisers, confidence,
@@ -1350,7 +1350,7 @@ def _report_markdown(title: str, tables: ScoreTables, used: Sequence[RunRecord],
               'percentile CI from the *stratified* bootstrap (seeds resampled within each '
               'level, independently per algorithm); probability of improvement and the '
               'claims below use the same bootstrap. Computed with `scipy.stats.bootstrap` '
-              '(`ued_ros.core.report.stratified_bootstrap_ci`), not the `rliable` package: '
+              '(`ued_ros.analysis.report.stratified_bootstrap_ci`), not the `rliable` package: '
               'rliable 1.2.0 pulls arch, statsmodels, pandas, seaborn, formulaic, patsy and '
               'absl-py (~170 MB the project does not otherwise need) and, as pip resolves it '
               'today (pandas 3), fails on import (arch 7.2 vs pandas 3); with pandas < 3 it '

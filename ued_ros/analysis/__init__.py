@@ -1,0 +1,1 @@
+"""Analysis of finished runs: rollouts that write result files, statistics, tables, figures, report."""

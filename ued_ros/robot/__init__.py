@@ -1,0 +1,1 @@
+"""The robot side: observation mapping, the deploy controller and the robot stand-in (pure Python)."""
