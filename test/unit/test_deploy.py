@@ -7,9 +7,9 @@ from ued_ros.core import checkpoint
 from ued_ros.robot.deploy import (LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SAFE_REASONS,
                                  DeployController, load_deploy_policy)
 from ued_ros.core.errors import CheckpointError, UedError
-from ued_ros.robot.obs_mapping import DeployError, JointStateMapper, robot_state
 from ued_ros.core.sac.agent import SACAgent
 from ued_ros.core.sac.networks import NumpyActor
+from ued_ros.robot.obs_mapping import DeployError, JointStateMapper, robot_state
 from ued_test_helpers import write_policy_checkpoint
 
 

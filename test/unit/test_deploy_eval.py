@@ -6,9 +6,9 @@ import pytest
 
 from ued_ros.analysis.deploy_eval import (DEPLOY_EVAL_FORMAT, load_result, parse_number_list,
                                       plan_cells, report_section, summarize_cell, write_result)
+from ued_ros.analysis.transfer import named_levels
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.levels import level_space
-from ued_ros.analysis.transfer import named_levels
 
 
 def test_grid_is_level_x_latency_x_noise_levels_outermost():

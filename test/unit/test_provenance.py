@@ -6,8 +6,8 @@ import subprocess
 
 import pytest
 
-from ued_ros.core import provenance as P
 from ued_ros.analysis import report as R
+from ued_ros.core import provenance as P
 
 needs_git = pytest.mark.skipif(shutil.which('git') is None, reason='no git on PATH')
 

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
+from ued_ros.analysis.transfer import DEFAULT_SEED, parse_level_spec
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.errors import ConfigError, LevelError, UnknownNameError
 from ued_ros.core.levels import level_space
 from ued_ros.robot.obs_mapping import DeployError
 from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotSettings
-from ued_ros.analysis.transfer import DEFAULT_SEED, parse_level_spec
 
 ENV = 'Hopper-v5'
 DT = 0.008

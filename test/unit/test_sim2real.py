@@ -14,8 +14,8 @@ import pytest
 from ued_ros.core.envs import EnvSlots, LevelEnv, SlotLevel
 from ued_ros.core.errors import LevelError
 from ued_ros.core.levels import level_space
-from ued_ros.robot.robot_sim import RealTimeRobot, RobotSettings
 from ued_ros.core.sim2real import ActionDelay, SignalChain
+from ued_ros.robot.robot_sim import RealTimeRobot, RobotSettings
 
 mujoco = pytest.importorskip('mujoco')
 

@@ -34,8 +34,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ued_ros.core.errors import CheckpointError, LevelError, UnknownNameError
-from ued_ros.core.levels import (SIM2REAL_LEVELS, Level, LevelSpace, level_space,
-                                 sim2real_level)
+from ued_ros.core.evaluation import (DEFAULT_SEED, named_levels, parse_assignments,
+                                     parse_level_spec, resolve_levels, sim2real_levels)
+from ued_ros.core.levels import Level, level_space
 
 __all__ = [
     'DEFAULT_EPISODES',
@@ -63,8 +64,6 @@ TRANSFER_FORMAT = 'ued_ros.transfer/1'
 """Value of ``transfer.json['format']``."""
 DEFAULT_EPISODES = 10
 """Rollouts per model and level (paper: 10 per model, 5 models, 50 per table cell)."""
-DEFAULT_SEED = 10_000
-"""Seed of evaluation episode 0 (episode j uses seed + j); same as the periodic evaluation."""
 PROTAGONIST = 'protagonist'
 
 
@@ -187,122 +186,6 @@ def load_policy(path: 'str | os.PathLike[str]') -> LoadedPolicy:
                         steps=int(state.get('steps', 0)),
                         updates_run=int(state.get('updates_run', 0)), checkpoint=path,
                         agent=agent)
-
-
-def named_levels(space: LevelSpace, sim2real: bool = False) -> dict[str, Level]:
-    """'default', 'level1'..'level3' of Table 3 and, for Swimmer, 'level1_density'..
-
-    ``sim2real`` adds the sim-to-real test levels 'sim2real1'..'sim2real3'.
-    """
-    from ued_ros.core.evaluation import evaluation_levels
-
-    levels = evaluation_levels(space, 'viscosity')
-    if sim2real:
-        levels.update(sim2real_levels(space))
-    return levels
-
-
-def sim2real_levels(space: LevelSpace) -> dict[str, Level]:
-    """'sim2real1'..'sim2real3' (:func:`ued_ros.core.levels.sim2real_level`)."""
-    return {f'sim2real{k}': sim2real_level(space, k) for k in sorted(SIM2REAL_LEVELS)}
-
-
-SIM2REAL_GROUP = 'sim2real'
-"""Level name that stands for all three sim-to-real test levels (``--level sim2real``)."""
-
-
-def _expand_names(names: Sequence[str]) -> list[str]:
-    out: list[str] = []
-    for name in names:
-        out += ([f'sim2real{k}' for k in sorted(SIM2REAL_LEVELS)] if name == SIM2REAL_GROUP
-                else [name])
-    return out
-
-
-def parse_assignments(texts: Sequence[str], space: LevelSpace) -> dict[str, float]:
-    """Parse ``['gravity=12.0', 'gear_scale=0.6']`` into checked ``{name: value}``.
-
-    Raises :class:`LevelError` for malformed text, a value outside the allowed range or a name
-    given twice, and :class:`UnknownNameError` for a name the level space does not have.
-    """
-    out: dict[str, float] = {}
-    for text in texts:
-        name, sep, value = str(text).partition('=')
-        name, value = name.strip(), value.strip()
-        if not sep or not name or not value:
-            raise LevelError(
-                f'level assignment {text!r} must look like name=value, e.g. '
-                f'{space.names[0]}={space.params[0].default:g}; allowed names: '
-                f'{", ".join(space.names)}')
-        spec = space.spec(name)
-        if name in out:
-            raise LevelError(f'level parameter {name!r} is set twice ({out[name]:g} and '
-                             f'{value}); allowed: each name once')
-        out[name] = spec.check(value)
-    return out
-
-
-def resolve_levels(space: LevelSpace, names: 'Sequence[str] | None' = None,
-                   assignments: 'Mapping[str, float] | None' = None) -> dict[str, Level]:
-    """The levels to evaluate.
-
-    - neither given: every named level of Table 3 (:func:`named_levels`);
-    - ``names`` only: those named levels (Table 3's, 'sim2real1'..'sim2real3', or 'sim2real'
-      for all three);
-    - ``assignments`` only: one level 'custom' (defaults plus the assignments);
-    - both: each named level with the assignments applied on top ('level2+gravity=12').
-    """
-    assignments = dict(assignments or {})
-    if not names and not assignments:
-        return named_levels(space)
-    if not names:
-        return {'custom': space.make(assignments)}
-    known = named_levels(space, sim2real=True)
-    names = _expand_names(names)
-    out: dict[str, Level] = {}
-    suffix = ','.join(f'{k}={v:g}' for k, v in assignments.items())
-    for name in names:
-        if name not in known:
-            raise UnknownNameError(f'evaluation level of {space.env_id}', name, list(known))
-        if assignments:
-            out[f'{name}+{suffix}'] = space.make({**known[name].as_dict(), **assignments})
-        else:
-            out[name] = known[name]
-    return out
-
-
-def parse_level_spec(space: LevelSpace, text: str) -> tuple[str, Level]:
-    """One level from text: ``(name, level)``.
-
-    Accepted: a named level ('default', 'level1'..'level3', '1'..'3' for 'level<k>', Swimmer's
-    'level1_density'.., 'sim2real1'..'sim2real3'), assignments ('gravity=12.0,gear_scale=0.6':
-    named by them, 'gravity=12,gear_scale=0.6'), or a named level first and assignments on top ('level2,gravity=12':
-    'level2+gravity=12').
-    Raises :class:`LevelError` for malformed text or a value outside the schema's allowed range,
-    :class:`UnknownNameError` for an unknown level or parameter name.
-    """
-    known = named_levels(space, sim2real=True)
-    parts = [p.strip() for p in str(text).split(',')]
-    if not str(text).strip() or not all(parts):
-        raise LevelError(
-            f'level {text!r} has an empty item; allowed: a level name ({", ".join(known)}, or '
-            f'1-3), name=value assignments of {", ".join(space.names)}, or a name then '
-            'assignments, comma-separated')
-    names = [p for p in parts if '=' not in p]
-    if len(names) > 1 or (names and parts[0] != names[0]):
-        what = f'names {len(names)} levels' if len(names) > 1 else \
-            f'puts level {names[0]!r} after an assignment'
-        raise LevelError(
-            f'level {text!r} {what}; allowed: at most one level name ({", ".join(known)}), '
-            'first, then name=value assignments')
-    name = names[0] if names else None
-    if name is not None and f'level{name}' in known:
-        name = f'level{name}'
-    assignments = parse_assignments([p for p in parts if '=' in p], space)
-    ((key, level),) = resolve_levels(space, [name] if name else None, assignments).items()
-    if name is None:  # named by its assignments, so two user levels never share a name
-        key = ','.join(f'{k}={v:g}' for k, v in assignments.items())
-    return key, level
 
 
 def _summary(returns: Sequence[float]) -> dict[str, float]:

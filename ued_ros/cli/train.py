@@ -470,7 +470,7 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
     # messages, whatever the environment (README "Scaling out").
     spec.run_id = check_run_id(spec.run_id) or make_run_id(spec.env, spec.algo, spec.seed)
     level_space(spec.env)
-    from ued_ros.robot.obs_mapping import gym_kwargs
+    from ued_ros.core.obs_rules import gym_kwargs
 
     gym_kwargs(spec.env, spec.obs_mode)  # an unknown mode, or one the env has no rule for
     roles = _roles_of(spec.algo)

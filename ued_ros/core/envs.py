@@ -26,11 +26,11 @@ def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None, obs_mode: 
     """``gymnasium.make`` with an optional shorter time limit; errors name the env id.
 
     ``obs_mode`` 'proprioceptive' passes Gymnasium's options that leave out what a robot cannot
-    measure (:func:`ued_ros.robot.obs_mapping.gym_kwargs`); 'full' is the env's default.
+    measure (:func:`ued_ros.core.obs_rules.gym_kwargs`); 'full' is the env's default.
     """
     import gymnasium as gym
 
-    from ued_ros.robot.obs_mapping import gym_kwargs
+    from ued_ros.core.obs_rules import gym_kwargs
 
     if env_id not in gym.registry:
         from ued_ros.core.errors import UnknownNameError

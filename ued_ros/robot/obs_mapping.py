@@ -31,12 +31,13 @@ stronger or weaker than the policy believes.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-from ued_ros.core.errors import ConfigError, UedError, UnknownNameError
+from ued_ros.core.errors import UedError
+from ued_ros.core.obs_rules import OBS_MODES, ObsRule, _rule, gym_kwargs
 
 __all__ = [
     'OBS_MODES',
@@ -50,9 +51,6 @@ __all__ = [
     'robot_state',
     'quat_to_matrix',
 ]
-
-OBS_MODES = ('full', 'proprioceptive')
-"""Observation modes: Gymnasium's default, or only what joint encoders and odometry measure."""
 
 
 class DeployError(UedError):
@@ -68,57 +66,6 @@ class MissingJointError(DeployError):
             f'joint_states lacks joint(s) {", ".join(self.missing)} (got '
             f'{", ".join(got) or "none"}); allowed: a JointState naming every joint of '
             'the observation, in any order')
-
-
-@dataclass(frozen=True)
-class ObsRule:
-    """Gymnasium v5's observation rule of one env (its ``_get_obs``)."""
-
-    position_skip: int
-    """Leading ``qpos`` entries left out (world x, or x and y)."""
-    velocity_clip: 'float | None' = None
-    """Symmetric clip of ``qvel`` (Hopper and Walker2d: 10), or None."""
-    non_proprioceptive: Mapping[str, str] = field(default_factory=dict)
-    """Gymnasium option -> the term it adds (what a robot cannot measure directly)."""
-
-
-_RULES: dict[str, ObsRule] = {
-    'Hopper-v5': ObsRule(1, 10.0),
-    'Walker2d-v5': ObsRule(1, 10.0),
-    'HalfCheetah-v5': ObsRule(1),
-    'Swimmer-v5': ObsRule(2),
-    'Ant-v5': ObsRule(2, None, {'include_cfrc_ext_in_observation': 'cfrc_ext (contact forces)'}),
-    'Humanoid-v5': ObsRule(2, None, {
-        'include_cinert_in_observation': 'cinert (body inertias)',
-        'include_cvel_in_observation': 'cvel (body com velocities)',
-        'include_qfrc_actuator_in_observation': 'qfrc_actuator (actuator forces)',
-        'include_cfrc_ext_in_observation': 'cfrc_ext (contact forces)'}),
-    'InvertedPendulum-v5': ObsRule(0),
-}
-
-
-def _rule(env_id: str) -> ObsRule:
-    if env_id not in _RULES:
-        raise UnknownNameError('deployable environment (joint-space observation)', env_id,
-                               list(_RULES))
-    return _RULES[env_id]
-
-
-def gym_kwargs(env_id: str, obs_mode: str = 'full') -> dict[str, bool]:
-    """Gymnasium ``make`` options of ``obs_mode`` for ``env_id`` (``full``: none).
-
-    ``proprioceptive`` turns off every non-proprioceptive term the env has (none for the planar
-    robots, whose default observation is already joint positions and velocities).
-    """
-    if obs_mode not in OBS_MODES:
-        raise UnknownNameError('obs_mode', obs_mode, OBS_MODES)
-    if obs_mode == 'full':
-        return {}
-    if env_id not in _RULES:
-        raise ConfigError(
-            f'obs_mode {obs_mode!r} is defined for {", ".join(_RULES)}; {env_id!r} has no '
-            "joint-space observation rule; allowed for it: obs_mode 'full'")
-    return {option: False for option in _RULES[env_id].non_proprioceptive}
 
 
 def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:

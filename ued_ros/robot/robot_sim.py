@@ -56,10 +56,10 @@ import numpy as np
 
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.errors import ConfigError, UedError
+from ued_ros.core.evaluation import DEFAULT_SEED
 from ued_ros.core.levels import Level, LevelSpace, level_space
-from ued_ros.robot.obs_mapping import RobotInterface, RobotState, robot_interface, robot_state
 from ued_ros.core.sim2real import gaussian_noise
-from ued_ros.analysis.transfer import DEFAULT_SEED
+from ued_ros.robot.obs_mapping import RobotInterface, RobotState, robot_interface, robot_state
 
 __all__ = [
     'TIME_EPS',

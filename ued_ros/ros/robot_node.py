@@ -45,11 +45,11 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from ued_ros.core.errors import UedError
+from ued_ros.core.evaluation import DEFAULT_SEED, parse_level_spec
 from ued_ros.core.levels import level_space
-from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.core.procs import set_realtime_priority
+from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
-from ued_ros.analysis.transfer import DEFAULT_SEED, parse_level_spec
 from ued_ros.ros.common import EVENT_QOS, declare_param, level_to_msg, now_msg, run_node
 
 __all__ = ['RobotNode', 'main']
