@@ -32,7 +32,10 @@ START_TIMEOUT = 60.0
 
 
 def start_deploy(env, tmp_path, name, *params):
-    return start_node('deploy', env, tmp_path / f'{name}.log', *params)
+    """The deploy node with autostart (configure + activate at start) and the soft start off,
+    so that its commands equal the pure controller's from the first one."""
+    return start_node('deploy', env, tmp_path / f'{name}.log', 'autostart:=true',
+                      'soft_start_s:=0.0', *params)
 
 
 class Robot:
@@ -101,10 +104,13 @@ class Robot:
 
 
 def expected_command(ckpt, names, pos, vel):
-    """The pure controller's command for one state (what the node must send)."""
+    """The pure controller's command for one state (what the node must send), with the node's
+    default safety rules (soft start off, as start_deploy passes)."""
     from ued_ros.robot.deploy import DeployController, load_deploy_policy
+    from ued_ros.robot.safety import SafetyConfig, WatchdogConfig
 
-    controller = DeployController(load_deploy_policy(ckpt))
+    controller = DeployController(load_deploy_policy(ckpt), safety=SafetyConfig(soft_start_s=0.0),
+                                  watchdog=WatchdogConfig())
     controller.joint_state(names, pos, vel, 0.0)
     command = controller.tick(0.0)
     assert command.reason is None
@@ -123,13 +129,14 @@ def test_deploy_node_commands_watchdog_and_diagnostics(ros_env, tmp_path, hopper
     names = list(iface.joints)
     rng = np.random.default_rng(0)
     pos = (rng.normal(0.0, 0.3, 6) + [0, 1.25, 0, 0, 0, 0]).tolist()
+    pos[3] = -abs(pos[3])  # the thigh inside its range [-150 deg, 0]: no position limit acts
     vel = rng.normal(0.0, 1.0, 6).tolist()
     expected = expected_command(hopper_ckpt, names, pos, vel)
     assert np.all(expected != 0.0)
     zero = np.zeros(3)
 
     proc = start_deploy(ros_env, tmp_path, 'deploy', f'checkpoint:={hopper_ckpt}',
-                        'env:=Hopper-v5', f'max_state_age_s:={MAX_AGE}',
+                        'env:=Hopper-v5', f'max_state_age_s:={MAX_AGE}', 'state_timeout_s:=30.0',
                         'diagnostics_period_s:=0.5')
     rclpy.init()
     robot = Robot(125.0)
@@ -241,10 +248,11 @@ def test_deploy_node_state_trigger(ros_env, tmp_path, hopper_ckpt):
     from ued_ros.robot.obs_mapping import robot_interface
 
     names = list(robot_interface('Hopper-v5').joints)
-    pos, vel = [0.0, 1.25, 0.0, 0.1, -0.1, 0.2], [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]
+    pos, vel = [0.0, 1.25, 0.0, -0.1, -0.1, 0.2], [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]
     expected = expected_command(hopper_ckpt, names, pos, vel)
     proc = start_deploy(ros_env, tmp_path, 'deploy_state', f'checkpoint:={hopper_ckpt}',
                         'trigger:=state', f'max_state_age_s:={MAX_AGE}', 'safe_command:=hold',
+                        'state_timeout_s:=30.0',
                         'joints:=[foot_joint, leg_joint, thigh_joint]')
     rclpy.init()
     robot = Robot(40.0)
@@ -284,8 +292,13 @@ def test_deploy_node_bad_input_is_one_clear_error(ros_env, tmp_path, hopper_ckpt
         'corrupt': ([f'checkpoint:={corrupt}'], str(corrupt)),
         'missing': ([f'checkpoint:={tmp_path / "nope.pt"}'], 'nope.pt'),
         'negative_rate': ([f'checkpoint:={hopper_ckpt}', 'rate_hz:=-1.0'], '-1.0'),
-        'zero_rate': ([f'checkpoint:={hopper_ckpt}', 'rate_hz:=0.0'], 'rate_hz = 0.0'),
-        'zero_age': ([f'checkpoint:={hopper_ckpt}', 'max_state_age_s:=0.0'], 'max_state_age_s'),
+        'watchdog_order': ([f'checkpoint:={hopper_ckpt}', 'hold_after_s:=0.5',
+                            'max_state_age_s:=0.1'], 'hold_after_s'),
+        'effort_limit_too_big': ([f'checkpoint:={hopper_ckpt}',
+                                  'effort_limits:=[500.0, 10.0, 10.0]'], 'effort_limits'),
+        'effort_limit_count': ([f'checkpoint:={hopper_ckpt}', 'effort_limits:=[10.0, 10.0]'],
+                               'effort_limits has 2 values'),
+        'bad_margin': ([f'checkpoint:={hopper_ckpt}', 'position_limit_margin:=0.9'], '0.9'),
         'bad_joint': ([f'checkpoint:={hopper_ckpt}', 'joints:=[thigh_joint, knee]'], 'knee'),
         'no_checkpoint': ([], 'checkpoint'),
     }

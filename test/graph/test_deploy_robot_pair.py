@@ -2,8 +2,10 @@
 
 Phases: both running (policy commands, deploy diagnostics OK); the robot killed with SIGKILL
 mid-episode (deploy sends zero efforts and /diagnostics goes to WARN or ERROR within
-``max_state_age_s`` plus a scheduling margin); a new robot process (control resumes without
-restarting deploy). No non-finite command may be published at any time.
+``max_state_age_s`` plus a scheduling margin, then ERROR latched past ``state_timeout_s``); a
+new robot process (the latch holds: zero efforts although states flow again) and a call of
+``/deploy/reset`` (control resumes without restarting deploy). No non-finite command may be
+published at any time.
 """
 
 import math
@@ -24,6 +26,8 @@ MAX_AGE = 0.1
 """max_state_age_s of the deploy node here (the default 3 periods is 24 ms: too tight on CI)."""
 MARGIN = 0.4
 """Detection slack on a loaded 2-core machine."""
+TIMEOUT = 1.0
+"""state_timeout_s: an outage longer than this latches ERROR."""
 
 
 class Observer:
@@ -85,7 +89,8 @@ def _robot(ros_env, tmp_path, name):
 def test_robot_killed_and_restarted_under_a_running_deploy(ros_env, tmp_path):
     ckpt = write_policy_checkpoint(tmp_path / 'policy_protagonist.pt')
     deploy = start_node('deploy', ros_env, tmp_path / 'deploy.log', f'checkpoint:={ckpt}',
-                        f'max_state_age_s:={MAX_AGE}', 'trigger:=state')
+                        'autostart:=true', f'max_state_age_s:={MAX_AGE}',
+                        f'state_timeout_s:={TIMEOUT}', 'trigger:=state')
     robot = _robot(ros_env, tmp_path, 'robot1')
     obs = Observer()
     try:
@@ -107,11 +112,28 @@ def test_robot_killed_and_restarted_under_a_running_deploy(ros_env, tmp_path):
         assert len(late) > 10, 'deploy must keep commanding (safe efforts) while blind'
         assert all(np.all(c == 0.0) for c in late), 'safe command is zero effort'
 
+        obs.spin_until(lambda: any(t > t_kill and level == 2 and 'timeout latched' in message
+                                   for t, level, message in obs.diag),
+                       TIMEOUT + MARGIN + 2.0, 'ERROR latched past state_timeout_s')
         robot = _robot(ros_env, tmp_path, 'robot2')
         t_restart = time.monotonic()
-        obs.spin_until(lambda: len(moving(t_restart)) > 100
-                       and any(t > t_restart and level == 0 for t, level, _ in obs.diag),
-                       60.0, 'control to resume on the new robot')
+        obs.spin_until(lambda: obs.node.count_publishers('joint_states') >= 1, 60.0,
+                       'the new robot to publish joint_states')
+        obs.spin_for(2.0)
+        # The latch holds: states flow again, the efforts stay zero, the level stays ERROR.
+        assert not moving(t_restart), 'a latched deploy node must not re-arm by itself'
+        assert obs.diag[-1][1] == 2
+        from std_srvs.srv import Trigger
+
+        reset = obs.node.create_client(Trigger, '/deploy/reset')
+        obs.spin_until(reset.service_is_ready, 10.0, 'the /deploy/reset service')
+        future = reset.call_async(Trigger.Request())
+        obs.spin_until(future.done, 10.0, 'the reset answer')
+        assert future.result().success, future.result().message
+        t_reset = time.monotonic()
+        obs.spin_until(lambda: len(moving(t_reset)) > 100
+                       and any(t > t_reset and level == 0 for t, level, _ in obs.diag),
+                       60.0, 'control to resume on the new robot after the reset')
         assert deploy.poll() is None, 'deploy kept running through the robot restart'
         # Over the whole test: one value per actuated joint, always finite.
         assert all(c.shape == (3,) and np.all(np.isfinite(c)) for _, c in obs.commands)

@@ -62,7 +62,7 @@ class Controller:
         self.Float64MultiArray = Float64MultiArray
         self.cmd_pub = self.node.create_publisher(Float64MultiArray,
                                                   'effort_controller/commands', 10)
-        self.reset_client = self.node.create_client(Trigger, 'reset')
+        self.reset_client = self.node.create_client(Trigger, 'robot/reset')
         self.Trigger = Trigger
         self.params = AsyncParameterClient(self.node, 'robot')
 

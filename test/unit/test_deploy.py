@@ -189,7 +189,8 @@ def test_non_finite_and_missing_joints_give_safe_commands_counted(policy):
     c.joint_state(iface.joints, pos[:4], vel, 0.3)
     assert c.tick(0.3).reason == 'malformed'
     assert c.safe_counts == {'no_state': 0, 'stale': 0, 'missing_joints': 1, 'non_finite': 2,
-                             'malformed': 1, 'non_finite_command': 0}
+                             'malformed': 1, 'non_finite_command': 0, 'recovering': 0,
+                             'estop': 0, 'fall': 0, 'timeout': 0}
     health = c.health(0.3)
     assert health.values['safe_commands'] == '4' and health.values['safe_non_finite'] == '2'
     assert set(f'safe_{r}' for r in SAFE_REASONS) <= set(health.values)

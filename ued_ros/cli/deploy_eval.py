@@ -233,8 +233,12 @@ class _DeployGraph:
         rt = f'realtime_priority:={a.realtime_priority}'
         self._start('robot', 'robot_node', [*env_p, rt, f'seed:={a.seed}', 'paused:=true',
                                             f'max_episode_steps:={self.limit or 0}'])
+        # The deploy node starts unconfigured (a real robot's default); the evaluator drives
+        # configure and activate itself (_wait_ready). The fall guard is off: the stand-in ends
+        # and resets an episode by the env's own rule, and a noisy reading past the rule would
+        # latch the guard for the rest of the cell.
         self._start('deploy', 'deploy_node', [*env_p, rt, f'checkpoint:={self.ckpt}',
-                                              f'trigger:={a.trigger}'])
+                                              f'trigger:={a.trigger}', 'fall_guard:=false'])
         if a.bag:
             self.bag_path = self.base / 'deploy_eval_bag'
             k = 1
@@ -260,7 +264,10 @@ class _DeployGraph:
                                       EVENT_QOS)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
         self.params = AsyncParameterClient(self.node, f'{self.ns}/robot')
-        self.reset = self.node.create_client(Trigger, f'{self.ns}/reset')
+        self.reset = self.node.create_client(Trigger, f'{self.ns}/robot/reset')
+        from lifecycle_msgs.srv import ChangeState
+
+        self.change_state = self.node.create_client(ChangeState, f'{self.ns}/deploy/change_state')
         self._wait_ready()
         return self
 
@@ -270,6 +277,10 @@ class _DeployGraph:
         from ued_ros.core.procs import stop_groups
 
         if self.node is not None:
+            try:  # a zero command and silence before the processes stop
+                self._transition('deactivate', timeout=5.0)
+            except Exception:  # noqa: BLE001 - the deploy process may be gone already
+                pass
             self.node.destroy_node()
             rclpy.try_shutdown(context=self.context)
         stop_groups([p.popen for p in self.procs if p.popen is not None])
@@ -304,10 +315,32 @@ class _DeployGraph:
                 return status
         return None
 
+    def _transition(self, label: str, timeout: float = 30.0) -> None:
+        """Drive the deploy node's lifecycle transition ``label`` (configure, activate, ...)."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        from ued_ros.core.errors import UedError
+
+        ids = {'configure': Transition.TRANSITION_CONFIGURE,
+               'activate': Transition.TRANSITION_ACTIVATE,
+               'deactivate': Transition.TRANSITION_DEACTIVATE}
+        request = ChangeState.Request()
+        request.transition.id = ids[label]
+        future = self.change_state.call_async(request)
+        self._spin_until(future.done, timeout, f'the deploy node to {label}')
+        if not future.result().success:
+            raise UedError(f'the deploy node refused {label} (its log: '
+                           f'{self.base / "deploy_eval_logs" / "deploy.log"}):\n'
+                           f'{next(p for p in self.procs if p.name == "deploy").tail(8)}')
+
     def _wait_ready(self) -> None:
         n = self.node
         self._spin_until(lambda: self.params.services_are_ready() and self.reset.service_is_ready(),
                          60.0, 'the robot node')
+        self._spin_until(self.change_state.service_is_ready, 60.0, 'the deploy node')
+        self._transition('configure')
+        self._transition('activate')
         # The deploy node is up when it commands and listens; the recorder when it listens.
         listeners = 2 if self.args.bag else 1
         self._spin_until(lambda: n.count_publishers(f'{self.ns}/effort_controller/commands') >= 1
@@ -374,6 +407,11 @@ class _DeployGraph:
         self._call(self.params.set_parameters([Parameter('paused', value=True)]),
                    'pausing the robot')
         after = self._deploy_values()
+        latch = (self._status('deploy') and {kv.key: kv.value for kv in
+                                             self._status('deploy').values}.get('latch'))
+        if latch not in (None, 'none'):
+            raise UedError(f'cell {cell.key}: the deploy node latched {latch!r} (zero effort); '
+                           f'its diagnostics: {self._status("deploy").message}')
         mine.sort(key=lambda m: m.stamp.sec * 10**9 + m.stamp.nanosec)
         mine = mine[:episodes]
         got = [int(m.episode_index) for m in mine]

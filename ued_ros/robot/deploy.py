@@ -15,6 +15,12 @@ Pure Python (no rclpy); :mod:`ued_ros.ros.deploy_node` is the ROS shell around i
   is counted separately (:data:`SAFE_REASONS`). A command is never non-finite: a last check
   replaces one by zeros (reason ``non_finite_command``). Every time is an explicit argument
   (seconds of one monotonic clock), so the controller is tested without a clock.
+- With a :class:`~ued_ros.robot.safety.WatchdogConfig` the watchdog is staged (hold the last
+  command, then the safe command, then a latched ERROR), and with a
+  :class:`~ued_ros.robot.safety.SafetyConfig` the effort / position / rate limits, the soft
+  start and the fall guard act on every policy command (:mod:`ued_ros.robot.safety`). The
+  e-stop (:meth:`DeployController.estop`, :meth:`DeployController.estop_input`) latches zero
+  effort; :meth:`DeployController.reset` and :meth:`DeployController.activate` release latches.
 """
 
 from __future__ import annotations
@@ -23,17 +29,20 @@ import collections
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from ued_ros.core.errors import CheckpointError, UnknownNameError
 from ued_ros.robot.obs_mapping import (OBS_MODES, DeployError, JointStateMapper, MissingJointError,
                                       RobotInterface, robot_interface)
+from ued_ros.robot.safety import (LATCHES, CommandLimiter, EnvHealthRule, SafetyConfig,
+                                  WatchdogConfig)
 
 __all__ = [
     'SAFE_COMMANDS',
     'SAFE_REASONS',
+    'HELD',
     'TRIGGERS',
     'LEVEL_OK',
     'LEVEL_WARN',
@@ -50,15 +59,19 @@ SAFE_COMMANDS = ('zero', 'hold')
 TRIGGERS = ('timer', 'state')
 """When the deploy node acts: at each control timer tick, or when a new state arrives."""
 SAFE_REASONS = ('no_state', 'stale', 'missing_joints', 'non_finite', 'malformed',
-                'non_finite_command')
+                'non_finite_command', 'recovering', 'estop', 'fall', 'timeout')
 """Why a safe command was sent (each counted separately).
 
 ``no_state``: no joint_states (or, for a floating base, no odom) received yet;
 ``stale``: the newest state is older than ``max_state_age_s``; ``missing_joints``: the
 JointState lacks joints of the observation; ``non_finite``: a needed value is NaN or inf;
 ``malformed``: fewer positions/velocities than names; ``non_finite_command``: the policy's
-command was not finite (the final check).
+command was not finite (the final check); ``recovering``: fresh states again after a stale
+one, fewer than ``recover_states`` so far (zero effort); ``estop``, ``fall``, ``timeout``: a
+latched safe mode (zero effort).
 """
+HELD = 'held'
+"""Reason of a command that holds the last policy command over a briefly stale state."""
 LEVEL_OK, LEVEL_WARN, LEVEL_ERROR = 0, 1, 2
 """Health levels, numerically those of diagnostic_msgs/DiagnosticStatus (OK, WARN, ERROR)."""
 _LEVEL_NAMES = {LEVEL_OK: 'OK', LEVEL_WARN: 'WARN', LEVEL_ERROR: 'ERROR'}
@@ -195,12 +208,13 @@ class Command:
     effort: np.ndarray
     """Float64 efforts (joint units), one per joint of the controller's ``joints``."""
     reason: 'str | None'
-    """None for a policy command, else the :data:`SAFE_REASONS` entry of a safe command."""
+    """None for a policy command, ``'held'`` for the last policy command held over a briefly
+    stale state, else the :data:`SAFE_REASONS` entry of a safe command."""
 
     @property
     def safe(self) -> bool:
-        """Whether this is a safe command (not the policy's)."""
-        return self.reason is not None
+        """Whether this is a safe command (neither the policy's nor a held one)."""
+        return self.reason is not None and self.reason != HELD
 
 
 @dataclass(frozen=True)
@@ -228,19 +242,44 @@ class _Joint:
         self.stamp, self.seq = stamp, seq
 
 
+class _Eval:
+    """The policy's (unlimited) command for one state, or why there is none."""
+
+    __slots__ = ('reason', 'message', 'effort', 'position', 'healthy')
+
+    def __init__(self, reason=None, message='', effort=None, position=None, healthy=True):
+        self.reason, self.message, self.effort = reason, message, effort
+        self.position, self.healthy = position, healthy
+
+
 class DeployController:
-    """The policy, a watchdog and control-period statistics between robot states and commands.
+    """The policy, safety rules, a staged watchdog and statistics between states and commands.
 
     Feed states with :meth:`joint_state` (and :meth:`odom` for a floating base); call
     :meth:`tick` at each control tick for the command to publish. ``joints``: the command order
-    (default: the actuated joints in actuator order). ``max_state_age_s`` (0: three control
-    periods): older states give safe commands. ``window``: control intervals kept for the
-    period statistics. ``warn_window_s``: a safe command keeps the health at WARN for this long.
+    (default: the actuated joints in actuator order). ``window``: control intervals kept for
+    the period statistics. ``warn_window_s``: a safe command keeps the health at WARN this long.
+
+    Watchdog: ``watchdog`` (a :class:`~ued_ros.robot.safety.WatchdogConfig`, resolved against
+    the control period) gives the three stages: a state older than ``hold_after_s`` holds the
+    last policy command (reason ``held``), older than ``max_state_age_s`` gives the safe
+    command (``stale``; the policy resumes after ``recover_states`` fresh states), an outage
+    longer than ``state_timeout_s`` latches ``timeout`` (ERROR, zero effort) until
+    :meth:`reset` or :meth:`activate`. Without ``watchdog``, ``max_state_age_s`` (0: three
+    control periods) alone applies: no hold stage, no latch (a bare controller).
+
+    Safety: ``safety`` (a :class:`~ued_ros.robot.safety.SafetyConfig`) turns on the effort,
+    position and rate limits, the soft start and the fall guard (``health_rule``: a callable
+    ``(qpos, qvel) -> bool``; default the env's own :class:`~ued_ros.robot.safety.EnvHealthRule`
+    when ``fall_guard`` is on). None: only the actuator-range clip. :meth:`estop` and
+    :meth:`estop_input` latch ``estop`` (zero effort) in any case.
     """
 
     def __init__(self, policy: DeployPolicy, joints: 'Sequence[str] | None' = None,
                  safe_command: str = 'zero', max_state_age_s: float = 0.0,
-                 window: int = 1000, warn_window_s: float = 1.0, start_time: float = 0.0):
+                 window: int = 1000, warn_window_s: float = 1.0, start_time: float = 0.0,
+                 safety: 'SafetyConfig | None' = None, watchdog: 'WatchdogConfig | None' = None,
+                 health_rule: 'Callable[[np.ndarray, np.ndarray], bool] | None' = None):
         if safe_command not in SAFE_COMMANDS:
             raise UnknownNameError('safe_command', safe_command, SAFE_COMMANDS)
         max_state_age_s = float(max_state_age_s)
@@ -254,7 +293,14 @@ class DeployController:
         self.joints = tuple(joints) if joints else self.iface.actuated
         self.order = self.iface.command_order(self.joints)
         self.safe_command = safe_command
-        self.max_state_age_s = max_state_age_s or 3.0 * self.iface.dt
+        if watchdog is not None:
+            wd = watchdog.resolve(self.iface.dt)
+            self.hold_after_s, self.max_state_age_s = wd.hold_after_s, wd.max_state_age_s
+            self.state_timeout_s, self.recover_states = wd.state_timeout_s, wd.recover_states
+        else:
+            self.max_state_age_s = max_state_age_s or 3.0 * self.iface.dt
+            self.hold_after_s = self.max_state_age_s
+            self.state_timeout_s, self.recover_states = math.inf, 1
         self.warn_window_s = float(warn_window_s)
         self.start_time = float(start_time)
         self.mapper = JointStateMapper(self.iface)
@@ -262,17 +308,40 @@ class DeployController:
         self._low = self.iface.effort_low[self.order]
         self._high = self.iface.effort_high[self.order]
         self._zero = np.zeros(len(self.joints), np.float64)
+        self.safety = safety.validate() if safety is not None else None
+        self.limiter: 'CommandLimiter | None' = None
+        self.health_rule = None
+        if self.safety is not None:
+            limits = None
+            if self.safety.effort_limits:
+                given = np.asarray(self.safety.effort_limits, np.float64)
+                if given.size != len(self.joints):
+                    raise DeployError(
+                        f'effort_limits has {given.size} values for {len(self.joints)} joints '
+                        f'({", ".join(self.joints)}); allowed: one per joint, in that order, '
+                        'or [] (the actuator range)')
+                limits = np.empty_like(given)
+                limits[self.order] = given
+            self.limiter = CommandLimiter(self.safety, self.iface.effort_low,
+                                          self.iface.effort_high, self.iface.actuated_low,
+                                          self.iface.actuated_high, limits)
+            if self.safety.fall_guard:
+                self.health_rule = health_rule or EnvHealthRule(self.iface.env_id,
+                                                                self.iface.obs_mode)
         self._joint: '_Joint | None' = None
         self._odom: 'tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int] | None' \
             = None
         self._seq = 0
         self._cached_key: 'tuple[int, int] | None' = None
-        self._cached: 'tuple[str | None, np.ndarray | str]' = ('no_state', '')
+        self._cached = _Eval('no_state')
         self.last_good: 'np.ndarray | None' = None
+        """The newest policy command sent (``joints`` order)."""
+        self._prev_act = np.zeros(self.iface.gear.size, np.float64)
         self.intervals: collections.deque[float] = collections.deque(maxlen=int(window))
         self.last_tick: 'float | None' = None
         self.commands = 0
         self.policy_commands = 0
+        self.held_commands = 0
         self.safe_counts = {reason: 0 for reason in SAFE_REASONS}
         self.states = 0
         self.odoms = 0
@@ -280,6 +349,16 @@ class DeployController:
         self.last_reason: 'str | None' = None
         self.last_error = ''
         """Message of the newest state's fault (missing joints, non-finite, malformed)."""
+        self.latch: 'str | None' = None
+        """The latched safe mode (:data:`~ued_ros.robot.safety.LATCHES`), or None."""
+        self.latch_message = ''
+        self.latch_counts = {kind: 0 for kind in LATCHES}
+        self.estop_asserted = False
+        """The newest value of the e-stop input (std_msgs/Bool topic)."""
+        self.unhealthy_states = 0
+        self._unhealthy_run = 0
+        self._recovering = False
+        self._recover_keys: set = set()
 
     # -- intake ----------------------------------------------------------------------------
     def joint_state(self, names: Sequence[str], position: Sequence[float],
@@ -299,6 +378,52 @@ class DeployController:
                       np.asarray(linear, np.float64), np.asarray(angular, np.float64),
                       float(stamp), self._seq)
 
+    # -- latches, e-stop, activation -------------------------------------------------------
+    def _latch(self, kind: str, message: str) -> None:
+        if self.latch is None:
+            self.latch_counts[kind] += 1
+            self.latch, self.latch_message = kind, message
+
+    def estop(self, source: str = 'service') -> None:
+        """Latch the e-stop (zero effort) until :meth:`reset` or :meth:`activate`."""
+        self._latch('estop', f'e-stop ({source}): zero effort until reset or re-activation')
+
+    def estop_input(self, asserted: bool) -> None:
+        """The e-stop input's newest value: True latches the e-stop; False alone releases
+        nothing (a :meth:`reset` is refused while it is True)."""
+        self.estop_asserted = bool(asserted)
+        if self.estop_asserted:
+            self.estop('estop topic')
+
+    def reset(self, now: float) -> tuple[bool, str]:
+        """Release a latch and re-arm (soft start again, waiting for a fresh state).
+
+        Refused while the e-stop input is asserted. Returns (success, message).
+        """
+        if self.estop_asserted:
+            return False, ('the e-stop input is still true: release it (publish false on '
+                           'estop) before the reset')
+        was = self.latch
+        self._rearm(now)
+        return True, (f'released the {was} latch' if was else 'nothing was latched') + \
+            '; waiting for a fresh state, then soft start'
+
+    def activate(self, now: float) -> None:
+        """(Re-)activation: clear every latch, forget old states, restart the soft start."""
+        self._rearm(now)
+        if self.estop_asserted:
+            self.estop('estop topic')
+
+    def _rearm(self, now: float) -> None:
+        self.latch, self.latch_message = None, ''
+        self._joint = self._odom = None
+        self._cached_key = None
+        self._unhealthy_run = 0
+        self._recovering = False
+        self.last_good = None
+        self._prev_act = np.zeros_like(self._prev_act)
+        self.start_time = float(now)
+
     # -- the newest state ------------------------------------------------------------------
     @property
     def has_state(self) -> bool:
@@ -317,31 +442,40 @@ class DeployController:
         stamp = self.state_stamp()
         return None if stamp is None else float(now) - stamp
 
-    def _evaluate(self) -> 'tuple[str | None, np.ndarray | str]':
-        """(None, efforts) for the newest state, or (reason, message); cached per state."""
-        key = (self._joint.seq, self._odom[5] if self.floating else 0)
+    def _key(self) -> tuple[int, int]:
+        return (self._joint.seq, self._odom[5] if self.floating else 0)
+
+    def _evaluate(self) -> _Eval:
+        """The evaluation of the newest state (cached per state)."""
+        key = self._key()
         if key == self._cached_key:
             return self._cached
         self._cached_key = key
-        self._cached = self._compute()
-        return self._cached
+        self._cached = result = self._compute()
+        if result.reason is None:
+            if result.healthy:
+                self._unhealthy_run = 0
+            else:
+                self._unhealthy_run += 1
+                self.unhealthy_states += 1
+        return result
 
-    def _compute(self) -> 'tuple[str | None, np.ndarray | str]':
+    def _compute(self) -> _Eval:
         joint = self._joint
         base = {}
         if self.floating:
             p, q, lin, ang = self._odom[:4]
             if p.size != 3 or q.size != 4 or lin.size != 3 or ang.size != 3:
-                return 'malformed', (f'odom has position {p.size}, orientation {q.size}, linear '
-                                     f'{lin.size}, angular {ang.size} values; allowed: 3, 4, 3, 3')
+                return _Eval('malformed', f'odom has position {p.size}, orientation {q.size}, '
+                             f'linear {lin.size}, angular {ang.size} values; allowed: 3, 4, 3, 3')
             base = dict(base_position=p, base_orientation=q, base_linear=lin, base_angular=ang)
         try:
             qpos, qvel = self.mapper.qpos_qvel(joint.names, joint.position, joint.velocity,
                                                **base)
         except MissingJointError as exc:
-            return 'missing_joints', str(exc)
+            return _Eval('missing_joints', str(exc))
         except DeployError as exc:
-            return 'malformed', str(exc)
+            return _Eval('malformed', str(exc))
         if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
             # Checked before the observation: Hopper's velocity clip would turn inf into 10.
             bad = [n for n, v in zip(self.iface.joints, np.isfinite(qpos[self.iface.joint_qpos])
@@ -349,22 +483,27 @@ class DeployController:
             if self.floating and not (np.all(np.isfinite(qpos[self.iface.free_qpos:][:7])) and
                                       np.all(np.isfinite(qvel[self.iface.free_dof:][:6]))):
                 bad.append('odom')
-            return 'non_finite', (f'state has non-finite values for {", ".join(bad)}; allowed: '
-                                  'finite positions, velocities and base pose/twist')
+            return _Eval('non_finite', f'state has non-finite values for {", ".join(bad)}; '
+                         'allowed: finite positions, velocities and base pose/twist')
         action = self.policy.act(self.iface.observation(qpos, qvel))
-        effort = self.iface.action_to_effort(action)[self.order]
+        effort = self.iface.action_to_effort(action)
         if not np.all(np.isfinite(effort)):
-            return 'non_finite_command', 'the policy returned a non-finite action'
-        return None, np.clip(effort, self._low, self._high)
+            return _Eval('non_finite_command', 'the policy returned a non-finite action')
+        effort = np.clip(effort, self.iface.effort_low, self.iface.effort_high)
+        healthy = True if self.health_rule is None else bool(self.health_rule(qpos, qvel))
+        position = qpos[self.iface.actuated_qpos] if self.iface.actuated_qpos is not None \
+            else None
+        return _Eval(effort=effort, position=position, healthy=healthy)
 
     # -- commands --------------------------------------------------------------------------
     def _safe(self, reason: str, now: float) -> Command:
         self.safe_counts[reason] += 1
         self.last_safe_time = now
-        if self.safe_command == 'hold' and self.last_good is not None:
-            effort = self.last_good.copy()
-        else:
+        if reason in LATCHES or reason == 'recovering' or self.safe_command == 'zero' \
+                or self.last_good is None:
             effort = self._zero.copy()
+        else:
+            effort = self.last_good.copy()
         return Command(effort, reason)
 
     def _record_tick(self, now: float) -> None:
@@ -382,30 +521,68 @@ class DeployController:
             command = self._safe('non_finite_command', now)
             if not np.all(np.isfinite(command.effort)):
                 command = Command(self._zero.copy(), 'non_finite_command')
-        if command.safe:
-            self.last_reason = command.reason
-        else:
+        if command.reason is None:
             self.policy_commands += 1
             self.last_good = command.effort.copy()
             self.last_reason = None
+        elif command.reason == HELD:
+            self.held_commands += 1
+        else:
+            self.last_reason = command.reason
+        self._prev_act[self.order] = command.effort
         return command
 
     def _command(self, now: float) -> Command:
+        if self.latch is None and self.estop_asserted:
+            self.estop('estop topic')
+        if self.latch is not None:
+            return self._safe(self.latch, now)
         if not self.has_state:
             return self._safe('no_state', now)
-        if now - self.state_stamp() > self.max_state_age_s:
+        age = now - self.state_stamp()
+        if age > self.state_timeout_s:
+            self._latch('timeout', f'no fresh state for {age:.3f} s (state_timeout_s '
+                        f'{self.state_timeout_s:g}): zero effort until reset or re-activation')
+            return self._safe('timeout', now)
+        if age > self.max_state_age_s:
+            if self.recover_states > 1:
+                self._recovering = True
+                self._recover_keys = set()
             return self._safe('stale', now)
-        reason, value = self._evaluate()
-        if reason is not None:
-            self.last_error = str(value)
-            return self._safe(reason, now)
+        result = self._evaluate()
+        if result.reason is not None:
+            self.last_error = result.message
+            return self._safe(result.reason, now)
         self.last_error = ''
-        return Command(value.copy(), None)
+        if self.safety is not None and self.safety.fall_guard and \
+                self._unhealthy_run >= self.safety.fall_confirm:
+            self._latch('fall', f'{self.iface.env_id} health rule failed for '
+                        f'{self._unhealthy_run} state(s) ({self._rule_text()}): zero effort '
+                        'until reset or re-activation')
+            return self._safe('fall', now)
+        if age > self.hold_after_s and self.last_good is not None and not self._recovering:
+            return Command(self.last_good.copy(), HELD)
+        if self._recovering:
+            self._recover_keys.add(self._key())
+            if len(self._recover_keys) < self.recover_states:
+                return self._safe('recovering', now)
+            self._recovering = False
+        effort = result.effort
+        if self.limiter is not None:
+            effort = self.limiter.apply(effort, result.position, self._prev_act,
+                                        now - self.start_time)
+        return Command(effort[self.order].copy(), None)
+
+    def _rule_text(self) -> str:
+        describe = getattr(self.health_rule, 'describe', None)
+        return describe() if describe is not None else 'the given health rule'
 
     def watchdog(self, now: float) -> 'Command | None':
-        """For ``trigger='state'``: a safe command when no fresh state arrived, else None."""
+        """For ``trigger='state'``: a command when no fresh state arrived (held, safe or
+        latched), else None."""
         now = float(now)
-        if self.has_state and now - self.state_stamp() <= self.max_state_age_s:
+        if self.latch is None and not self.estop_asserted and self.has_state and \
+                now - self.state_stamp() <= self.hold_after_s:
             return None
         return self.tick(now)
 
@@ -424,11 +601,18 @@ class DeployController:
     def level(self, now: float) -> tuple[int, str]:
         """The health level at ``now`` and a one-line reason (cheap: no statistics).
 
-        ERROR: no state for longer than ``max_state_age_s`` since ``start_time``, or the newest
-        state is malformed (missing joints, non-finite, malformed). WARN: the state is stale,
-        or a safe command was sent in the last ``warn_window_s``. OK otherwise.
+        ERROR: a latch (e-stop, fall, state timeout), no state for longer than
+        ``max_state_age_s`` since the start / activation, or the newest state is malformed
+        (missing joints, non-finite, malformed). WARN: the state is older than
+        ``max_state_age_s``, the policy waits for fresh states after one, or a safe command was
+        sent in the last ``warn_window_s`` (the hysteresis: one late state does not flap the
+        level). OK otherwise, including while a briefly stale state holds the last command.
         """
         now = float(now)
+        if self.latch is not None:
+            return LEVEL_ERROR, f'{self.latch} latched: {self.latch_message}'
+        if self.estop_asserted:
+            return LEVEL_ERROR, 'e-stop input asserted'
         age = self.state_age(now)
         if age is None:
             waited = now - self.start_time
@@ -441,14 +625,20 @@ class DeployController:
             return LEVEL_WARN, (f'state is stale: {age * 1e3:.1f} ms old (max_state_age_s '
                                 f'{self.max_state_age_s:g}); sending {self.safe_command} '
                                 'commands')
-        reason, value = self._evaluate()
-        if reason in _STATE_FAULTS:
-            return LEVEL_ERROR, f'{reason}: {value}'
+        result = self._evaluate()
+        if result.reason in _STATE_FAULTS:
+            return LEVEL_ERROR, f'{result.reason}: {result.message}'
+        if self._recovering:
+            return LEVEL_WARN, (f'recovering: waiting for {self.recover_states} fresh states '
+                                'before the policy resumes')
         if self.last_safe_time is not None and now - self.last_safe_time <= self.warn_window_s:
             message = f'safe commands sent in the last {self.warn_window_s:g} s'
             if self.last_reason:
                 message += f' (newest: {self.last_reason})'
             return LEVEL_WARN, message
+        if age > self.hold_after_s:
+            return LEVEL_OK, (f'holding the last command: state {age * 1e3:.1f} ms old '
+                              f'(hold_after_s {self.hold_after_s:g})')
         return LEVEL_OK, 'commanding from fresh states'
 
     def health(self, now: float) -> Health:
@@ -462,14 +652,27 @@ class DeployController:
             'period_p99_ms': f'{stats["p99"] * 1e3:.3f}',
             'period_max_ms': f'{stats["max"] * 1e3:.3f}',
             'state_age_ms': 'none' if age is None else f'{age * 1e3:.3f}',
+            'hold_after_ms': f'{self.hold_after_s * 1e3:.3f}',
             'max_state_age_ms': f'{self.max_state_age_s * 1e3:.3f}',
+            'state_timeout_ms': f'{self.state_timeout_s * 1e3:.3f}',
             'commands': str(self.commands),
             'policy_commands': str(self.policy_commands),
+            'held_commands': str(self.held_commands),
             'safe_commands': str(sum(self.safe_counts.values())),
             **{f'safe_{reason}': str(n) for reason, n in self.safe_counts.items()},
+            'latch': self.latch or 'none',
+            **{f'latches_{kind}': str(n) for kind, n in self.latch_counts.items()},
+            'estop_input': str(self.estop_asserted).lower(),
             'joint_states_received': str(self.states),
             'safe_command': self.safe_command,
         }
+        if self.limiter is not None:
+            values.update({f'limited_{kind}': str(n) for kind, n in self.limiter.counts.items()})
+            values['soft_start_scale'] = f'{self.limiter.ramp(now - self.start_time):.3f}'
+        values['fall_guard'] = ('off' if self.health_rule is None else
+                                self._rule_text() if getattr(self.health_rule, 'available', True)
+                                else 'none (the env has no health rule)')
+        values['unhealthy_states'] = str(self.unhealthy_states)
         if self.floating:
             values['odom_received'] = str(self.odoms)
         return Health(level, message, values)

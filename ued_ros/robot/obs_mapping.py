@@ -114,6 +114,13 @@ class RobotInterface:
     dt: float
     """Control period (s): the env's ``dt`` (frame_skip x timestep)."""
     rule: ObsRule
+    actuated_qpos: 'np.ndarray | None' = None
+    """qpos address of each actuator's joint (actuator order)."""
+    actuated_low: 'np.ndarray | None' = None
+    """Lower position limit of each actuator's joint (the model's ``jnt_range``; -inf where the
+    joint is not limited)."""
+    actuated_high: 'np.ndarray | None' = None
+    """Upper position limit of each actuator's joint (+inf where not limited)."""
 
     @property
     def rate_hz(self) -> float:
@@ -209,12 +216,16 @@ def robot_interface(env_id: str, obs_mode: str = 'full') -> RobotInterface:
             joints.append(name)
             qpos_adr.append(int(m.jnt_qposadr[j]))
             dof_adr.append(int(m.jnt_dofadr[j]))
-        actuated = []
+        actuated, act_qpos, act_low, act_high = [], [], [], []
         for a in range(m.nu):
             if int(m.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
                 raise DeployError(f'{env_id}: actuator {a} does not drive a joint')
-            actuated.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT,
-                                              int(m.actuator_trnid[a, 0])))
+            j = int(m.actuator_trnid[a, 0])
+            actuated.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j))
+            act_qpos.append(int(m.jnt_qposadr[j]))
+            limited = bool(m.jnt_limited[j])
+            act_low.append(float(m.jnt_range[j, 0]) if limited else -np.inf)
+            act_high.append(float(m.jnt_range[j, 1]) if limited else np.inf)
         obs_dim = int(np.prod(env.observation_space.shape))
         iface = RobotInterface(
             env_id=env_id, obs_mode=obs_mode, joints=tuple(joints),
@@ -223,7 +234,10 @@ def robot_interface(env_id: str, obs_mode: str = 'full') -> RobotInterface:
             gear=m.actuator_gear[:, 0].astype(np.float64).copy(),
             ctrl_low=m.actuator_ctrlrange[:, 0].astype(np.float64).copy(),
             ctrl_high=m.actuator_ctrlrange[:, 1].astype(np.float64).copy(),
-            nq=int(m.nq), nv=int(m.nv), obs_dim=obs_dim, dt=float(env.unwrapped.dt), rule=rule)
+            nq=int(m.nq), nv=int(m.nv), obs_dim=obs_dim, dt=float(env.unwrapped.dt), rule=rule,
+            actuated_qpos=np.array(act_qpos, np.int64),
+            actuated_low=np.array(act_low, np.float64),
+            actuated_high=np.array(act_high, np.float64))
     finally:
         env.close()
     expected = iface.nq - rule.position_skip + iface.nv

@@ -32,6 +32,7 @@ __all__ = [
     'EVENT_QOS',
     'declare_config',
     'declare_param',
+    'declare_empty_array',
     'declare_level_slots',
     'label_outside_level_sets',
     'validate_level_params',
@@ -170,6 +171,25 @@ def declare_param(node: Node, name: str, default: Any, description: str,
         descriptor.integer_range = [IntegerRange(from_value=int(ints[0]), to_value=int(ints[1]),
                                                  step=1)]
     return node.declare_parameter(name, default, descriptor).value
+
+
+def declare_empty_array(node: Node, name: str, kind: Parameter.Type, description: str,
+                        read_only: bool = True) -> list:
+    """Declare an array parameter (``kind``, e.g. ``Parameter.Type.STRING_ARRAY``) whose default
+    is the empty list, and return its value (the override, or []).
+
+    rclpy infers ``[]`` as ``byte[]`` and refuses it for a typed descriptor, and a parameter
+    declared with a type and no value answers ``ros2 param get`` with "Parameter not set" and a
+    whole ``get_parameters`` request (``ros2 param dump``) with nothing. The typed empty value
+    is stored once at declaration instead, so every parameter has a value.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only,
+                                     type=kind.value)
+    value = node.declare_parameter(name, kind, descriptor).value
+    if value is None:
+        node._parameters[name] = Parameter(name, kind, [])
+        return []
+    return list(value)
 
 
 def declare_config(node: Node, prefix: str, config: Any,

@@ -20,7 +20,8 @@ Topics (relative, remappable; only ``/diagnostics`` is absolute):
                                 joint of ``joints``, joint units
   robot_episode                 ued_ros_msgs/EpisodeResult   published at every episode end
   /diagnostics                  diagnostic_msgs/DiagnosticArray   every second
-Service ``reset`` (std_srvs/Trigger): interrupt the episode and restart at episode 0.
+Service ``~/reset`` (std_srvs/Trigger, node-private: ``/robot/reset``): interrupt the episode
+and restart.
 
 Level, latency, noise and dropout set at run time are applied at the next reset (episode end
 or ``reset``), so an episode never mixes settings.
@@ -36,7 +37,7 @@ from collections import deque
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterType, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
@@ -50,7 +51,8 @@ from ued_ros.core.levels import level_space
 from ued_ros.core.procs import set_realtime_priority
 from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
-from ued_ros.ros.common import EVENT_QOS, declare_param, level_to_msg, now_msg, run_node
+from ued_ros.ros.common import (EVENT_QOS, declare_empty_array, declare_param, level_to_msg,
+                                now_msg, run_node)
 
 __all__ = ['RobotNode', 'main']
 
@@ -80,11 +82,10 @@ class RobotNode(Node):
         obs_mode = declare(
             'obs_mode', 'full', f'observation mode of the env ({", ".join(OBS_MODES)}); '
             'Ant-v5 and Humanoid-v5 need proprioceptive (only joints and odometry)')
-        joints = declare(
-            'joints', Parameter.Type.STRING_ARRAY, 'order of the values of '
-            'effort_controller/commands: each actuated joint once; empty = the actuated joints '
-            'in actuator order',
-            kind=ParameterType.PARAMETER_STRING_ARRAY)
+        joints = declare_empty_array(
+            self, 'joints', Parameter.Type.STRING_ARRAY, 'order of the values of '
+            'effort_controller/commands: each actuated joint once; [] = the actuated joints in '
+            'actuator order')
         self.seed = declare(
             'seed', DEFAULT_SEED, 'episode j of a run starts from the env reset seeded seed + j '
             '(10000: the initial states of ued-ros evaluate)', ints=(0, 2**62))
@@ -147,7 +148,7 @@ class RobotNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', EVENT_QOS)
         self.create_subscription(Float64MultiArray, 'effort_controller/commands',
                                  self._on_command, ROBOT_QOS)
-        self.create_service(Trigger, 'reset', self._on_reset)
+        self.create_service(Trigger, '~/reset', self._on_reset)
 
         self._joint_msg = JointState(name=list(self.iface.joints))
         self._odom_msg = Odometry()
