@@ -65,8 +65,8 @@ def main() -> int:
     args = parser.parse_args()
 
     tmp = tempfile.mkdtemp(prefix='ued_watchdog_')
-    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_LOG_DIR=os.path.join(tmp, 'ros'), PYTHONUNBUFFERED='1')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), PYTHONUNBUFFERED='1',
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_LOG_DIR=os.path.join(tmp, 'ros'))
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
                                            'ROS_LOG_DIR')})
     ckpt = _checkpoint(tmp)
@@ -161,7 +161,8 @@ def main() -> int:
         'ok_to_warn_flaps': flaps, 'flaps_per_min': round(flaps / minutes, 2),
         'safe_stale': delta('safe_stale'), 'safe_recovering': delta('safe_recovering'),
         'held_commands': delta('held_commands'), 'latch': last.get('latch', 'n/a'),
-        'period_p99_ms': last.get('period_p99_ms'), 'max_state_age_ms': last.get('max_state_age_ms'),
+        'period_p99_ms': last.get('period_p99_ms'),
+        'max_state_age_ms': last.get('max_state_age_ms'),
         'hold_after_ms': last.get('hold_after_ms', 'n/a'),
     }
     result['false_trips_per_min'] = round((result['safe_stale'] or 0) / minutes, 2)

@@ -87,7 +87,8 @@ class Operator:
         return future.result()
 
     def state(self) -> str:
-        return self.call(self.get.call_async(self.GetState.Request()), 'get_state').current_state.label
+        answer = self.call(self.get.call_async(self.GetState.Request()), 'get_state')
+        return answer.current_state.label
 
     def transition(self, label: str) -> bool:
         from lifecycle_msgs.msg import Transition

@@ -49,18 +49,16 @@ def feed(c, policy, pos, vel, t):
 # -- effort limits ---------------------------------------------------------------------------
 
 def test_effort_limits_clip_each_joint_and_count(policy):
-    rng = np.random.default_rng(1)
-    for _ in range(20):  # a state where the untrained policy asks for more than 50 somewhere
-        pos, vel = upright(rng, 0.3)
-        before = bare_command(policy, pos, vel)
-        if np.any(np.abs(before) > 50.0):
-            break
-    c = DeployController(policy, safety=SafetyConfig(effort_limits=(50.0, 120.0, 50.0), **OFF))
+    pos, vel = upright(np.random.default_rng(1), 0.3)
+    before = bare_command(policy, pos, vel)
+    assert np.all(np.abs(before) > 1.0)
+    # thigh and foot limited to half of what the policy asks; leg at the actuator limit.
+    limits = np.array([abs(before[0]) / 2, 200.0, abs(before[2]) / 2])
+    c = DeployController(policy, safety=SafetyConfig(effort_limits=tuple(limits), **OFF))
     after = feed(c, policy, pos, vel, 0.0)
     assert after.reason is None
-    limits = np.array([50.0, 120.0, 50.0])
-    np.testing.assert_array_equal(after.effort, np.clip(before, -limits, limits))
-    assert np.any(after.effort != before)
+    np.testing.assert_allclose(after.effort, [np.sign(before[0]) * limits[0], before[1],
+                                              np.sign(before[2]) * limits[2]])
     assert c.limiter.counts['effort'] == 1
     assert c.health(0.0).values['limited_effort'] == '1'
 
@@ -131,13 +129,18 @@ def test_position_limits_from_the_model_in_the_controller(policy):
     np.testing.assert_allclose(iface.actuated_high, np.radians([0, 0, 45]))
     c = DeployController(policy, safety=SafetyConfig(fall_guard=False, soft_start_s=0.0))
     rng = np.random.default_rng(3)
-    for _ in range(50):  # a state whose thigh effort pushes up, past the thigh's upper limit 0
+    found = False
+    for _ in range(100):  # a state whose thigh is past a limit and whose effort pushes further
         pos, vel = upright(rng, 0.3)
-        pos[3:] = (0.02, -0.3, 0.1)
-        before = bare_command(policy, pos, vel)
-        if before[0] > 0:
+        for thigh, sign in ((0.02, 1.0), (iface.actuated_low[0] - 0.02, -1.0)):
+            pos[3:] = (thigh, -0.3, 0.1)
+            before = bare_command(policy, pos, vel)
+            if sign * before[0] > 0:
+                found = True
+                break
+        if found:
             break
-    assert before[0] > 0
+    assert found
     after = feed(c, policy, pos, vel, 0.0).effort
     assert after[0] == 0.0
     np.testing.assert_array_equal(after[1:], before[1:])

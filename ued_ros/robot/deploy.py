@@ -33,7 +33,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ued_ros.core.errors import CheckpointError, UnknownNameError
+from ued_ros.core.errors import CheckpointError, ConfigError, UnknownNameError
 from ued_ros.robot.obs_mapping import (OBS_MODES, DeployError, JointStateMapper, MissingJointError,
                                       RobotInterface, robot_interface)
 from ued_ros.robot.safety import (LATCHES, CommandLimiter, EnvHealthRule, SafetyConfig,
@@ -316,7 +316,7 @@ class DeployController:
             if self.safety.effort_limits:
                 given = np.asarray(self.safety.effort_limits, np.float64)
                 if given.size != len(self.joints):
-                    raise DeployError(
+                    raise ConfigError(
                         f'effort_limits has {given.size} values for {len(self.joints)} joints '
                         f'({", ".join(self.joints)}); allowed: one per joint, in that order, '
                         'or [] (the actuator range)')
