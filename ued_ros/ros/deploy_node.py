@@ -376,7 +376,11 @@ class DeployNode(LifecycleNode):
             return response
         ok, message = self.controller.reset(time.monotonic())
         response.success, response.message = ok, message
-        (self.get_logger().info if ok else self.get_logger().warning)(f'reset: {message}')
+        # rclpy refuses one call site logging at changing severities: one call per severity.
+        if ok:
+            self.get_logger().info(f'reset: {message}')
+        else:
+            self.get_logger().warning(f'reset refused: {message}')
         self._publish_diagnostics()
         return response
 
