@@ -82,8 +82,9 @@ def main() -> int:
         for p in params:
             argv += ['-p', p]
         log = open(os.path.join(tmp, f'{name}.log'), 'w')
+        # cwd: not the repository (python -m puts the cwd first on sys.path: --old-code).
         return subprocess.Popen(argv, env=penv, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, cwd=tmp)
 
     busy = [multiprocessing.Process(target=_busy, daemon=True) for _ in range(args.load)]
     for b in busy:
@@ -113,8 +114,10 @@ def main() -> int:
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
     try:
         deadline = time.monotonic() + 90.0
-        # Warm-up: both up and the deploy node OK (past its start-up WARN/ERROR).
-        while not (diags and diags[-1][1] == 0 and len(commands) > 250):
+        # Warm-up: both up and 250 commands received (past the start-up WARN/ERROR and the soft
+        # start; the old watchdog may never settle at OK under load, so OK is not waited for).
+        while not (diags and len(commands) > 250 and
+                   any(int(d[2].get('policy_commands', 0)) > 0 for d in diags)):
             if time.monotonic() > deadline or robot.poll() is not None or deploy.poll() is not None:
                 raise SystemExit(f'start-up failed; logs in {tmp}')
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -145,6 +148,12 @@ def main() -> int:
     window = [c for c in commands if t0 <= c[0] < t1]
     levels = [d[1] for d in diags if t0 <= d[0] < t1]
     flaps = sum(1 for a, b in zip(levels, levels[1:]) if a == 0 and b != 0)
+    timed = [(d[0], d[1]) for d in diags if d[0] < t1]
+    not_ok = 0.0
+    for (ta, la), (tb, _) in zip(timed, timed[1:] + [(t1, None)]):
+        lo, hi = max(ta, t0), min(tb, t1)
+        if hi > lo and la != 0:
+            not_ok += hi - lo
 
     def delta(key):
         try:
@@ -159,6 +168,9 @@ def main() -> int:
         'params': args.params, 'commands_received': len(window),
         'zero_commands_received': sum(z for _, z in window),
         'ok_to_warn_flaps': flaps, 'flaps_per_min': round(flaps / minutes, 2),
+        'level_changes': sum(1 for a, b in zip(levels, levels[1:]) if a != b),
+        'share_of_time_not_ok': round(not_ok / (t1 - t0), 3),
+        'commands_per_s': round(len(window) / (t1 - t0), 1),
         'safe_stale': delta('safe_stale'), 'safe_recovering': delta('safe_recovering'),
         'held_commands': delta('held_commands'), 'latch': last.get('latch', 'n/a'),
         'period_p99_ms': last.get('period_p99_ms'),
