@@ -16,8 +16,8 @@
 Safe commands (zero / hold / latched zero) bypass 3 and 4: stopping is never slowed down.
 
 :class:`EnvHealthRule` is the fall / attitude guard's test: the env's **own** health rule
-(Gymnasium's ``is_healthy`` of Hopper, Walker2d, Ant, Humanoid, evaluated on the state the robot
-reports through ``set_state``), so the guard honours the env's options (``healthy_z_range`` ...)
+(Gymnasium's ``is_healthy`` of Hopper, Walker2d, Ant, Humanoid, evaluated on the ``qpos`` /
+``qvel`` the robot reports), so the guard honours the env's options (``healthy_z_range`` ...)
 exactly as training did. Envs without one (HalfCheetah, Swimmer, InvertedPendulum) have no guard.
 
 :class:`WatchdogConfig` holds the staged watchdog's limits (the controller applies them): a state
@@ -254,7 +254,11 @@ class EnvHealthRule:
         """Whether the state is healthy by the env's rule (True without a rule)."""
         if not self.available:
             return True
-        self.unwrapped.set_state(np.asarray(qpos, np.float64), np.asarray(qvel, np.float64))
+        # Gymnasium's health rules read qpos / qvel only (state_vector, the torso height and
+        # angle): set them without set_state's mj_forward (a third of the cost per state).
+        data = self.unwrapped.data
+        data.qpos[:] = qpos
+        data.qvel[:] = qvel
         return bool(self.unwrapped.is_healthy)
 
     def close(self) -> None:
