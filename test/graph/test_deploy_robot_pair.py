@@ -107,7 +107,8 @@ def test_robot_killed_and_restarted_under_a_running_deploy(ros_env, tmp_path):
                        MAX_AGE + MARGIN + 2.0, 'deploy diagnostics WARN/ERROR after the kill')
         t_warn = next(t for t, level, _ in obs.diag if t > t_kill and level >= 1)
         assert t_warn - t_kill <= MAX_AGE + MARGIN, f'{t_warn - t_kill:.3f} s to WARN/ERROR'
-        obs.spin_for(0.5)
+        # A window of 0.5 s after the detection limit (t_warn may come well before it).
+        obs.spin_for(t_kill + MAX_AGE + MARGIN + 0.5 - time.monotonic())
         late = [c for t, c in obs.commands if t > t_kill + MAX_AGE + MARGIN]
         assert len(late) > 10, 'deploy must keep commanding (safe efforts) while blind'
         assert all(np.all(c == 0.0) for c in late), 'safe command is zero effort'
