@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from ued_ros.analysis import report as R
+from ued_ros.analysis import runs as RU
 from ued_ros.core import provenance as P
 
 needs_git = pytest.mark.skipif(shutil.which('git') is None, reason='no git on PATH')
@@ -77,27 +77,27 @@ def _run(root, name, commit, dirty=False, resumed=None):
     if resumed:
         info['resume_provenance'] = [{'git': {'commit': resumed, 'dirty': False}}]
     (run / 'run.json').write_text(json.dumps(info))
-    return R.load_run(run)
+    return RU.load_run(run)
 
 
 def test_report_warns_when_runs_come_from_different_commits(tmp_path):
     a, b = 'a' * 40, 'b' * 40
     same = [_run(tmp_path / 's', 'dr', a), _run(tmp_path / 's', 'plr', a)]
-    lines, warnings = R.provenance_lines(same)
+    lines, warnings = RU.provenance_lines(same)
     assert warnings == [] and lines[0].startswith('Hopper-v5_dr_s0: commit aaaaaaaaaaaa')
     mixed = same + [_run(tmp_path / 'm', 'accel', b)]
-    _, warnings = R.provenance_lines(mixed)
+    _, warnings = RU.provenance_lines(mixed)
     assert len(warnings) == 1 and '2 different commits' in warnings[0]
     assert 'bbbbbbbbbbbb: Hopper-v5_accel_s0' in warnings[0]
     # A resume from another commit, a run without provenance, a dirty checkout.
     resumed = _run(tmp_path / 'r', 'dr', a, resumed=b)
     assert resumed.commits == (a, b)
-    assert '2 different commits' in R.provenance_lines([resumed])[1][0]
+    assert '2 different commits' in RU.provenance_lines([resumed])[1][0]
     legacy = _run(tmp_path / 'l', 'dr', None)
     assert legacy.commits == ('unknown',)
-    assert 'unknown: Hopper-v5_dr_s0' in R.provenance_lines([same[0], legacy])[1][0]
+    assert 'unknown: Hopper-v5_dr_s0' in RU.provenance_lines([same[0], legacy])[1][0]
     dirty = _run(tmp_path / 'd', 'plr', a, dirty=True)
-    _, warnings = R.provenance_lines([same[0], dirty])
+    _, warnings = RU.provenance_lines([same[0], dirty])
     assert len(warnings) == 1 and 'dirty' in warnings[0] and 'Hopper-v5_plr_s0' in warnings[0]
 
 

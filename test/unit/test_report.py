@@ -7,11 +7,17 @@ import json
 import numpy as np
 import pytest
 
+from ued_ros.analysis import curves as CU
+from ued_ros.analysis import figures as F
+from ued_ros.analysis import labels as L
 from ued_ros.analysis import report as R
-from ued_test_helpers import write_csv
+from ued_ros.analysis import runs as RU
+from ued_ros.analysis import stats as ST
+from ued_ros.analysis import tables as TB
 from ued_ros.analysis import transfer as T
 from ued_ros.core.errors import ConfigError, LevelError, UnknownNameError
 from ued_ros.core.levels import level_space
+from ued_test_helpers import write_csv
 
 
 # --------------------------------------------------------------------------- normalisation
@@ -33,7 +39,7 @@ def _samples():
 
 
 def test_normalisation_matches_hand_computed_values():
-    t = R.score_tables(_samples(), algos=['dr', 'accel'], envs=['A', 'B', 'Swimmer-v5'],
+    t = TB.score_tables(_samples(), algos=['dr', 'accel'], envs=['A', 'B', 'Swimmer-v5'],
                        n_resamples=200)
     assert t.normalisers == {'A': 30.0, 'B': 4.0, 'Swimmer-v5': 50.0}
     assert t.cell('default', 'A', 'accel').mean == pytest.approx(1.0)
@@ -58,7 +64,7 @@ def test_normalisation_matches_hand_computed_values():
 
 
 def test_the_best_default_score_per_env_is_one():
-    t = R.score_tables(_samples(), n_resamples=100)
+    t = TB.score_tables(_samples(), n_resamples=100)
     for env in t.envs:
         means = [t.cell('default', env, a).mean for a in t.algos
                  if t.cell('default', env, a) is not None]
@@ -66,59 +72,59 @@ def test_the_best_default_score_per_env_is_one():
 
 
 def test_non_positive_best_default_has_no_normaliser():
-    assert R.normalisers({'E': {'dr': -5.0, 'plr': 0.0}, 'F': {'dr': 2.0}, 'G': {}}) == \
+    assert ST.normalisers({'E': {'dr': -5.0, 'plr': 0.0}, 'F': {'dr': 2.0}, 'G': {}}) == \
         pytest.approx({'E': float('nan'), 'F': 2.0, 'G': float('nan')}, nan_ok=True)
-    t = R.score_tables({('default', 'E', 'dr'): [np.array([-3.0, -1.0])]}, n_resamples=50)
+    t = TB.score_tables({('default', 'E', 'dr'): [np.array([-3.0, -1.0])]}, n_resamples=50)
     assert t.cell('default', 'E', 'dr') is None
     assert t.cell('default', 'E', 'dr', normalised=False).mean == pytest.approx(-2.0)
-    assert '| DR | n/a |' in R.tables_markdown(t)
+    assert '| DR | n/a |' in TB.tables_markdown(t)
 
 
 # --------------------------------------------------------------------------- IQM and CIs
 def test_iqm_of_known_data():
-    assert R.iqm(np.arange(1, 9)) == pytest.approx(4.5)            # mean of 3, 4, 5, 6
+    assert ST.iqm(np.arange(1, 9)) == pytest.approx(4.5)            # mean of 3, 4, 5, 6
     # 10 values: 2 cut at each end, the outliers never count.
-    assert R.iqm([-1000, 0, 1, 2, 3, 4, 5, 6, 7, 1000]) == pytest.approx(3.5)
-    np.testing.assert_allclose(R.iqm(np.array([[1, 2, 3, 4], [0, 0, 10, 10]]), axis=-1),
+    assert ST.iqm([-1000, 0, 1, 2, 3, 4, 5, 6, 7, 1000]) == pytest.approx(3.5)
+    np.testing.assert_allclose(ST.iqm(np.array([[1, 2, 3, 4], [0, 0, 10, 10]]), axis=-1),
                                [2.5, 5.0])
 
 
 def test_bootstrap_ci_over_rollouts_of_one_model():
     x = np.random.default_rng(0).normal(5.0, 1.0, size=400)
-    lo, hi, over = R.bootstrap_ci([x], 'mean', n_resamples=2000, seed=1)
+    lo, hi, over = ST.bootstrap_ci([x], 'mean', n_resamples=2000, seed=1)
     assert over == 'rollouts'
     assert lo < x.mean() < hi
     # Normal-theory half width 1.96 / sqrt(400) = 0.098.
     assert 0.15 < hi - lo < 0.25
-    assert R.bootstrap_ci([x], 'mean', n_resamples=2000, seed=1) == (lo, hi, over)
-    ilo, ihi, _ = R.bootstrap_ci([x], 'iqm', n_resamples=2000, seed=1)
-    assert ilo < R.iqm(x) < ihi
+    assert ST.bootstrap_ci([x], 'mean', n_resamples=2000, seed=1) == (lo, hi, over)
+    ilo, ihi, _ = ST.bootstrap_ci([x], 'iqm', n_resamples=2000, seed=1)
+    assert ilo < ST.iqm(x) < ihi
 
 
 def test_bootstrap_ci_resamples_models_not_rollouts():
     # Five models, each perfectly consistent: all uncertainty is between models.
     models = [np.full(10, float(m)) for m in (1, 2, 3, 4, 5)]
-    lo, hi, over = R.bootstrap_ci(models, 'mean', n_resamples=3000, seed=0)
+    lo, hi, over = ST.bootstrap_ci(models, 'mean', n_resamples=3000, seed=0)
     assert over == 'models'
     assert 1.0 <= lo < 3.0 < hi <= 5.0
     assert hi - lo > 1.0                 # rollout resampling would give a zero-width interval
     # Ragged models weigh equally (cut to the fewest rollouts).
-    lo2, hi2, _ = R.bootstrap_ci([np.full(3, 1.0), np.full(30, 5.0)], 'mean', n_resamples=500)
+    lo2, hi2, _ = ST.bootstrap_ci([np.full(3, 1.0), np.full(30, 5.0)], 'mean', n_resamples=500)
     assert lo2 == pytest.approx(1.0) and hi2 == pytest.approx(5.0)
 
 
 def test_bootstrap_ci_degenerate_inputs():
-    assert R.bootstrap_ci([np.full(10, 7.0)], 'mean', n_resamples=200) == (7.0, 7.0,
+    assert ST.bootstrap_ci([np.full(10, 7.0)], 'mean', n_resamples=200) == (7.0, 7.0,
                                                                           'rollouts')
-    lo, hi, over = R.bootstrap_ci([np.array([3.0])], 'mean')
+    lo, hi, over = ST.bootstrap_ci([np.array([3.0])], 'mean')
     assert over == 'none' and np.isnan(lo) and np.isnan(hi)
-    assert R.cell_stats([]) is None
+    assert ST.cell_stats([]) is None
     with pytest.raises(ConfigError, match="statistic 'median'"):
-        R.bootstrap_ci([np.ones(3)], 'median')
+        ST.bootstrap_ci([np.ones(3)], 'median')
 
 
 def test_cell_stats_pool_every_rollout():
-    s = R.cell_stats([np.array([1.0, 2.0, 3.0]), np.array([7.0])], n_resamples=100)
+    s = ST.cell_stats([np.array([1.0, 2.0, 3.0]), np.array([7.0])], n_resamples=100)
     assert (s.n_models, s.n_rollouts) == (2, 4)
     assert s.mean == pytest.approx(13.0 / 4.0)
     assert s.iqm == pytest.approx(2.5)
@@ -126,35 +132,35 @@ def test_cell_stats_pool_every_rollout():
 
 # --------------------------------------------------------------------------- tables
 def test_tables_have_every_algorithm_env_cell():
-    algos = list(R.PAPER_ALGOS)
-    envs = list(R.PAPER_ENVS)
+    algos = list(L.PAPER_ALGOS)
+    envs = list(L.PAPER_ENVS)
     rng = np.random.default_rng(3)
     samples = {}
-    for level in R.TABLE_LEVELS:
+    for level in L.TABLE_LEVELS:
         for env in envs:
             for algo in algos[:-1]:            # no CLUTR runs at all
                 samples[(level, env, algo)] = [rng.normal(100, 10, 10) for _ in range(2)]
-    t = R.score_tables(samples, algos=algos, envs=envs, n_resamples=50)
-    for table in R.TABLE_LEVELS:
+    t = TB.score_tables(samples, algos=algos, envs=envs, n_resamples=50)
+    for table in L.TABLE_LEVELS:
         assert [c.env for c in t.columns[table]] == envs
         for col in t.columns[table]:
             for algo in algos:
                 assert (table, col, algo) in t.normalised
                 assert (t.normalised[(table, col, algo)] is None) == (algo == 'clutr')
-    md = R.tables_markdown(t)
-    assert md.count('| CLUTR | — | — | — | — | — | — |') == 2 * len(R.TABLE_LEVELS)
+    md = TB.tables_markdown(t)
+    assert md.count('| CLUTR | — | — | — | — | — | — |') == 2 * len(L.TABLE_LEVELS)
     assert '| | Cheet | Ant | Swim | Hop | Walk | Hum |'.replace('| |', '|  |') in md
     for label in ('DR', 'PLR', 'PLR⊥', 'ACCEL', 'PAIRED', 'REPAIRED', 'CLUTR'):
-        assert md.count(f'| {label} |') == 2 * len(R.TABLE_LEVELS)
+        assert md.count(f'| {label} |') == 2 * len(L.TABLE_LEVELS)
 
 
 def test_csv_tables_are_complete(tmp_path):
-    t = R.score_tables(_samples(), algos=['dr', 'accel', 'plr'], envs=['A', 'B'],
+    t = TB.score_tables(_samples(), algos=['dr', 'accel', 'plr'], envs=['A', 'B'],
                        n_resamples=50)
-    R._write_tables_csv(t, tmp_path)
+    TB._write_tables_csv(t, tmp_path)
     with open(tmp_path / 'scores.csv') as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(R.TABLE_LEVELS) * 2 * 3
+    assert len(rows) == len(L.TABLE_LEVELS) * 2 * 3
     a = next(r for r in rows if (r['table'], r['env'], r['algo']) == ('level1', 'A', 'dr'))
     assert float(a['mean']) == pytest.approx(0.25) and float(a['raw_mean']) == 7.5
     with open(tmp_path / 'table_default.csv') as f:
@@ -167,26 +173,26 @@ def test_csv_tables_are_complete(tmp_path):
 @pytest.mark.parametrize('n,window', [(100, 29), (29, 29), (28, 27), (10, 9), (6, 5), (5, 5),
                                       (4, None), (3, None), (1, None), (0, None)])
 def test_savgol_window_shrinks_to_the_largest_odd_above_the_order(n, window):
-    assert R.savgol_window(n) == window
+    assert CU.savgol_window(n) == window
 
 
 def test_smooth_keeps_cubics_and_leaves_short_series_alone():
     x = np.linspace(-1, 1, 60)
     cubic = 2 * x ** 3 - x + 0.5
-    y, w = R.smooth(cubic)
+    y, w = CU.smooth(cubic)
     assert w == 29
     np.testing.assert_allclose(y, cubic, atol=1e-9)    # SG of order 3 preserves cubics
-    y, w = R.smooth(cubic[:9] + np.array([0, 1, 0, 1, 0, 1, 0, 1, 0]))
+    y, w = CU.smooth(cubic[:9] + np.array([0, 1, 0, 1, 0, 1, 0, 1, 0]))
     assert w == 9
     short = np.array([1.0, 5.0, 2.0])
-    y, w = R.smooth(short)
+    y, w = CU.smooth(short)
     assert w is None and np.array_equal(y, short) and y is not short
     with pytest.raises(ConfigError, match='odd window'):
-        R.savgol_window(10, window=28)
+        CU.savgol_window(10, window=28)
 
 
 def test_bin_series():
-    centres, means = R.bin_series(np.array([0, 5, 10, 35, np.nan]),
+    centres, means = CU.bin_series(np.array([0, 5, 10, 35, np.nan]),
                                   np.array([1.0, 3.0, 5.0, 7.0, 9.0]), 10)
     np.testing.assert_allclose(centres, [5, 15, 25, 35])
     np.testing.assert_allclose(means, [2.0, 5.0, np.nan, 7.0])
@@ -195,12 +201,12 @@ def test_bin_series():
 def test_aggregate_curves_align_seeds():
     a = (np.array([0, 10, 20]), np.array([0.0, 10.0, 20.0]))
     b = (np.array([0, 20]), np.array([2.0, 22.0]))               # 12 at step 10 by interp
-    c = R.aggregate_curves([a, b], n_resamples=200)
+    c = CU.aggregate_curves([a, b], n_resamples=200)
     np.testing.assert_allclose(c['step'], [0, 10, 20])
     np.testing.assert_allclose(c['mean'], [1.0, 11.0, 21.0])
     np.testing.assert_allclose(c['n'], [2, 2, 2])
     assert np.all(c['lo'] <= c['mean']) and np.all(c['mean'] <= c['hi'])
-    one = R.aggregate_curves([a, (np.array([0]), np.array([4.0]))], n_resamples=100)
+    one = CU.aggregate_curves([a, (np.array([0]), np.array([4.0]))], n_resamples=100)
     assert one['n'].tolist() == [2, 1, 1] and np.isnan(one['lo'][1:]).all()
 
 
@@ -326,7 +332,7 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
             _synthetic_run(runs_dir, algo, seed, rng=rng,
                            commit='d' * 40 if (algo, seed) == ('dr', 1) else 'c' * 40)
     _synthetic_run(runs_dir, 'plr', 0, finished=False, rng=rng)
-    runs = [R.load_run(p) for p in R.find_runs([tmp_path])]
+    runs = [RU.load_run(p) for p in RU.find_runs([tmp_path])]
     assert len(runs) == 5
     rep = R.build_report(runs, tmp_path / 'report', algos=['dr', 'plr', 'accel'],
                          envs=['Hopper-v5'], n_resamples=200)
@@ -341,7 +347,7 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
     assert max(rep.tables.cell('default', 'Hopper-v5', a).mean for a in ('dr', 'accel')) == \
         pytest.approx(1.0)
     with open(out / 'scores.csv') as f:
-        assert len(list(csv.DictReader(f))) == len(R.TABLE_LEVELS) * 3
+        assert len(list(csv.DictReader(f))) == len(L.TABLE_LEVELS) * 3
     manifest = json.loads((out / 'manifest.json').read_text())
     assert {r['name'] for r in manifest['runs']} == {r.name for r in runs}
     by_name = {r['name']: r for r in manifest['runs']}
@@ -367,18 +373,18 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
     assert {r['param'] for r in trend} == {'gravity', 'gear_scale'}
     assert {r['window'] for r in trend} == {'29'}          # 40 bins of 100 steps
     # The report's copies are not mistaken for runs when the directory is scanned again.
-    assert len(R.find_runs([tmp_path])) == 5
+    assert len(RU.find_runs([tmp_path])) == 5
 
 
 def test_find_runs_errors(tmp_path):
     with pytest.raises(ConfigError, match='no run directory'):
-        R.find_runs([tmp_path])
+        RU.find_runs([tmp_path])
     with pytest.raises(ConfigError, match='is not a directory'):
-        R.find_runs([tmp_path / 'nope'])
+        RU.find_runs([tmp_path / 'nope'])
     (tmp_path / 'r').mkdir()
     (tmp_path / 'r' / 'run.json').write_text('{"env": "Hopper-v5"}')
     with pytest.raises(ConfigError, match='run.json'):
-        R.load_run(tmp_path / 'r')
+        RU.load_run(tmp_path / 'r')
 
 
 # --------------------------------------------------------------------------- sweep planning
@@ -436,14 +442,14 @@ def test_level_trends_have_one_panel_per_varied_parameter(tmp_path, monkeypatch)
                [['protagonist', 0, i, i + 1, 'dr', 1, rng.uniform(0.7, 1.3),
                  rng.uniform(0.7, 1.3), rng.uniform(0.7, 1.3), int(rng.integers(3)),
                  rng.uniform(0, 0.05)] for i in range(n)])
-    trends = R._level_trends([R.load_run(run)], 'protagonist')
+    trends = R._level_trends([RU.load_run(run)], 'protagonist')
     by_param, specs, _ = trends['Hopper-v5']
     assert list(by_param) == names
     delay = by_param['action_delay']['dr']['raw']
     assert delay.size and np.all((0 <= delay) & (delay <= 2))
     figures = []
-    monkeypatch.setattr(R, '_finish', lambda fig, *a, **k: figures.append(fig))
-    R.plot_level_trends('Hopper-v5', by_param, specs, tmp_path / 'trend.png', 100.0)
+    monkeypatch.setattr(F, '_finish', lambda fig, *a, **k: figures.append(fig))
+    F.plot_level_trends('Hopper-v5', by_param, specs, tmp_path / 'trend.png', 100.0)
     axes = [ax for ax in figures[0].axes if ax.get_visible()]
     assert [ax.get_title() for ax in axes] == [f'Hopper-v5: {p}' for p in names]
     assert axes[3].get_ylabel() == 'action_delay [control periods]'

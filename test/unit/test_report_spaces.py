@@ -2,7 +2,10 @@
 
 import json
 
+from ued_ros.analysis import figures as F
+from ued_ros.analysis import labels as L
 from ued_ros.analysis import report as R
+from ued_ros.analysis import runs as RU
 
 
 def _run(root, name, varied=None):
@@ -14,7 +17,7 @@ def _run(root, name, varied=None):
         f'/**/teacher:\n  ros__parameters:\n    varied: {json.dumps(varied)}\n'
     (run / 'params.yaml').write_text('/**/policy:\n  ros__parameters:\n    eval_interval: 100\n'
                                      + teacher)
-    return R.load_run(run)
+    return RU.load_run(run)
 
 
 def test_training_space_names_the_preset_or_the_parameters(tmp_path):
@@ -34,9 +37,9 @@ def test_space_rows_split_an_algorithm_by_level_space(tmp_path):
     runs = R.space_rows([_run(tmp_path, 'a'), _run(tmp_path, 'b', ['sim2real'])])
     assert [r.algo for r in runs] == ['dr', 'dr@sim2real']
     assert runs[1].name == 'Hopper-v5_dr@sim2real_s0'
-    assert R.algo_label('dr@sim2real') == 'DR @sim2real'
-    assert R.algo_label('plr_robust') == 'PLR⊥'
+    assert L.algo_label('dr@sim2real') == 'DR @sim2real'
+    assert L.algo_label('plr_robust') == 'PLR⊥'
     # Rows of another space follow their algorithm, in the paper's order.
-    assert R._order(['accel', 'dr@sim2real', 'accel@sim2real', 'dr', 'zzz'], R.PAPER_ALGOS) == (
+    assert L._order(['accel', 'dr@sim2real', 'accel@sim2real', 'dr', 'zzz'], L.PAPER_ALGOS) == (
         'dr', 'dr@sim2real', 'accel', 'accel@sim2real', 'zzz')
-    assert R._color('dr') != R._color('dr@sim2real')
+    assert F._color('dr') != F._color('dr@sim2real')

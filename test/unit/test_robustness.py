@@ -172,7 +172,8 @@ def test_report_section_tables_and_heatmaps(tmp_path):
 
 
 def test_build_report_adds_the_section_and_robustness_csv(tmp_path):
-    from ued_ros.analysis.report import build_report, load_run
+    from ued_ros.analysis.report import build_report
+    from ued_ros.analysis.runs import load_run
 
     run = tmp_path / 'runs' / 'Hopper-v5_dr_s0'
     (run / 'checkpoints').mkdir(parents=True)
@@ -251,7 +252,7 @@ def test_bad_cli_input_is_one_error_line_and_exit_2(tmp_path, capsys, extra, fra
 def test_sweep_worker_evaluates_once_and_then_keeps_the_result(tmp_path, capsys):
     pytest.importorskip('mujoco')
     from ued_ros.cli.robustness import ensure_robustness, evaluate_quiet
-    from ued_ros.analysis.report import load_run
+    from ued_ros.analysis.runs import load_run
 
     run = _tiny_run(tmp_path)
     ok, text = evaluate_quiet(str(run), 'protagonist', 2, 1)

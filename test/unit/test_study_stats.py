@@ -9,10 +9,14 @@ import re
 import numpy as np
 import pytest
 
+from ued_ros.analysis import labels as L
 from ued_ros.analysis import paper as P
 from ued_ros.analysis import report as R
-from ued_test_helpers import write_csv
+from ued_ros.analysis import runs as RU
+from ued_ros.analysis import stats as ST
 from ued_ros.analysis import study as S
+from ued_ros.analysis import tables as T
+from ued_test_helpers import write_csv
 
 PAPER_TEXT = pathlib.Path('/work/shared/reference/paper-beyond-discrete-environments.txt')
 
@@ -22,8 +26,8 @@ def test_run_scores_and_their_iqm_by_hand():
     # Run scores (mean of each seed's rollouts): 1, 3, 3, 10, 0. Sorted 0 1 3 3 10; the 25 %
     # trim cuts int(0.25 * 5) = 1 from each end: IQM = (1 + 3 + 3) / 3 = 7/3.
     per_seed = [[1.0, 1.0], [2.0, 4.0], [3.0, 3.0], [10.0, 10.0], [0.0, 0.0]]
-    np.testing.assert_allclose(R.run_scores(per_seed), [1, 3, 3, 10, 0])
-    s = R.cell_stats(per_seed, n_resamples=500)
+    np.testing.assert_allclose(ST.run_scores(per_seed), [1, 3, 3, 10, 0])
+    s = ST.cell_stats(per_seed, n_resamples=500)
     assert s.run_scores == (1.0, 3.0, 3.0, 10.0, 0.0)
     assert s.run_iqm == pytest.approx(7 / 3)
     assert s.run_iqm_lo <= s.run_iqm <= s.run_iqm_hi
@@ -36,7 +40,7 @@ def test_run_scores_and_their_iqm_by_hand():
     assert half.run_iqm == pytest.approx(7 / 6) and half.run_iqm_hi == s.run_iqm_hi / 2
     # Several tasks: the IQM of the runs x tasks matrix flattened (rliable's aggregate_iqm):
     # 1..8 cut 2 at each end -> (3 + 4 + 5 + 6) / 4.
-    assert R.iqm_of_runs(np.array([1, 2, 3, 4.0]), np.array([5, 6, 7, 8.0])) == \
+    assert ST.iqm_of_runs(np.array([1, 2, 3, 4.0]), np.array([5, 6, 7, 8.0])) == \
         pytest.approx(4.5)
 
 
@@ -44,14 +48,14 @@ def test_run_scores_and_their_iqm_by_hand():
 def test_stratified_bootstrap_ci_contains_the_point_and_collapses_for_identical_runs():
     rng = np.random.default_rng(0)
     x = rng.normal(1.0, 0.2, 8)
-    lo, hi = R.stratified_bootstrap_ci([x], R.iqm_of_runs, n_resamples=2000)
-    assert lo < R.iqm(x) < hi
-    assert R.stratified_bootstrap_ci([x], R.iqm_of_runs, n_resamples=2000) == (lo, hi)
-    lo7, hi7 = R.stratified_bootstrap_ci([np.full(5, 0.7)], R.iqm_of_runs)
+    lo, hi = ST.stratified_bootstrap_ci([x], ST.iqm_of_runs, n_resamples=2000)
+    assert lo < ST.iqm(x) < hi
+    assert ST.stratified_bootstrap_ci([x], ST.iqm_of_runs, n_resamples=2000) == (lo, hi)
+    lo7, hi7 = ST.stratified_bootstrap_ci([np.full(5, 0.7)], ST.iqm_of_runs)
     assert lo7 == hi7 == pytest.approx(0.7)            # zero width: every resample the same
-    lo1, hi1 = R.stratified_bootstrap_ci([np.array([0.7])], R.iqm_of_runs)
+    lo1, hi1 = ST.stratified_bootstrap_ci([np.array([0.7])], ST.iqm_of_runs)
     assert np.isnan(lo1) and np.isnan(hi1)             # one seed: nothing to resample
-    s = R.cell_stats([[2.0, 2.0]] * 5, n_resamples=200)
+    s = ST.cell_stats([[2.0, 2.0]] * 5, n_resamples=200)
     assert (s.run_iqm_lo, s.run_iqm, s.run_iqm_hi) == (2.0, 2.0, 2.0)
 
 
@@ -60,8 +64,8 @@ def test_the_bootstrap_resamples_within_each_stratum():
     # three draws from {10, 10, 11}: sorted 0 0 0 a b c, IQM (cut 1 each end) = (a + b) / 4
     # with a <= b the smaller two, so it lies in [5, 5.5]. Resampling the six runs pooled
     # would also draw six zeros (IQM 0) or no zero at all (IQM >= 10).
-    lo, hi = R.stratified_bootstrap_ci([np.zeros(3), np.array([10.0, 10.0, 11.0])],
-                                       R.iqm_of_runs, n_resamples=3000)
+    lo, hi = ST.stratified_bootstrap_ci([np.zeros(3), np.array([10.0, 10.0, 11.0])],
+                                       ST.iqm_of_runs, n_resamples=3000)
     assert 5.0 <= lo <= hi <= 5.5 and hi > lo
 
 
@@ -70,29 +74,29 @@ def test_probability_of_improvement_by_hand():
     x, y = np.array([1.0, 2.0, 3.0]), np.array([2.0, 2.0, 0.0])
     # Pairs (x_i, y_j): x=1 beats 0 (1); x=2 ties 2, 2 and beats 0 (1 + 2 ties); x=3 beats all
     # (3). (5 + 2 / 2) / 9 = 6/9.
-    assert S.probability_of_improvement([x], [y]) == pytest.approx(6 / 9)
-    assert S.probability_of_improvement([y], [x]) == pytest.approx(3 / 9)   # 1 - 6/9
-    assert S.probability_of_improvement([x], [x]) == pytest.approx(0.5)
+    assert ST.probability_of_improvement([x], [y]) == pytest.approx(6 / 9)
+    assert ST.probability_of_improvement([y], [x]) == pytest.approx(3 / 9)   # 1 - 6/9
+    assert ST.probability_of_improvement([x], [x]) == pytest.approx(0.5)
     # Two tasks: the second is lost outright (0), the mean over tasks is (6/9 + 0) / 2.
-    assert S.probability_of_improvement([x, np.zeros(2)], [y, np.ones(4)]) == \
+    assert ST.probability_of_improvement([x, np.zeros(2)], [y, np.ones(4)]) == \
         pytest.approx(3 / 9)
     from scipy.stats import mannwhitneyu
 
     u = mannwhitneyu(x, y, alternative='greater').statistic     # rliable's computation
-    assert S.probability_of_improvement([x], [y]) == pytest.approx(u / 9)
-    p, lo, hi = S.poi_ci([x], [y], n_resamples=2000)
+    assert ST.probability_of_improvement([x], [y]) == pytest.approx(u / 9)
+    p, lo, hi = ST.poi_ci([x], [y], n_resamples=2000)
     assert p == pytest.approx(6 / 9) and 0.0 <= lo <= p <= hi <= 1.0
     # Vectorised over resamples: a (2, 3) batch of X against one Y.
-    np.testing.assert_allclose(S.poi_statistic(np.stack([x, y]), y[None]), [6 / 9, 0.5])
+    np.testing.assert_allclose(ST.poi_statistic(np.stack([x, y]), y[None]), [6 / 9, 0.5])
     with pytest.raises(ValueError, match='same'):
-        S.probability_of_improvement([x], [y, y])
+        ST.probability_of_improvement([x], [y, y])
 
 
 # --------------------------------------------------------------------------- paper numbers
 def test_paper_numbers_hold_the_hopper_column_of_tables_4_to_6():
     hop = {(lv, a): v for (lv, e, a), v in P.PAPER_SCORES.items() if e == 'Hopper-v5'}
     assert set(hop) == {(lv, a) for lv in ('level1', 'level2', 'level3')
-                        for a in R.PAPER_ALGOS}
+                        for a in L.PAPER_ALGOS}
     # Table 5, row "REPAIRED\t0.62\t0.81\t0.84\t0.73\t0.71\t0.58": Hop (4th column) 0.73.
     assert P.paper_score('level2', 'Hopper-v5', 'repaired') == 0.73
     # Table 6, row "CLUTR\t0.20\t0.23\t0.25\t0.21\t0.20\t0.14": Hop 0.21.
@@ -112,10 +116,10 @@ def test_paper_numbers_and_quotes_match_the_paper_text():
     found = 0
     for level, (number, caption) in P.PAPER_TABLES.items():
         i = lines.index(f'Table {number}: {caption}')
-        assert lines[i + 2].split('\t')[1:] == [R.env_label(e) for e in R.PAPER_ENVS]
+        assert lines[i + 2].split('\t')[1:] == [L.env_label(e) for e in L.PAPER_ENVS]
         for row in lines[i + 3:i + 10]:
             name, *values = row.split('\t')
-            for env, v in zip(R.PAPER_ENVS, values):
+            for env, v in zip(L.PAPER_ENVS, values):
                 assert P.paper_score(level, env, labels[name]) == float(v)
                 found += 1
     assert found == len(P.PAPER_SCORES) == 126
@@ -139,13 +143,13 @@ def _tables(level_means, spread=None, seeds=5, noise=1.0, env='Hopper-v5'):
     """Score tables: algo -> score on levels 2-3 (default 100 for every algorithm)."""
     rng = np.random.default_rng(7)
     samples = {}
-    for algo in R.PAPER_ALGOS:
-        for level in R.TABLE_LEVELS:
+    for algo in L.PAPER_ALGOS:
+        for level in L.TABLE_LEVELS:
             mean = level_means.get(algo, 100.0) if level in ('level2', 'level3') else 100.0
             sd = (spread or {}).get(algo, noise) if level == 'default' else noise
             samples[(level, env, algo)] = [np.full(10, rng.normal(mean, sd))
                                            for _ in range(seeds)]
-    return R.score_tables(samples, n_resamples=200)
+    return T.score_tables(samples, n_resamples=200)
 
 
 def _claim(key):
@@ -186,11 +190,11 @@ def test_claims_without_enough_runs_are_not_resolvable():
     (res,) = S.check_claims(one_seed, [_claim('accel_best_levels_2_3')], n_resamples=100)
     assert res.verdict == S.UNRESOLVED and 'fewer than 2 seeds' in res.numbers
     # REPAIRED-on-Hopper applies to Hopper only; no REPAIRED runs -> not resolvable.
-    t = R.score_tables({(lv, 'Hopper-v5', 'dr'): [np.ones(3)] * 3 for lv in R.TABLE_LEVELS},
+    t = T.score_tables({(lv, 'Hopper-v5', 'dr'): [np.ones(3)] * 3 for lv in L.TABLE_LEVELS},
                        n_resamples=50)
     (res,) = S.check_claims(t, [_claim('repaired_best_hopper')], n_resamples=50)
     assert res.verdict == S.UNRESOLVED and res.numbers == 'no runs of REPAIRED'
-    w = R.score_tables({(lv, 'Walker2d-v5', 'dr'): [np.ones(3)] * 3 for lv in R.TABLE_LEVELS},
+    w = T.score_tables({(lv, 'Walker2d-v5', 'dr'): [np.ones(3)] * 3 for lv in L.TABLE_LEVELS},
                        n_resamples=50)
     assert S.check_claims(w, [_claim('repaired_best_hopper')]) == []
 
@@ -222,7 +226,7 @@ def _run(root, algo, seed, rng, learn_share=1.0):
                [[100 * (i + 1), 0, i, int(i < n_learn), 1.0, 100] for i in range(40)])
     shift = {'accel': 40.0, 'clutr': -40.0}.get(algo, 0.0)
     levels = {k: {'returns': rng.normal(300 - 50 * j + shift * (j > 0), 5, 10).tolist()}
-              for j, k in enumerate(R.TABLE_LEVELS)}
+              for j, k in enumerate(L.TABLE_LEVELS)}
     (run / 'transfer.json').write_text(json.dumps({
         'format': TRANSFER_FORMAT, 'env': 'Hopper-v5', 'checkpoint_steps': 4000,
         'updates_run': 1000 * (n_learn // 10), 'seconds': 6.0, 'levels': levels}))
@@ -240,7 +244,7 @@ def test_report_writes_the_study_sections(tmp_path):
              'load': {'start': [3, 2, 1], 'end': [5, 4, 3], 'samples': 4, 'min': 3.0,
                       'mean': 4.0, 'max': 5.0, 'cpus': 2}},
             {'started': '2026-01-02T00:00:00+0000', 'wall_s': 50.0, 'load': None}]}))
-    runs = [R.load_run(p) for p in R.find_runs([tmp_path / 'runs'])]
+    runs = [RU.load_run(p) for p in RU.find_runs([tmp_path / 'runs'])]
     rep = R.build_report(runs, tmp_path / 'report', n_resamples=300)
     md = (tmp_path / 'report' / 'report.md').read_text()
     for heading in ('## Probability of improvement over DR', "## The paper's claims, checked",
@@ -298,33 +302,33 @@ def test_sweep_json_keeps_every_invocation(tmp_path):
 
 def test_seeds_can_separate_by_hand():
     # Exact chance of a complete separation: 1 / C(n_x + n_y, n_x); 95 % two-sided needs < 2.5 %.
-    assert not S.seeds_can_separate(2, 3)  # 1 / 10
-    assert not S.seeds_can_separate(3, 3)  # 1 / 20
-    assert not S.seeds_can_separate(3, 4)  # 1 / 35 = 2.9 %
-    assert S.seeds_can_separate(4, 4)      # 1 / 70
-    assert S.seeds_can_separate(3, 5)      # 1 / 56
-    assert S.seeds_can_separate(5, 5)      # 1 / 252
-    assert not S.seeds_can_separate(0, 5)
+    assert not ST.seeds_can_separate(2, 3)  # 1 / 10
+    assert not ST.seeds_can_separate(3, 3)  # 1 / 20
+    assert not ST.seeds_can_separate(3, 4)  # 1 / 35 = 2.9 %
+    assert ST.seeds_can_separate(4, 4)      # 1 / 70
+    assert ST.seeds_can_separate(3, 5)      # 1 / 56
+    assert ST.seeds_can_separate(5, 5)      # 1 / 252
+    assert not ST.seeds_can_separate(0, 5)
 
 
 def test_a_complete_separation_of_two_and_three_seeds_is_not_a_verdict():
     # REPAIRED's 2 seeds below all 3 of DR's on levels 2-3: P = 0 with CI [0, 0], yet 1 in 10
     # orderings of 5 seeds is such a separation by chance.
     samples = {}
-    for lv in R.TABLE_LEVELS:
+    for lv in L.TABLE_LEVELS:
         samples[(lv, 'Hopper-v5', 'dr')] = [np.full(10, v) for v in (500.0, 600.0, 700.0)]
         samples[(lv, 'Hopper-v5', 'repaired')] = [np.full(10, v) for v in (100.0, 200.0)]
-    t = R.score_tables(samples, n_resamples=200)
+    t = T.score_tables(samples, n_resamples=200)
     (res,) = S.check_claims(t, [_claim('repaired_best_hopper')], n_resamples=200)
     assert res.details[0]['lo'] == res.details[0]['hi'] == 0.0
     assert res.verdict == S.UNRESOLVED
     assert 'contradicted by the CIs alone' in res.numbers
     assert '2 seed(s) of REPAIRED' in res.numbers
     # With 4 + 4 seeds the same separation is a verdict.
-    for lv in R.TABLE_LEVELS:
+    for lv in L.TABLE_LEVELS:
         samples[(lv, 'Hopper-v5', 'dr')] = [np.full(10, v) for v in (500.0, 600.0, 700.0, 800.0)]
         samples[(lv, 'Hopper-v5', 'repaired')] = [np.full(10, v) for v in (100.0, 200.0, 300.0,
                                                                            400.0)]
-    t = R.score_tables(samples, n_resamples=200)
+    t = T.score_tables(samples, n_resamples=200)
     (res,) = S.check_claims(t, [_claim('repaired_best_hopper')], n_resamples=200)
     assert res.verdict == S.CONTRADICTED

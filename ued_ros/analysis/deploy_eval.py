@@ -77,7 +77,7 @@ def summarize_cell(cell: Cell, returns: Sequence[float], lengths: Sequence[int],
                    fell: Sequence[bool], lockstep_returns: Sequence[float],
                    extra: 'Mapping[str, Any] | None' = None) -> dict[str, Any]:
     """JSON-ready statistics of one cell: mean [95 % bootstrap CI], ratio to lockstep."""
-    from ued_ros.analysis.report import cell_stats
+    from ued_ros.analysis.stats import cell_stats
 
     stats = cell_stats([returns])
     lock = float(np.mean(lockstep_returns)) if len(lockstep_returns) else math.nan
@@ -112,7 +112,7 @@ def write_result(path: 'str | os.PathLike[str]', result: Mapping[str, Any]) -> N
     """Write ``result`` as JSON atomically, and its table beside it (``.md``)."""
     path = pathlib.Path(path)
     tmp = path.with_suffix('.json.tmp')
-    from ued_ros.analysis.report import json_safe
+    from ued_ros.analysis.runs import json_safe
 
     tmp.write_text(json.dumps(json_safe(dict(result)), indent=1))
     os.replace(tmp, path)
@@ -183,7 +183,8 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     real-time mean [95 % bootstrap CI, over seeds when there are two or more], the lockstep mean
     and their ratio. Returns ``([], [])`` when no run has a deploy_eval.json.
     """
-    from ued_ros.analysis.report import algo_label, cell_stats
+    from ued_ros.analysis.labels import algo_label
+    from ued_ros.analysis.stats import cell_stats
 
     pooled: dict[tuple, dict[str, Any]] = {}
     for env, algo, run_dir in run_dirs:
@@ -249,7 +250,7 @@ without latency or noise."""
 
 def _seed_stat(values: Sequence[float]) -> 'tuple[float, float, float]':
     """Mean and 95 % bootstrap CI over seeds of one value per seed (NaN where none)."""
-    from ued_ros.analysis.report import cell_stats
+    from ued_ros.analysis.stats import cell_stats
 
     vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
     stats = cell_stats([[v] for v in vals]) if vals else None
@@ -341,7 +342,7 @@ def gap_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']],
     def ci(t: 'tuple[float, float, float] | None', digits: int = 2) -> str:
         return '–' if t is None else f'{_f(t[0], digits)} [{_f(t[1], digits)}, {_f(t[2], digits)}]'
 
-    from ued_ros.analysis.report import algo_label
+    from ued_ros.analysis.labels import algo_label
 
     lines = ['## Sim-to-real gap over the deploy-eval cells', '',
              f'Per seed, each cell\'s mean real-time return divided by that seed\'s return on '

@@ -41,7 +41,7 @@ per algorithm (mean over seeds of each level's mean return; divided by the score
 normaliser when there is one, else raw; one colour scale for all algorithms of the env) and a
 table per algorithm: mean over levels, worst level and CVaR@10 %, each the mean over seeds of
 the per-seed statistic with a 95 % bootstrap CI over seeds
-(:func:`ued_ros.analysis.report.cell_stats`).
+(:func:`ued_ros.analysis.stats.cell_stats`).
 
 Pure Python: no rclpy.
 """
@@ -58,6 +58,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ued_ros.analysis.stats import CVAR_FRACTION, cvar, cvar_count
 from ued_ros.core.errors import CheckpointError, ConfigError, LevelError
 from ued_ros.core.levels import Level, LevelSpace, level_space
 
@@ -90,8 +91,6 @@ DEFAULT_POINTS = 7
 """Grid points per axis (7 x 7 = 49 levels)."""
 DEFAULT_EPISODES = 3
 """Rollouts per grid level and model."""
-CVAR_FRACTION = 0.10
-"""CVaR level: the mean of the worst ceil(10 % of levels) level means."""
 MAX_AXES = 2
 """Parameters a grid may span (a heat-map has two axes)."""
 PROTAGONIST = 'protagonist'
@@ -228,26 +227,6 @@ def plan_grid(space: LevelSpace, params: 'str | Sequence[str] | None' = None,
     return Grid(space.env_id, tuple(names), tuple(axis_points(s, points) for s in specs))
 
 
-# ------------------------------------------------------------------------------- statistics
-def cvar_count(n_levels: int, fraction: float = CVAR_FRACTION) -> int:
-    """How many of ``n_levels`` the CVaR averages: ``ceil(fraction x n)``, at least 1.
-
-    (49 levels at 10 %: 5; 10 levels: 1; 30 levels: 3, not the 4 that ``ceil`` of the float
-    ``0.1 * 30 = 3.0000000000000004`` would give.)
-    """
-    if not 0.0 < fraction <= 1.0:
-        raise ConfigError(f'CVaR fraction {fraction!r}; allowed: a number in (0, 1]')
-    return max(1, math.ceil(round(fraction * int(n_levels), 9)))
-
-
-def cvar(values: 'Sequence[float] | np.ndarray', fraction: float = CVAR_FRACTION) -> float:
-    """CVaR (lower tail): the mean of the worst ``ceil(fraction x n)`` of ``values``."""
-    v = np.sort(np.asarray(values, dtype=np.float64).ravel())
-    if not v.size:
-        return math.nan
-    return float(v[:cvar_count(v.size, fraction)].mean())
-
-
 def summarize(levels: Mapping[str, Mapping[str, Any]], grid_params: Sequence[str],
               default_mean: 'float | None' = None,
               fraction: float = CVAR_FRACTION) -> dict[str, Any]:
@@ -318,7 +297,7 @@ def robustness_path(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONIST) 
 
 def write_robustness(path: 'str | os.PathLike[str]', result: Mapping[str, Any]) -> pathlib.Path:
     """Write ``result`` as JSON atomically (NaN as null)."""
-    from ued_ros.analysis.report import json_safe
+    from ued_ros.analysis.runs import json_safe
 
     path = pathlib.Path(path)
     tmp = path.with_name(path.name + '.tmp')
@@ -510,13 +489,14 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     episodes), computed from the run's checkpoint as it is now, enter; others are listed as
     left out. Each run (seed) gives per-level mean returns; per algorithm the table shows, for the mean over levels, the worst level and
     CVaR@10 %, the mean over seeds of the per-seed value with a 95 % bootstrap CI over seeds
-    (:func:`~ued_ros.analysis.report.cell_stats`; 'none' with one seed). Values are divided by
+    (:func:`~ued_ros.analysis.stats.cell_stats`; 'none' with one seed). Values are divided by
     ``normalisers[env]`` (the score tables' best default-level mean) when it is a positive
     finite number, else raw returns. Writes ``robustness_<env>.png`` into ``out_dir``: one
     heat-map per algorithm of the seed-mean level means, one colour scale per env. Returns
     ``([], [], [])`` when no run has a robustness result.
     """
-    from ued_ros.analysis.report import PAPER_ALGOS, PAPER_ENVS, _order, algo_label, cell_stats
+    from ued_ros.analysis.labels import PAPER_ALGOS, PAPER_ENVS, _order, algo_label
+    from ued_ros.analysis.stats import cell_stats
     from ued_ros.analysis.transfer import checkpoint_path, computed_from
 
     out = pathlib.Path(out_dir)
@@ -655,7 +635,8 @@ def _plot_heatmaps(env: str, grid: Mapping[str, Any], maps: Mapping[str, np.ndar
     """One panel per algorithm; shared colour scale; default level and training box marked."""
     from matplotlib.patches import Rectangle
 
-    from ued_ros.analysis.report import _new_figure, algo_label
+    from ued_ros.analysis.figures import _new_figure
+    from ued_ros.analysis.labels import algo_label
 
     params = list(grid['params'])
     axes_v = [np.asarray(a, dtype=np.float64) for a in grid['axes']]

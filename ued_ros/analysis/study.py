@@ -5,14 +5,14 @@ Pure Python (numpy, scipy): no rclpy. :func:`build` is what ``ued-ros report`` (
 :func:`ued_ros.analysis.report.build_report`) writes after the robustness section.
 
 Statistics (rliable's method, Agarwal et al. 2021, computed with ``scipy.stats.bootstrap``
-through :func:`ued_ros.analysis.report.stratified_bootstrap_ci`; the ``rliable`` package itself
+through :func:`ued_ros.analysis.stats.stratified_bootstrap_ci`; the ``rliable`` package itself
 is not a dependency: rliable 1.2.0 pulls arch, statsmodels, pandas, seaborn, formulaic, patsy
 and absl-py, about 170 MB the project does not otherwise need, and as pip resolves it today
 (pandas 3) its import fails in arch 7.2; with pandas < 3 it gives the same IQM, probability of
 improvement and CIs as this code, to Monte Carlo error):
 
 - A **run's score** in a cell is the mean of its normalised rollouts; a cell's runs are its
-  seeds (:func:`ued_ros.analysis.report.run_scores`).
+  seeds (:func:`ued_ros.analysis.stats.run_scores`).
 - **Probability of improvement** P(X > Y) on one task (a level of one env) is the probability
   that a random run of X scores higher than a random run of Y, ties counting 1/2 (the
   Mann-Whitney U statistic over n_X x n_Y); over several tasks it is the mean of the per-task
@@ -56,6 +56,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ued_ros.analysis.paper import PAPER_CLAIMS, PAPER_CONFIG, Claim, paper_score, paper_table_ref
+from ued_ros.analysis.stats import (_spread_alone, _spread_gap, poi_ci, poi_statistic,
+                                    probability_of_improvement, seeds_can_separate, spread,
+                                    stratified_bootstrap_ci)
 
 __all__ = ['CLAIM_RULES', 'CONTRADICTED', 'SUPPORTED', 'UNRESOLVED', 'ClaimResult',
            'StudySection', 'build', 'check_claims', 'poi_ci', 'poi_rows', 'poi_statistic',
@@ -77,70 +80,6 @@ CLAIM_RULES: dict[str, str] = {
                  'not resolvable',
 }
 """The verdict rule of each claim kind, as the report prints it."""
-
-
-# ------------------------------------------------------------------------------- statistics
-def poi_statistic(*strata: np.ndarray, axis: int = -1) -> 'float | np.ndarray':
-    """P(X > Y) averaged over tasks; ``strata`` are X's tasks, then Y's, in the same order.
-
-    Each stratum holds one task's run scores (``axis``); leading axes are batch axes (the
-    bootstrap's resamples). Per task: (#{x_i > y_j} + #{x_i = y_j} / 2) / (n_X n_Y).
-    """
-    if len(strata) % 2 or not strata:
-        raise ValueError(f'{len(strata)} strata; allowed: X\'s tasks then Y\'s (an even '
-                         'number, at least 2)')
-    k = len(strata) // 2
-    per_task = []
-    for x, y in zip(strata[:k], strata[k:]):
-        x = np.moveaxis(np.asarray(x, np.float64), axis, -1)[..., :, None]
-        y = np.moveaxis(np.asarray(y, np.float64), axis, -1)[..., None, :]
-        per_task.append(np.mean(x > y, axis=(-2, -1)) + 0.5 * np.mean(x == y, axis=(-2, -1)))
-    out = np.mean(per_task, axis=0)
-    return float(out) if np.ndim(out) == 0 else out
-
-
-def probability_of_improvement(x_tasks: Sequence[Sequence[float]],
-                               y_tasks: Sequence[Sequence[float]]) -> float:
-    """rliable's P(X > Y): one array of run scores per task for X and for Y (same tasks)."""
-    if len(x_tasks) != len(y_tasks):
-        raise ValueError(f'{len(x_tasks)} tasks of X, {len(y_tasks)} of Y; allowed: the same')
-    return poi_statistic(*x_tasks, *y_tasks)
-
-
-def poi_ci(x_tasks: Sequence[Sequence[float]], y_tasks: Sequence[Sequence[float]],
-           confidence: float = 0.95, n_resamples: int = 5000,
-           seed: int = 0) -> tuple[float, float, float]:
-    """P(X > Y) and its stratified bootstrap CI (X's and Y's runs resampled independently)."""
-    from ued_ros.analysis.report import stratified_bootstrap_ci
-
-    p = probability_of_improvement(x_tasks, y_tasks)
-    lo, hi = stratified_bootstrap_ci([*x_tasks, *y_tasks], poi_statistic, confidence,
-                                     n_resamples, seed)
-    return p, lo, hi
-
-
-def spread(x: 'np.ndarray | Sequence[float]', axis: int = -1) -> 'float | np.ndarray':
-    """Seed-to-seed spread of a cell: the sample standard deviation (ddof 1) of its run scores."""
-    out = np.std(np.asarray(x, np.float64), axis=axis, ddof=1)
-    return float(out) if np.ndim(out) == 0 else out
-
-
-def _spread_gap(x: np.ndarray, y: np.ndarray, axis: int = -1) -> 'float | np.ndarray':
-    """spread(y) - spread(x): > 0 when X is the narrower."""
-    return spread(y, axis) - spread(x, axis)
-
-
-def _spread_alone(x: np.ndarray, axis: int = -1) -> 'float | np.ndarray':
-    return spread(x, axis)
-
-
-def seeds_can_separate(n_x: int, n_y: int, confidence: float = 0.95) -> bool:
-    """Whether n_x and n_y seeds can show a difference at ``confidence`` at all: a complete
-    separation of the two sets of seeds has the exact (Mann-Whitney) probability
-    1 / C(n_x + n_y, n_x) under no difference, which must be below (1 - confidence) / 2."""
-    if n_x < 1 or n_y < 1:
-        return False
-    return 1.0 / math.comb(n_x + n_y, n_x) < (1.0 - confidence) / 2.0
 
 
 def verdict(intervals: Sequence[tuple[float, float]], threshold: float,
@@ -186,7 +125,7 @@ class ClaimResult:
 
 def _scores(tables: Any, level: str, env: str, algo: str) -> tuple[np.ndarray, str]:
     """Run scores of a cell: normalised where the env has a normaliser, else raw."""
-    from ued_ros.analysis.report import Column
+    from ued_ros.analysis.tables import Column
 
     key = (level, Column(env), algo)
     if key not in tables.raw or tables.raw[key] is None:
@@ -202,7 +141,7 @@ def _paper_algos(tables: Any) -> list[str]:
 
 def _iqm_ci(tasks: Sequence[np.ndarray], confidence: float, n_resamples: int,
             seed: int) -> tuple[float, float, float]:
-    from ued_ros.analysis.report import iqm_of_runs, stratified_bootstrap_ci
+    from ued_ros.analysis.stats import iqm_of_runs, stratified_bootstrap_ci
 
     point = float(iqm_of_runs(*tasks))
     return (point, *stratified_bootstrap_ci(tasks, iqm_of_runs, confidence, n_resamples, seed))
@@ -218,7 +157,7 @@ def _ci(lo: float, hi: float, digits: int = 2) -> str:
 
 def _paper_text(claim: Claim, env: str) -> str:
     """The paper's own numbers for a claim on ``env`` (Tables 4-6), or ''."""
-    from ued_ros.analysis.report import PAPER_ALGOS, algo_label
+    from ued_ros.analysis.labels import PAPER_ALGOS, algo_label
 
     if claim.kind == 'narrowest' or not all(paper_score(lv, env, claim.algo) is not None
                                             for lv in claim.levels):
@@ -236,11 +175,10 @@ def _paper_text(claim: Claim, env: str) -> str:
     return '; '.join(parts)
 
 
-
 def check_claims(tables: Any, claims: Sequence[Claim] = PAPER_CLAIMS, confidence: float = 0.95,
                  n_resamples: int = 5000, seed: int = 0) -> list[ClaimResult]:
     """Every claim on every env of ``tables`` it applies to (see the module doc's rule)."""
-    from ued_ros.analysis.report import algo_label
+    from ued_ros.analysis.labels import algo_label
 
     out = []
     algos = _paper_algos(tables)
@@ -296,8 +234,6 @@ def check_claims(tables: Any, claims: Sequence[Claim] = PAPER_CLAIMS, confidence
                 numbers = f'P({algo_label(claim.algo)} > Y): {pois}{sep}'
                 v = verdict(intervals, 0.5, higher=claim.kind == 'best')
             else:
-                from ued_ros.analysis.report import stratified_bootstrap_ci
-
                 x = tasks[claim.algo][0]
                 sx = stratified_bootstrap_ci([x], _spread_alone, confidence, n_resamples, seed)
                 parts = [f'spread {algo_label(claim.algo)} '
@@ -364,7 +300,8 @@ def poi_rows(tables: Any, confidence: float = 0.95, n_resamples: int = 5000,
 
 
 def _poi_markdown(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    from ued_ros.analysis.report import _markdown_table, algo_label, env_label
+    from ued_ros.analysis.labels import algo_label, env_label
+    from ued_ros.analysis.tables import _markdown_table
 
     lines = []
     for env in dict.fromkeys(r['env'] for r in rows):
@@ -427,7 +364,7 @@ def _expected_updates(sac: Mapping[str, Any], learn_steps: 'int | None') -> 'int
 def update_counts(run: Any, transfer: 'Mapping[str, Any] | None' = None,
                   role: str = 'protagonist') -> list[dict[str, Any]]:
     """Env steps, learning steps (transitions stored for training) and gradient updates of
-    each role of ``run`` (a :class:`~ued_ros.analysis.report.RunRecord`).
+    each role of ``run`` (a :class:`~ued_ros.analysis.runs.RunRecord`).
 
     The policy node counts both in its checkpoint (``steps``, ``updates_run``; the update
     schedule's step counter counts the stored, ``learn = 1`` steps); a run whose checkpoint
@@ -463,7 +400,7 @@ def _sac(run: Any) -> dict[str, Any]:
 
 
 def _settings(run: Any) -> dict[str, Any]:
-    from ued_ros.analysis.report import _node_param
+    from ued_ros.analysis.runs import _node_param
 
     sac = _sac(run)
     algo_cfg = {n: _node_param(run.path, 'teacher', f'algo_config.{n}')
@@ -498,9 +435,10 @@ def _value_text(values: Sequence[Any]) -> str:
 
 
 def _schedule_markdown(runs: Sequence[Any], counts: Sequence[Mapping[str, Any]]) -> list[str]:
-    from ued_ros.analysis.report import _markdown_table, algo_label
+    from ued_ros.analysis.labels import algo_label
+    from ued_ros.analysis.tables import _markdown_table
 
-    from ued_ros.analysis.report import PAPER_ALGOS, _order
+    from ued_ros.analysis.labels import PAPER_ALGOS, _order
 
     algos = list(_order({r.algo for r in runs}, PAPER_ALGOS))
     settings = {a: [_settings(r) for r in runs if r.algo == a] for a in algos}
@@ -668,7 +606,8 @@ class StudySection:
 
 
 def _claims_markdown(results: Sequence[ClaimResult]) -> list[str]:
-    from ued_ros.analysis.report import _markdown_table, env_label
+    from ued_ros.analysis.labels import env_label
+    from ued_ros.analysis.tables import _markdown_table
 
     lines = ['## The paper\'s claims, checked', '',
              'Rule (written before looking at the numbers; `ued_ros/analysis/study.py`): '
@@ -693,7 +632,7 @@ def build(tables: Any, runs: Sequence[Any], transfer_of: Mapping[Any, Mapping[st
           out: pathlib.Path, role: str = 'protagonist', confidence: float = 0.95,
           n_resamples: int = 5000, seed: int = 0) -> StudySection:
     """Compute and write the study sections (poi.csv, claims.csv, updates.csv)."""
-    from ued_ros.analysis.report import _write_rows
+    from ued_ros.analysis.runs import _write_rows
 
     poi = poi_rows(tables, confidence, n_resamples, seed)
     claims = check_claims(tables, PAPER_CLAIMS, confidence, n_resamples, seed)

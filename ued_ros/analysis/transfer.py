@@ -332,7 +332,7 @@ def evaluate_run(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONIST,
     if write:
         path = transfer_path(run, role)
         tmp = path.with_suffix('.json.tmp')
-        from ued_ros.analysis.report import json_safe
+        from ued_ros.analysis.runs import json_safe
 
         tmp.write_text(json.dumps(json_safe(result), indent=1))
         os.replace(tmp, path)

@@ -106,7 +106,8 @@ def ensure_transfer(runs: Sequence[Any], role: str = 'protagonist', episodes: in
 
 def run(args: argparse.Namespace, out=None) -> int:
     """Execute ``ued-ros report``; return the exit code."""
-    from ued_ros.analysis.report import build_report, find_runs, load_run
+    from ued_ros.analysis.report import build_report
+    from ued_ros.analysis.runs import find_runs, load_run
 
     out = out or sys.stdout
     runs = [load_run(p) for p in find_runs(args.runs)]

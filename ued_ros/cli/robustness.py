@@ -117,7 +117,7 @@ def _execute(jobs: Sequence[Any], workers: int, force: bool, out) -> list[tuple[
 
 def ensure_robustness(runs: Sequence[Any], role: str = 'protagonist', points: int = 7,
                       episodes: int = 3, jobs: int = 1, out=None) -> list[tuple[Any, str]]:
-    """Evaluate every run (a :class:`~ued_ros.analysis.report.RunRecord`) whose robustness.json is
+    """Evaluate every run (a :class:`~ued_ros.analysis.runs.RunRecord`) whose robustness.json is
     missing or not current; return the failures ``(job, text)``."""
     from ued_ros.analysis.robustness import plan_job, robustness_is_current
 
