@@ -578,11 +578,15 @@ class DeployController:
         return describe() if describe is not None else 'the given health rule'
 
     def watchdog(self, now: float) -> 'Command | None':
-        """For ``trigger='state'``: a command when no fresh state arrived (held, safe or
-        latched), else None."""
+        """For ``trigger='state'``: a command when the state is older than ``max_state_age_s``
+        or a latch holds (safe or latched), else None.
+
+        The hold stage sends nothing here: with commands sent per state the robot's last
+        command already stands (a robot publishing slower than the control rate is no fault).
+        """
         now = float(now)
         if self.latch is None and not self.estop_asserted and self.has_state and \
-                now - self.state_stamp() <= self.hold_after_s:
+                now - self.state_stamp() <= self.max_state_age_s:
             return None
         return self.tick(now)
 
