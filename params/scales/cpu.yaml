@@ -15,3 +15,11 @@
     algo_config:
       capacity: 2000
       min_fill_ratio: 0.025
+      # sfl: 4 rebuilds in the study's 50k steps (first after 10k training steps, past the
+      # 2k warm-up); <= 16 x 2 x 200 = 6.4k scoring steps per rebuild
+      rebuild_every: 10000
+      num_levels: 16
+      buffer_size: 4
+/**/simulator:
+  ros__parameters:
+    scoring_max_steps: 200        # sfl scoring rollouts (Hopper's zero-action fall: ~141 steps)

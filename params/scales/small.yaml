@@ -20,3 +20,10 @@
       min_fill_ratio: 0.02
       rollout_size: 8
       vae_steps: 2000
+      # sfl: 3 rebuilds in 20k steps; <= 16 x 2 x 200 = 6.4k scoring steps each
+      rebuild_every: 5000
+      num_levels: 16
+      buffer_size: 4
+/**/simulator:
+  ros__parameters:
+    scoring_max_steps: 200        # sfl scoring rollouts

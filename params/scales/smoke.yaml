@@ -1,6 +1,7 @@
 # Scale "smoke": minutes on 2 cores, for CI. Checks that everything runs, not that it learns.
 /**/simulator:
   ros__parameters:
+    scoring_max_steps: 50         # sfl scoring rollouts
     max_episode_steps: 200
 /**/policy:
   ros__parameters:
@@ -21,3 +22,7 @@
       min_fill_ratio: 0.05
       rollout_size: 4
       vae_steps: 300
+      # sfl: a rebuild every 200 training steps; <= 4 x 2 x 50 = 400 scoring steps each
+      rebuild_every: 200
+      num_levels: 4
+      buffer_size: 2

@@ -25,6 +25,7 @@ ROLES = {
     'dr': ('protagonist',), 'plr': ('protagonist',), 'plr_robust': ('protagonist',),
     'accel': ('protagonist',), 'paired': ('protagonist', 'antagonist'),
     'repaired': ('protagonist', 'antagonist'), 'clutr': ('protagonist', 'antagonist'),
+    'sfl': ('protagonist',),
 }
 
 

@@ -34,7 +34,7 @@ def test_every_subcommand_is_registered():
 
 def test_every_teacher_is_registered():
     assert set(algorithm_names()) == {'dr', 'plr', 'plr_robust', 'accel', 'paired',
-                                      'repaired', 'clutr'}
+                                      'repaired', 'clutr', 'sfl'}
 
 
 def test_a_teacher_module_that_fails_to_import_fails_the_package_import():

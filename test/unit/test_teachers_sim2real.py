@@ -21,6 +21,7 @@ SMALL = {
     'paired': {'rollout_size': 4},
     'repaired': {'rollout_size': 4, 'capacity': 4, 'min_fill_ratio': 0.5, 'replay_prob': 0.5},
     'clutr': {'rollout_size': 4, 'vae_steps': 800, 'vae_batch_size': 128},
+    'sfl': {'rebuild_every': 100, 'num_levels': 4, 'buffer_size': 2},
 }
 
 
@@ -61,7 +62,8 @@ def test_every_curriculum_proposes_valid_levels_in_the_sim2real_space(algo):
     assert delays <= {0.0, 1.0, 2.0} and len(delays) >= 2, delays
     expected = {'dr': {'dr'}, 'plr': {'new', 'replay'}, 'plr_robust': {'new', 'replay'},
                 'accel': {'new', 'replay', 'edit'}, 'paired': {'generator'},
-                'repaired': {'new', 'replay'}, 'clutr': {'latent'}}[algo]
+                'repaired': {'new', 'replay'}, 'clutr': {'latent'},
+                'sfl': {'new', 'replay', 'scoring'}}[algo]
     assert expected <= origins, origins
     if algo in ('paired', 'repaired'):
         assert teacher.generator.action_dim == 5

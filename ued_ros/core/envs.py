@@ -309,6 +309,10 @@ class EnvSlots:
         self._len = np.zeros(num_envs, dtype=np.int64)
         self._obs = np.zeros((num_envs, self.obs_dim), dtype=np.float32)
         self.steps = 0
+        self.origin_max_steps: dict[str, int] = {}
+        """Per origin, a step limit below the time limit (episodes of that origin end truncated
+        after it: SFL's scoring rollout length, ``scoring_max_steps``); empty: none."""
+        self._cap = np.zeros(num_envs, dtype=np.int64)
 
     def set_pending(self, slot: int, level: SlotLevel) -> None:
         """Level for the next reset of ``slot`` (never applied mid-episode)."""
@@ -327,6 +331,7 @@ class EnvSlots:
             self.level_repeats += 1
         self._ret[i] = 0.0
         self._len[i] = 0
+        self._cap[i] = self.origin_max_steps.get(self.current[i].origin, 0)
         obs = self.envs[i].reset(self.current[i].level, seed=seed)
         self.model_values[i] = self.envs[i].read_level()
         return obs
@@ -382,6 +387,9 @@ class EnvSlots:
         self._ret[slots.start:slots.stop] += raw_reward
         self._len[slots.start:slots.stop] += 1
         self._obs[slots.start:slots.stop] = final
+        if self.origin_max_steps:
+            cap = self._cap[slots.start:slots.stop]
+            trunc |= (cap > 0) & (self._len[slots.start:slots.stop] >= cap) & ~term
         for k in np.flatnonzero(term | trunc):
             i = slots[k]
             te, tr, fa = bool(term[k]), bool(trunc[k]), bool(fault[k])

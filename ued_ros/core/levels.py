@@ -94,7 +94,7 @@ TRAIN_FRACTION = 0.30
 ALLOWED_LOW_FACTOR = 0.5
 ALLOWED_HIGH_FACTOR = 1.5
 
-TEACHER_ORIGINS = ('dr', 'new', 'replay', 'edit', 'generator', 'latent', 'fixed')
+TEACHER_ORIGINS = ('dr', 'new', 'replay', 'edit', 'generator', 'latent', 'fixed', 'scoring')
 """What kind of teacher decision produced a level (``Proposal.origin``, the ``Level`` message)."""
 MANUAL_ORIGIN = 'manual'
 """Origin of a level set on a simulator from outside the curriculum (never a teacher's)."""

@@ -93,7 +93,8 @@ PAPER_ALGOS: tuple[str, ...] = ('dr', 'plr', 'plr_robust', 'accel', 'paired', 'r
                                 'clutr')
 """Row order of the paper's tables."""
 ALGO_LABELS: dict[str, str] = {'dr': 'DR', 'plr': 'PLR', 'plr_robust': 'PLR⊥', 'accel': 'ACCEL',
-                               'paired': 'PAIRED', 'repaired': 'REPAIRED', 'clutr': 'CLUTR'}
+                               'paired': 'PAIRED', 'repaired': 'REPAIRED', 'clutr': 'CLUTR',
+                               'sfl': 'SFL'}
 PAPER_ENVS: tuple[str, ...] = ('HalfCheetah-v5', 'Ant-v5', 'Swimmer-v5', 'Hopper-v5',
                                'Walker2d-v5', 'Humanoid-v5')
 """Column order of the paper's tables."""

@@ -113,6 +113,12 @@ class SimulatorNode(Node):
         self.slots = EnvSlots(self.env_id, self.num_envs, self.seed + self.slot_offset, self.space,
                               max_steps or None, self.obs_mode)
         declare_level_slots(self, self.space, self.num_envs)
+        scoring_steps = declare(
+            'scoring_max_steps', 0, 'step limit of scoring rollouts (levels of origin scoring, '
+            'the sfl teacher\'s): they end truncated after this many steps (0: the time limit)',
+            ints=(0, 1_000_000_000))
+        if scoring_steps > 0:
+            self.slots.origin_max_steps = {'scoring': int(scoring_steps)}
         self.instance = random.getrandbits(31)
         # Manual level ids: unique per simulator instance (2**61 + instance * 2**24 + n).
         self._manual_ids = itertools.count(MANUAL_LEVEL_ID_BASE + (self.instance << 24) + 1)

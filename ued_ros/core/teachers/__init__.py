@@ -1,8 +1,9 @@
 """Curriculum algorithms (teachers); importing this package registers every built-in one.
 
-Registered here, unconditionally: 'dr', 'plr', 'plr_robust', 'accel', 'paired', 'repaired' and
-'clutr'. A teacher module that fails to import fails this import with its real error (a teacher
-never silently goes missing from the registry).
+Registered here, unconditionally: 'dr', 'plr', 'plr_robust', 'accel', 'paired', 'repaired',
+'clutr' and 'sfl' (Sampling For Learnability, beyond the paper). A teacher module that fails to
+import fails this import with its real error (a teacher never silently goes missing from the
+registry).
 """
 
 from ued_ros.core.teachers import clutr, level_buffer, paired, repaired
@@ -19,6 +20,7 @@ from ued_ros.core.teachers.base import (
     register,
 )
 from ued_ros.core.teachers.dr import DomainRandomization
+from ued_ros.core.teachers.sfl import SFL, SFLConfig
 from ued_ros.core.teachers.plr import (
     ACCEL,
     ACCELConfig,
@@ -50,4 +52,6 @@ __all__ = [
     'RobustPLRConfig',
     'ACCEL',
     'ACCELConfig',
+    'SFL',
+    'SFLConfig',
 ]
