@@ -17,7 +17,7 @@ def _add_train(sub) -> None:
     p.add_argument('--env', default='Hopper-v5',
                    help='Gymnasium MuJoCo v5 id (default %(default)s)')
     p.add_argument('--algo', default='dr',
-                   help='dr, plr, plr_robust, accel, paired, repaired or clutr '
+                   help='dr, plr, plr_robust, accel, paired, repaired, clutr or sfl '
                         '(default %(default)s)')
     p.add_argument('--steps', type=int, default=20000,
                    help='protagonist env steps over all slots (default %(default)s)')
@@ -82,9 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     # No try/except: a subcommand module that fails to import is a bug to show as it is (its
     # real ImportError), not a subcommand that silently goes missing.
-    from ued_ros.cli import bench, deploy_eval, evaluate, report, robustness, sweep
+    from ued_ros.cli import bench, deploy_eval, evaluate, report, robustness, sfl, sweep
 
-    for module in (evaluate, deploy_eval, robustness, report, sweep, bench):
+    for module in (evaluate, deploy_eval, robustness, report, sweep, bench, sfl):
         module.add_parser(sub)
     return parser
 

@@ -1,0 +1,99 @@
+"""SFL's diagnosis: regret estimate, level scores and rank correlations by hand; a tiny run."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from ued_ros.analysis.sfl_diagnosis import (LevelRow, diagnose, regret_estimate, sample_levels,
+                                            score_level, scoring_cost, spearman_table,
+                                            write_outputs)
+from ued_ros.core.envs import LevelEnv
+from ued_ros.core.levels import level_space
+from ued_ros.core.teachers.sfl import ScoringEpisode
+
+HOPPER = level_space('Hopper-v5')
+
+
+def test_regret_is_the_best_policy_minus_this_one():
+    returns = {'a': [10.0, 50.0, 30.0], 'b': [20.0, 40.0, 30.0], 'c': [5.0, 60.0, 0.0]}
+    regret, best, who = regret_estimate(returns, 'a')
+    assert regret.tolist() == [10.0, 10.0, 0.0]
+    assert best.tolist() == [20.0, 60.0, 30.0] and who == ['b', 'c', 'a']
+    with pytest.raises(ValueError, match='zzz'):
+        regret_estimate(returns, 'zzz')
+
+
+def test_score_level_by_hand():
+    eps = [ScoringEpisode(100.0, True, 50), ScoringEpisode(300.0, False, 200)]
+    vals = [{'positive_value_loss': 1.0, 'mean_value': 40.0},
+            {'positive_value_loss': 3.0, 'mean_value': 80.0}]
+    s = score_level(eps, vals, 'survival')
+    # PVL: mean(1, 3) = 2; MaxMC: max return 300 - mean(40, 80) = 240; p = 1/2 -> 1/4
+    assert s == {'positive_value_loss': 2.0, 'max_mc': 240.0, 'learnability': 0.25,
+                 'scoring_success': 0.5}
+    s = score_level(eps, vals, 'threshold', 250.0)
+    assert s['scoring_success'] == 0.5 and s['learnability'] == 0.25
+    assert all(math.isnan(v) for v in score_level([], [], 'survival').values())
+
+
+def _rows(**cols):
+    n = len(next(iter(cols.values())))
+    rows = [LevelRow(i, HOPPER.default_level()) for i in range(n)]
+    for k, vals in cols.items():
+        for r, v in zip(rows, vals):
+            setattr(r, k, v)
+    return rows
+
+
+def test_spearman_table_by_hand():
+    rows = _rows(positive_value_loss=[1, 2, 3, 4], max_mc=[4, 3, 2, 1],
+                 learnability=[0.0, 0.25, 0.25, 0.0], success_rate=[0.1, 0.2, 0.3, 0.4],
+                 regret=[5.0, 1.0, float('nan'), 0.0])
+    t = {(r['score'], r['target']): r for r in spearman_table(rows, 'Hopper-v5')}
+    assert t[('positive_value_loss', 'success_rate')]['spearman'] == pytest.approx(1.0)
+    assert t[('max_mc', 'success_rate')]['spearman'] == pytest.approx(-1.0)
+    # learnability ranks (1.5, 3.5, 3.5, 1.5) against (1, 2, 3, 4): rho = 0 by hand
+    assert t[('learnability', 'success_rate')]['spearman'] == pytest.approx(0.0)
+    # the NaN regret drops level 2: PVL (1, 2, 4) vs regret (5, 1, 0) is perfectly reversed
+    assert t[('positive_value_loss', 'regret')]['levels'] == 3
+    assert t[('positive_value_loss', 'regret')]['spearman'] == pytest.approx(-1.0)
+    flat = _rows(positive_value_loss=[1, 1, 1], max_mc=[1, 2, 3], learnability=[1, 2, 3],
+                 success_rate=[1, 2, 3], regret=[1, 2, 3])
+    assert math.isnan(spearman_table(flat)[0]['spearman'])   # a constant score: no rho
+
+
+def test_scoring_cost_counts_steps_by_kind(tmp_path):
+    path = tmp_path / 'episodes.csv'
+    rows = [('new', 1, 100), ('scoring', 0, 50), ('scoring', 0, 30), ('replay', 1, 20),
+            ('new', 0, 7)]
+    with open(path, 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['origin', 'learn', 'length'])
+        w.writerows(rows)
+    c = scoring_cost(path)
+    assert (c['scoring'], c['other_no_learn'], c['train'], c['total']) == (80, 7, 120, 207)
+    assert c['scoring_fraction'] == pytest.approx(80 / 207) and c['episodes_scoring'] == 2
+
+
+def test_a_tiny_diagnosis_runs_and_writes_its_files(tmp_path):
+    from ued_ros.core.sac import SACAgent, SACConfig
+
+    space = level_space('InvertedPendulum-v5')
+    env = LevelEnv('InvertedPendulum-v5', space, 30)
+    cfg = SACConfig(hidden_sizes=(16, 16), buffer_size=10, batch_size=4, device='cpu')
+    agents = [SACAgent(env.observation_space.shape[0], env.action_space.low,
+                       env.action_space.high, cfg, num_slots=1) for _ in range(2)]
+    env.close()
+    levels = sample_levels(space, 4, seed=1)
+    assert all(space.in_training_box(lv) for lv in levels)
+    rows, info = diagnose(agents[0], lambda: LevelEnv('InvertedPendulum-v5', space, 30), space,
+                          levels, {'other': agents[1]}, episodes=2, eval_episodes=2, name='me')
+    assert info['rule'] == 'survival' and len(rows) == 4 and info['env_steps'] > 0
+    assert all(r.regret >= 0 and r.best_policy in ('me', 'other') for r in rows)
+    assert all(np.isfinite([r.positive_value_loss, r.max_mc, r.learnability, r.success_rate])
+               .all() for r in rows)
+    paths = write_outputs(tmp_path / 'out', rows, info)
+    assert all(p.is_file() and p.stat().st_size > 0 for p in paths.values())
+    assert '| learnability p(1-p) |' in paths['md'].read_text()

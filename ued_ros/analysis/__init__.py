@@ -1,0 +1,1 @@
+"""Analysis of finished runs: evaluations, reports and diagnoses (pure Python, no rclpy)."""
