@@ -55,8 +55,13 @@ def _cases(w):
     return [
         ('teacher', ['-p', 'algo:=nope'],
          "unknown algorithm 'nope'; allowed: accel, clutr, dr, paired, plr, plr_robust, "
-         'repaired'),
+         'repaired, sfl'),
         ('teacher', ['-p', 'algo:=plr', '-p', 'algo_config.replay_prob:=1.5'], 'replay_prob'),
+        ('teacher', ['-p', 'algo:=sfl', '-p', 'algo_config.buffer_prob:=1.5'],
+         'SFLConfig.buffer_prob = 1.5 is not allowed; allowed: a number in [0, 1]'),
+        ('teacher', ['-p', 'algo:=sfl', '-p', 'algo_config.outcome:=regret'],
+         "SFLConfig.outcome = 'regret' is not allowed; allowed: auto, survival, threshold, "
+         'variance'),
         ('teacher', ['-p', 'algo:=dr', '-p', f'checkpoint_path:={w}/plr.pt', '-p',
                      'resume:=true'], "is for algo 'plr'"),
         ('teacher', ['--params-file', f'{w}/malformed.yaml'], 'malformed.yaml'),
