@@ -14,8 +14,9 @@
     algo_config:
       num_levels: 64          # N. SFL scores 5000-40000 levels per rebuild on a GPU at no budget
                               # cost; here each scoring step is a budgeted env step: 64 x 2 x
-                              # <=500 = <=64k steps per rebuild, <=34 % of the run (SFL JaxNav:
-                              # 5M scoring per 6.55M training steps, 43 %)
+                              # <=500 = <=64k steps per rebuild against T = 125k training steps,
+                              # <=34 % of the run (SFL JaxNav: 5M scoring per 6.55M training
+                              # steps, 43 %). 64 levels are 1.3 % of SFL's 5000 per round
       episodes_per_level: 2   # SFL rolls out 2x the time limit (JaxNav 1000 / 500): >= 2
                               # episodes per level; p then takes 0, 1/2 or 1 (more: finer p,
                               # proportionally more scoring steps)
@@ -23,8 +24,12 @@
                               # (XLand); 2 % of 64 would be one level, too few for 16 slots
       buffer_prob: 0.5        # rho: SFL NUM_ENVS_FROM_SAMPLED / NUM_ENVS = 128 / 256 (JaxNav,
                               # MiniGrid)
-      rebuild_every: 125000   # T in training (learn) steps: 5.76M / 125k = 46 rebuilds per run,
-                              # as SFL's 3e8 steps / (50 x 131,072) = 46 (JaxNav; MiniGrid 46 too)
+      rebuild_every: 125000   # T in training (learn) steps: 5.76M / 125k = 46 rebuilds per run
+                              # if scoring were free, as SFL's 3e8 steps / (50 x 131,072) = 46
+                              # (JaxNav; MiniGrid 46 too); with the scoring steps in the budget,
+                              # 30 at the worst case (ued-ros sfl-cost --plan --scale paper
+                              # --steps 5760000). Training steps, not episodes: SFL's T counts
+                              # updates of a fixed step count; episode lengths grow 10-50x
       outcome: auto           # survival where the env terminates (Hopper, Walker2d, Ant,
                               # Humanoid), threshold for HalfCheetah and Swimmer
       threshold_kind: relative

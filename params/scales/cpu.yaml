@@ -15,8 +15,10 @@
     algo_config:
       capacity: 2000
       min_fill_ratio: 0.025
-      # sfl: 4 rebuilds in the study's 50k steps (first after 10k training steps, past the
-      # 2k warm-up); <= 16 x 2 x 200 = 6.4k scoring steps per rebuild
+      # sfl: a rebuild every 10k training steps (the first past the 2k warm-up); <= 16 x 2 x
+      # 200 = 6.4k scoring steps each: in the study's 50k steps 3 rebuilds and <= 38 % scoring
+      # at worst (every episode at full length), 4 when early falls cut the scoring short
+      # (ued-ros sfl-cost --plan); K = 4 of 16 keeps K/N at the paper preset's 25 %
       rebuild_every: 10000
       num_levels: 16
       buffer_size: 4

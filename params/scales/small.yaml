@@ -20,10 +20,12 @@
       min_fill_ratio: 0.02
       rollout_size: 8
       vae_steps: 2000
-      # sfl: 3 rebuilds in 20k steps; <= 16 x 2 x 200 = 6.4k scoring steps each
+      # sfl: a rebuild every 5k training steps; <= 8 x 2 x 200 = 3.2k scoring steps each: in
+      # 20k steps 2 rebuilds and <= 32 % scoring at worst, about the paper preset's 33 %
+      # (ued-ros sfl-cost --plan --scale small --steps 20000); K/N = 25 % as there
       rebuild_every: 5000
-      num_levels: 16
-      buffer_size: 4
+      num_levels: 8
+      buffer_size: 2
 /**/simulator:
   ros__parameters:
     scoring_max_steps: 200        # sfl scoring rollouts

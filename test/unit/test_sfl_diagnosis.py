@@ -1,14 +1,15 @@
 """SFL's diagnosis: regret estimate, level scores and rank correlations by hand; a tiny run."""
 
 import csv
+import json
 import math
 
 import numpy as np
 import pytest
 
 from ued_ros.analysis.sfl_diagnosis import (LevelRow, diagnose, regret_estimate, sample_levels,
-                                            score_level, scoring_cost, spearman_table,
-                                            write_outputs)
+                                            score_level, scoring_cost, scoring_plan,
+                                            spearman_table, write_outputs)
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.levels import level_space
 from ued_ros.core.teachers.sfl import ScoringEpisode
@@ -75,6 +76,38 @@ def test_scoring_cost_counts_steps_by_kind(tmp_path):
     c = scoring_cost(path)
     assert (c['scoring'], c['other_no_learn'], c['train'], c['total']) == (80, 7, 120, 207)
     assert c['scoring_fraction'] == pytest.approx(80 / 207) and c['episodes_scoring'] == 2
+
+
+def test_scoring_plan_by_hand():
+    # 50k budget, T = 10k, rounds of 16 x 2 x 200 = 6.4k: 10k train, 6.4k score (16.4k), 10k
+    # (26.4k), 6.4k (32.8k), 10k (42.8k), 6.4k (49.2k), 0.8k train: 3 rounds, 19.2k scoring.
+    c = scoring_plan(50_000, 10_000, 16, 2, 200)
+    assert (c['rounds'], c['rounds_started'], c['scoring'], c['train']) == (3, 3, 19_200, 30_800)
+    assert c['scoring_fraction'] == pytest.approx(0.384) and c['rounds_if_free'] == 4
+    # + the default level: 17 x 2 x 200 = 6.8k a round; 10k, 6.8k, 10k, 6.8k (33.6k), 10k
+    # (43.6k), then 6.4k of a third round before the budget ends it: 2 full rounds, 20k scoring.
+    c = scoring_plan(50_000, 10_000, 16, 2, 200, reference_level=True)
+    assert (c['rounds'], c['rounds_started'], c['scoring'], c['train']) == (2, 3, 20_000, 30_000)
+    # the budget ends inside the first T: no round at all
+    c = scoring_plan(900, 1000, 4, 2, 50)
+    assert (c['rounds'], c['scoring'], c['train'], c['rounds_if_free']) == (0, 0, 900, 0)
+    with pytest.raises(ValueError, match='rebuild_every = 0'):
+        scoring_plan(100, 0, 4, 2, 50)
+
+
+def test_cost_plan_reads_the_run_parameters(capsys):
+    from ued_ros.cli.main import main
+
+    # study budget at the cpu scale: T = 10k, N = 16, K = 4, 2 episodes of <= 200 steps
+    assert main(['sfl-cost', '--plan', '--scale', 'cpu', '--steps', '50000', '--json']) == 0
+    p = json.loads(capsys.readouterr().out)
+    assert (p['rebuild_every'], p['num_levels'], p['buffer_size'], p['scoring_length'],
+            p['outcome'], p['scoring']) == (10_000, 16, 4, 200, 'survival', 19_200)
+    assert main(['sfl-cost', '--plan', '--scale', 'cpu', '--env', 'Swimmer-v5', '--set',
+                 'simulator.scoring_max_steps=0', '--json']) == 0
+    p = json.loads(capsys.readouterr().out)     # no cap: the time limit, and the default level
+    assert (p['scoring_length'], p['outcome'], p['reference_level']) == (1000, 'threshold', True)
+    assert main(['sfl-cost']) == 2 and 'no run directory' in capsys.readouterr().err
 
 
 def test_a_tiny_diagnosis_runs_and_writes_its_files(tmp_path):

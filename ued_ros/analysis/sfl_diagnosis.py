@@ -38,7 +38,8 @@ from ued_ros.core.teachers.sfl import (auto_outcome, learnability, level_success
                                        relative_threshold, ScoringEpisode, success_rate)
 
 __all__ = ['SCORES', 'TARGETS', 'LevelRow', 'sample_levels', 'rollout', 'score_level',
-           'regret_estimate', 'spearman_table', 'diagnose', 'write_outputs']
+           'regret_estimate', 'spearman_table', 'diagnose', 'write_outputs', 'scoring_cost',
+           'scoring_plan']
 
 SCORES = ('positive_value_loss', 'max_mc', 'learnability')
 """Level scores compared (PLR⊥ / ACCEL, jaxued's MaxMC, SFL)."""
@@ -329,3 +330,38 @@ def scoring_cost(episodes_csv: 'str | pathlib.Path') -> dict[str, float]:
     out['total'] = total
     out['scoring_fraction'] = out['scoring'] / total if total else float('nan')
     return out
+
+
+def scoring_plan(budget: int, rebuild_every: int, num_levels: int, episodes_per_level: int,
+                 scoring_length: int, reference_level: bool = False) -> dict[str, float]:
+    """The most env steps SFL's scoring rollouts can take out of a run of ``budget`` steps.
+
+    The teacher's cadence (:class:`~ued_ros.core.teachers.sfl.SFL`) with every scoring episode
+    running its full ``scoring_length`` (no level falls early): ``rebuild_every`` (T) training
+    steps, then a round of (N + 1 if ``reference_level``, the relative threshold's default
+    level) x ``episodes_per_level`` x ``scoring_length`` steps, and so on until the budget
+    (scoring and training steps together) is spent. Episodes that terminate early make the
+    real share smaller; a run's measured share is :func:`scoring_cost`. ``rounds``: rounds
+    that finish; ``rounds_started``: with the last one the budget cuts short; ``rounds_if_free``:
+    the rounds if scoring cost no budget (as in SFL's code).
+    """
+    for name, v in (('budget', budget), ('rebuild_every', rebuild_every),
+                    ('num_levels', num_levels), ('episodes_per_level', episodes_per_level),
+                    ('scoring_length', scoring_length)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f'{name} = {v!r}; allowed: an integer >= 1')
+    per_round = (num_levels + int(bool(reference_level))) * episodes_per_level * scoring_length
+    train = scoring = rounds = started = 0
+    while train + scoring < budget:
+        train += min(rebuild_every, budget - train - scoring)
+        if train + scoring >= budget:
+            break
+        cost = min(per_round, budget - train - scoring)
+        scoring += cost
+        started += 1
+        rounds += 1 if cost == per_round else 0
+    return {'budget': float(budget), 'rounds': float(rounds), 'rounds_started': float(started),
+            'round_steps': float(per_round),
+            'scoring': float(scoring), 'train': float(train),
+            'scoring_fraction': scoring / budget,
+            'rounds_if_free': float((budget - 1) // rebuild_every)}

@@ -53,9 +53,21 @@ def add_parser(sub: Any) -> None:
     c = sub.add_parser('sfl-cost', help='env steps of scoring rollouts vs training per run',
                        description='Per run: env steps of SFL scoring rollouts, of other '
                                    'no-gradient episodes and of training episodes, from '
-                                   'logs/protagonist/episodes.csv.')
-    c.add_argument('runs', nargs='+', metavar='RUN_DIR')
+                                   'logs/protagonist/episodes.csv. With --plan: the most '
+                                   'scoring steps a run of --steps at --scale can take (every '
+                                   'scoring episode at its full length), from the parameters '
+                                   'ued-ros train would use.')
+    c.add_argument('runs', nargs='*', metavar='RUN_DIR')
     c.add_argument('--json', action='store_true', help='print JSON instead of a table')
+    c.add_argument('--plan', action='store_true',
+                   help='the planned worst case of a run instead of measured runs')
+    c.add_argument('--env', default='Hopper-v5', help='--plan: env (default %(default)s)')
+    c.add_argument('--scale', default='cpu', help='--plan: scale preset (default %(default)s)')
+    c.add_argument('--steps', type=int, default=50_000,
+                   help='--plan: run budget in env steps (default %(default)s, the study)')
+    c.add_argument('--set', dest='overrides', action='append', default=[],
+                   metavar='NODE.PARAM=VALUE', help='--plan: a parameter as ued-ros train '
+                                                    '--set takes it')
     c.set_defaults(func=cost_main)
 
 
@@ -116,6 +128,14 @@ def cost_main(args: argparse.Namespace) -> int:
     from ued_ros.analysis.sfl_diagnosis import scoring_cost
     from ued_ros.core.errors import ConfigError
 
+    if args.plan:
+        if args.runs:
+            raise ConfigError(f'--plan with run directories {args.runs}; allowed: --plan '
+                              'alone (a planned run) or run directories (measured runs)')
+        return _plan_main(args)
+    if not args.runs:
+        raise ConfigError('no run directory; allowed: one or more run directories of '
+                          'ued-ros train, or --plan')
     out = {}
     for run in args.runs:
         path = pathlib.Path(run) / 'logs' / 'protagonist' / 'episodes.csv'
@@ -132,4 +152,67 @@ def cost_main(args: argparse.Namespace) -> int:
         print(f'| {pathlib.Path(run).name} | {c["total"]:.0f} | {c["scoring"]:.0f} | '
               f'{c["other_no_learn"]:.0f} | {c["train"]:.0f} | '
               f'{100 * c["scoring_fraction"]:.1f} % |')
+    return 0
+
+
+def plan(env: str, scale: str, steps: int, overrides: 'list[str] | tuple[str, ...]' = ()
+         ) -> dict[str, Any]:
+    """SFL's parameters for ``ued-ros train --algo sfl`` at ``scale`` and their worst-case cost.
+
+    The parameters are the ones the run would get (node defaults, params/algos/sfl.yaml, the
+    scale preset, ``overrides``); the cost is :func:`~ued_ros.analysis.sfl_diagnosis.scoring_plan`.
+    """
+    import tempfile
+
+    import gymnasium
+
+    from ued_ros.analysis.sfl_diagnosis import scoring_plan
+    from ued_ros.cli.train import RunSpec, build_params, node_key
+    from ued_ros.core.config_io import from_mapping
+    from ued_ros.core.teachers.sfl import SFLConfig, auto_outcome
+
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = RunSpec(env=env, algo='sfl', steps=steps, scale=scale, run_dir=tmp,
+                       overrides=list(overrides))
+        params = build_params(spec, ('protagonist',))
+    teacher, sim = params[node_key('teacher')], params[node_key('simulator')]
+    cfg = from_mapping(SFLConfig, {k.split('.', 1)[1]: v for k, v in teacher.items()
+                                   if k.startswith('algo_config.')}, source='ued-ros sfl-cost')
+    cfg.validate()
+    limit = int(sim.get('max_episode_steps') or 0) or int(gymnasium.spec(env).max_episode_steps)
+    cap = int(sim.get('scoring_max_steps') or 0)
+    length = min(cap, limit) if cap > 0 else limit
+    outcome = auto_outcome(env) if cfg.outcome == 'auto' else cfg.outcome
+    reference = outcome == 'threshold' and cfg.threshold_kind == 'relative'
+    cost = scoring_plan(int(steps), cfg.rebuild_every, cfg.num_levels, cfg.episodes_per_level,
+                        length, reference)
+    return {'env': env, 'scale': scale, 'steps': int(steps), 'outcome': outcome,
+            'num_levels': cfg.num_levels, 'episodes_per_level': cfg.episodes_per_level,
+            'buffer_size': cfg.buffer_size, 'buffer_prob': cfg.buffer_prob,
+            'rebuild_every': cfg.rebuild_every, 'scoring_length': length,
+            'time_limit': limit, 'reference_level': reference, **cost}
+
+
+def _plan_main(args: argparse.Namespace) -> int:
+    from ued_ros.core.errors import ConfigError
+
+    if args.steps < 1:
+        raise ConfigError(f'--steps {args.steps}; allowed: an integer >= 1')
+    p = plan(args.env, args.scale, args.steps, args.overrides)
+    if args.json:
+        print(json.dumps(p, indent=2))
+        return 0
+    ref = ' + the default level' if p['reference_level'] else ''
+    cut = p['rounds_started'] - p['rounds']
+    print(f'SFL on {p["env"]}, scale {p["scale"]}, {p["steps"]} env steps ({p["outcome"]}): '
+          f'(N = {p["num_levels"]} levels{ref}) x {p["episodes_per_level"]} episodes x '
+          f'<= {p["scoring_length"]} steps = <= {p["round_steps"]:.0f} scoring steps per round, '
+          f'a round every T = {p["rebuild_every"]} training steps; K = {p["buffer_size"]}, '
+          f'rho = {p["buffer_prob"]}')
+    print(f'worst case (every scoring episode at full length): {p["rounds"]:.0f} rounds'
+          + (f' (+ {cut:.0f} cut short by the budget)' if cut else '') + ', '
+          f'{p["scoring"]:.0f} scoring + {p["train"]:.0f} training steps = '
+          f'{100 * p["scoring_fraction"]:.1f} % scoring ({p["rounds_if_free"]:.0f} rounds if '
+          'scoring cost nothing, as in SFL\'s code); episodes that fall early cost less: '
+          'ued-ros sfl-cost RUN_DIR measures a run')
     return 0
