@@ -98,6 +98,13 @@ def test_auto_outcome_by_env():
     assert make(HOPPER).outcome == 'survival' and make(CHEETAH).outcome == 'threshold'
 
 
+def test_survival_on_an_env_that_never_terminates_is_refused():
+    with pytest.raises(ConfigError, match="outcome = 'survival' is not allowed on HalfCheetah-v5"):
+        make(CHEETAH, outcome='survival')
+    assert make(HOPPER, outcome='survival').outcome == 'survival'
+    assert make(CHEETAH, outcome='variance').outcome == 'variance'
+
+
 @pytest.mark.parametrize('field,value', [('num_levels', 0), ('buffer_size', 1.5),
                                          ('buffer_prob', 1.2), ('outcome', 'regret'),
                                          ('threshold_kind', 'median'), ('threshold', 2.0),

@@ -97,6 +97,11 @@ def diagnose_main(args: argparse.Namespace) -> int:
     if args.episodes < 1 or args.eval_episodes < 1:
         raise ConfigError(f'episodes {args.episodes}, eval-episodes {args.eval_episodes}; '
                           'allowed: each >= 1')
+    from ued_ros.core.teachers.sfl import NEVER_TERMINATING_ENVS
+
+    if args.rule == 'survival' and main.env_id.split('-', 1)[0] in NEVER_TERMINATING_ENVS:
+        raise ConfigError(f'--rule survival on {main.env_id}, which never terminates (every '
+                          'episode would succeed); allowed: auto, threshold')
     varied = [v for v in args.vary.split(',') if v] or None
     space = level_space(main.env_id, varied)
     steps = args.max_episode_steps or (run_max_episode_steps(run_dir) if run_dir else None)

@@ -73,6 +73,7 @@ __all__ = [
     'THRESHOLD_KINDS',
     'SCORING_ORIGIN',
     'TERMINATING_ENVS',
+    'NEVER_TERMINATING_ENVS',
     'SFLConfig',
     'ScoringEpisode',
     'auto_outcome',
@@ -95,6 +96,8 @@ SCORING_ORIGIN = 'scoring'
 TERMINATING_ENVS = ('Hopper', 'Walker2d', 'Ant', 'Humanoid', 'HumanoidStandup',
                     'InvertedPendulum', 'InvertedDoublePendulum')
 """Env families whose episodes end in a terminal state (fall, pole down): survival outcome."""
+NEVER_TERMINATING_ENVS = ('HalfCheetah', 'Swimmer', 'Reacher', 'Pusher')
+"""Env families that never terminate: under the survival rule every episode would succeed."""
 
 
 @dataclass
@@ -287,6 +290,11 @@ class SFL(Teacher):
         super().__init__(space, config, seed)
         cfg = self.config
         self.outcome = auto_outcome(space.env_id) if cfg.outcome == 'auto' else cfg.outcome
+        if self.outcome == 'survival' and space.env_id.split('-', 1)[0] in NEVER_TERMINATING_ENVS:
+            raise ConfigError(f'{type(cfg).__name__}.outcome = {cfg.outcome!r} is not allowed '
+                              f'on {space.env_id}, which never terminates (every episode would '
+                              'survive: learnability 0 everywhere); allowed: auto, threshold, '
+                              'variance')
         self.buffer_ids = np.zeros(0, dtype=np.int64)
         self.buffer_units = np.zeros((0, space.dim))
         self.buffer_scores = np.zeros(0)
