@@ -1,9 +1,10 @@
-"""Each of the seven curricula trains through the real multi-process graph for a short budget.
+"""Each curriculum trains through the real multi-process graph for a short budget.
 
 The bag and CSV logs of each run must show the activity that defines the algorithm (Table 1 and
 section 4.1 of the paper): DR samples, PLR replays, PLR-robust replays and never learns from new
 levels, ACCEL edits, PAIRED/CLUTR update their generator from regret, REPAIRED replays
-generator levels.
+generator levels; SFL (beyond the paper) scores levels with learn=0 episodes and replays its
+top-K buffer.
 """
 
 import collections
@@ -17,7 +18,7 @@ pytest.importorskip('ued_ros_msgs.msg')
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 STEPS = {'dr': 600, 'plr': 900, 'plr_robust': 900, 'accel': 900, 'paired': 700,
-         'repaired': 700, 'clutr': 700}
+         'repaired': 700, 'clutr': 700, 'sfl': 1100}
 
 
 def _rows(path):
@@ -77,3 +78,8 @@ def test_algorithm_runs_in_the_graph(ros_env, tmp_path, algo):
         assert origins['latent'] > 0
     if algo == 'repaired':
         assert origins['new'] > 0 and learn_by_origin['new'] == {'0'}
+    if algo == 'sfl':
+        assert origins['scoring'] > 0 and origins['new'] > 0 and origins['replay'] > 0, origins
+        assert learn_by_origin['scoring'] == {'0'}, 'no gradient updates on scoring rollouts'
+        assert learn_by_origin['new'] == {'1'} and '1' in learn_by_origin['replay']
+        assert events['rebuild'] > 0 and events['insert'] > 0

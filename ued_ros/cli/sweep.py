@@ -166,7 +166,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument('--scale', default='smoke', help=f'one of {", ".join(SCALES)} '
                    '(default %(default)s)')
     p.add_argument('--out', default='', help='sweep directory (default sweeps/<scale>)')
-    p.add_argument('--algos', default='', help='comma list (default: all seven of the paper)')
+    p.add_argument('--algos', default='', help='comma list (default: every registered algorithm, '
+                   'the paper\'s seven first, then sfl)')
     p.add_argument('--envs', default='', help="comma list (default: the scale's)")
     p.add_argument('--seeds', default='', help="comma list of seeds (default: the scale's)")
     p.add_argument('--steps', type=int, default=0, help="steps per run (default: the scale's)")
