@@ -103,7 +103,8 @@ def test_teacher_console_script_runs_sfl(ros_env, tmp_path):
         assert ids[0::2] == ids[1::2] and len(set(ids)) == 3, ids
         replays = [lv for lv in played[8:] if lv.origin == 'replay']
         assert replays and all(lv.level_id == first_scoring and lv.learn for lv in replays), (
-            origins, [lv.level_id for lv in played], (tmp_path / "logs" / "teacher_events.csv").read_text())
+            origins, [lv.level_id for lv in played],
+            (tmp_path / "logs" / "teacher_events.csv").read_text())
         assert {lv.origin for lv in played[8:]} <= {'replay', 'new'}
         # teacher_state: 6 x 25 scoring steps, counted apart from the training steps
         end = time.monotonic() + 10

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from ued_ros.analysis.sfl_diagnosis import (LevelRow, diagnose, regret_estimate, sample_levels,
-                                            score_level, scoring_cost, scoring_plan,
-                                            spearman_table, write_outputs)
+from ued_ros.analysis.sfl_diagnosis import (LevelRow, diagnose, level_summary, regret_estimate,
+                                            sample_levels, score_level, scoring_cost,
+                                            scoring_plan, spearman_table, write_outputs)
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.levels import level_space
 from ued_ros.core.teachers.sfl import ScoringEpisode
@@ -60,6 +60,9 @@ def test_spearman_table_by_hand():
     # the NaN regret drops level 2: PVL (1, 2, 4) vs regret (5, 1, 0) is perfectly reversed
     assert t[('positive_value_loss', 'regret')]['levels'] == 3
     assert t[('positive_value_loss', 'regret')]['spearman'] == pytest.approx(-1.0)
+    summary = level_summary(rows)
+    assert (summary['success_0'], summary['success_between'], summary['success_1'],
+            summary['regret_positive'], summary['learnability_positive']) == (0, 4, 0, 2, 2)
     flat = _rows(positive_value_loss=[1, 1, 1], max_mc=[1, 2, 3], learnability=[1, 2, 3],
                  success_rate=[1, 2, 3], regret=[1, 2, 3])
     assert math.isnan(spearman_table(flat)[0]['spearman'])   # a constant score: no rho

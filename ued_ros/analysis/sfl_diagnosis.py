@@ -38,7 +38,8 @@ from ued_ros.core.teachers.sfl import (auto_outcome, learnability, level_success
                                        relative_threshold, ScoringEpisode, success_rate)
 
 __all__ = ['SCORES', 'TARGETS', 'LevelRow', 'sample_levels', 'rollout', 'score_level',
-           'regret_estimate', 'spearman_table', 'diagnose', 'write_outputs', 'scoring_cost',
+           'regret_estimate', 'spearman_table', 'diagnose', 'level_summary', 'table_markdown',
+           'write_outputs', 'scoring_cost',
            'scoring_plan']
 
 SCORES = ('positive_value_loss', 'max_mc', 'learnability')
@@ -241,8 +242,27 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
-def table_markdown(table: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) -> str:
+def level_summary(rows: Sequence[LevelRow]) -> dict[str, int]:
+    """How the levels spread: success rate at 0, between, at 1; regret > 0; learnability > 0.
+
+    A correlation is undefined (NaN) where a score or a target is the same on every level,
+    e.g. success 0 everywhere, or regret 0 everywhere (this policy is the best given on each).
+    """
+    def count(name: str, test: Callable[[float], bool]) -> int:
+        return int(sum(1 for r in rows if math.isfinite(getattr(r, name)) and
+                       test(getattr(r, name))))
+
+    return {'levels': len(rows), 'success_0': count('success_rate', lambda x: x == 0.0),
+            'success_between': count('success_rate', lambda x: 0.0 < x < 1.0),
+            'success_1': count('success_rate', lambda x: x == 1.0),
+            'regret_positive': count('regret', lambda x: x > 0.0),
+            'learnability_positive': count('learnability', lambda x: x > 0.0)}
+
+
+def table_markdown(table: Sequence[Mapping[str, Any]], info: Mapping[str, Any],
+                   rows: 'Sequence[LevelRow] | None' = None) -> str:
     """The correlation table as markdown, with what it was computed from."""
+    limit = info.get('max_episode_steps')
     lines = [f'### {info["env"]}: Spearman rank correlation over {info["levels"]} levels', '',
              f'Policy `{info.get("checkpoint", info["policies"][0])}`; success = '
              f'{info["rule"]}' + (f' (return >= {info["threshold"]:.1f}, half the policy\'s '
@@ -251,13 +271,21 @@ def table_markdown(table: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) 
              + f'; scores from {info["episodes"]} sampled-action rollouts per level, success '
              f'and returns from {info["eval_episodes"]} deterministic ones; regret = best mean '
              f'return of {len(info["policies"])} policies ({", ".join(info["policies"])}) '
-             'minus this one\'s.', '',
+             'minus this one\'s' + (f'; episodes of at most {limit} steps' if limit else '')
+             + '.', '',
              '| score | vs success rate | p | vs regret estimate | p |', '|---|---|---|---|---|']
     by = {(r['score'], r['target']): r for r in table}
     for s in SCORES:
         a, b = by[(s, 'success_rate')], by[(s, 'regret')]
         lines.append(f'| {SCORE_LABELS[s]} | {_fmt(a["spearman"])} | {_fmt(a["p_value"])} | '
                      f'{_fmt(b["spearman"])} | {_fmt(b["p_value"])} |')
+    if rows is not None:
+        c = level_summary(rows)
+        lines += ['', f'Levels: success rate 0 on {c["success_0"]}, between 0 and 1 on '
+                      f'{c["success_between"]}, 1 on {c["success_1"]}; regret estimate > 0 on '
+                      f'{c["regret_positive"]} (elsewhere this policy is the best given); '
+                      f'learnability > 0 on {c["learnability_positive"]}. nan: the score or the '
+                      'target is the same on every level, no rank correlation.']
     return '\n'.join(lines) + '\n'
 
 
@@ -278,7 +306,7 @@ def write_outputs(out: 'str | pathlib.Path', rows: Sequence[LevelRow],
         w = csv.DictWriter(f, fieldnames=list(table[0]))
         w.writeheader()
         w.writerows(table)
-    paths['md'].write_text(table_markdown(table, info))
+    paths['md'].write_text(table_markdown(table, info, rows))
     _scatter(paths['png'], rows, table, info)
     return paths
 

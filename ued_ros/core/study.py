@@ -514,8 +514,9 @@ def _schedule_markdown(runs: Sequence[Any], counts: Sequence[Mapping[str, Any]])
              '— = not a setting of that algorithm). An update phase of `updates_per_interval` '
              'gradient updates is due each time the *stored* (learn = 1) steps reach a '
              'multiple of `update_interval` at or after `learning_starts`: PLR⊥, ACCEL and '
-             'REPAIRED store no steps of newly generated levels, so they make fewer updates '
-             'for the same env steps.', '']
+             'REPAIRED store no steps of newly generated levels, SFL none of its scoring '
+             'rollouts (env steps - stored steps = its scoring steps), so they make fewer '
+             'updates for the same env steps.', '']
     lines += _markdown_table(header, rows) + ['']
     by_algo: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for c in sorted(counts, key=lambda c: (algos.index(c['algo']) if c['algo'] in algos
