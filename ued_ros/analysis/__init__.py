@@ -1,1 +1,2 @@
-"""Analysis of finished runs: evaluations, reports and diagnoses (pure Python, no rclpy)."""
+"""Analysis of finished runs: rollouts that write result files, statistics, tables, figures,
+report and diagnoses (SFL's, sfl_diagnosis)."""

@@ -72,7 +72,7 @@ def add_parser(sub: Any) -> None:
 
 
 def _load(target: str) -> tuple[Any, 'pathlib.Path | None', pathlib.Path]:
-    from ued_ros.core.transfer import load_policy, resolve_target
+    from ued_ros.analysis.transfer import load_policy, resolve_target
 
     run_dir, ckpt = resolve_target(target)
     return load_policy(ckpt), run_dir, ckpt
@@ -84,7 +84,7 @@ def diagnose_main(args: argparse.Namespace) -> int:
     from ued_ros.core.envs import LevelEnv
     from ued_ros.core.errors import ConfigError
     from ued_ros.core.levels import level_space
-    from ued_ros.core.transfer import run_max_episode_steps
+    from ued_ros.analysis.transfer import run_max_episode_steps
 
     main, run_dir, ckpt = _load(args.target)
     others = {}
