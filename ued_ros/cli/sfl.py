@@ -119,8 +119,10 @@ def diagnose_main(args: argparse.Namespace) -> int:
                           space, levels, others, episodes=args.episodes,
                           eval_episodes=args.eval_episodes, rule=args.rule, seed=args.seed,
                           name=name, progress=progress)
+    from ued_ros.core import provenance
+
     info.update(checkpoint=str(ckpt), policy_steps=main.steps, max_episode_steps=steps,
-                varied=list(space.varied))
+                varied=list(space.varied), provenance=provenance.collect())
     paths = write_outputs(args.out, rows, info)
     (pathlib.Path(args.out) / 'diagnosis.json').write_text(json.dumps(info, indent=2) + '\n')
     print(paths['md'].read_text())
