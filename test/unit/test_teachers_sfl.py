@@ -263,6 +263,26 @@ def test_relative_threshold_uses_the_default_level_of_the_same_round():
     assert t.buffer_ids[0] == sorted(returns)[0]
 
 
+def test_no_default_level_return_means_no_threshold_and_no_rebuild():
+    # The reference episodes come back without a finite return: no threshold, so no level of
+    # the round is scored (none enters the buffer) and the buffer stays as it was (empty).
+    t = make(CHEETAH, rebuild_every=1, num_levels=2, episodes_per_level=2, buffer_size=2)
+    t.observe(outcome(t.propose(PROTAGONIST, 0), length=1))
+    events = []
+    ref_id = None
+    while True:
+        p = t.propose(PROTAGONIST, 0)
+        if p.origin != SCORING_ORIGIN:
+            break
+        ref_id = ref_id or p.level_id                 # the first two are the default level
+        ret = float('nan') if p.level_id == ref_id else 5.0
+        events += t.observe(outcome(p, ret=ret))
+    [rebuild] = [e for e in events if e.kind == 'rebuild']
+    assert 'no default-level episode came back' in rebuild.detail
+    assert t.buffer_ids.size == 0 and t.stats()['unscored_levels'] == 2
+    assert p.origin == 'new' and t.round is None
+
+
 def test_variance_outcome_in_the_teacher():
     t = make(CHEETAH, rebuild_every=1, num_levels=2, episodes_per_level=2, buffer_size=1,
              outcome='variance')
