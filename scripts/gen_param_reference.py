@@ -80,6 +80,7 @@ def render() -> str:
         nodes = [('simulator', SimulatorNode, {}), ('policy', PolicyNode, {}),
                  ('curriculum', CurriculumNode, {}), ('teacher (algo:=plr_robust)', TeacherNode,
                                                      {'algo': 'plr_robust'}),
+                 ('teacher (algo:=sfl; docs/SFL.md)', TeacherNode, {'algo': 'sfl'}),
                  ('recorder', RecorderNode, {'bag_path': ''}),
                  ('robot', RobotNode, {}),
                  ('deploy (checkpoint of an untrained Hopper-v5 policy)', DeployNode,

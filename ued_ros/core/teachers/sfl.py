@@ -120,7 +120,7 @@ class SFLConfig:
     threshold_kind: str = 'relative'
     """threshold outcome: relative (a fraction of the default level's return) or absolute."""
     threshold: float = 0.5
-    """threshold outcome: the fraction f (relative: R - (1 - f)|R|) or the return (absolute)."""
+    """threshold outcome: the fraction f (relative: R - (1 - f) abs(R)) or the return (absolute)."""
 
     def validate(self) -> 'SFLConfig':
         """Check every field; raise :class:`ConfigError` naming the value and what is allowed."""
