@@ -31,6 +31,8 @@ setup(
     ],
     package_data={package_name: ['py.typed']},
     install_requires=['setuptools'],
+    # pip install -e '.[ray]': ued-ros sweep --backend ray (docs/CLUSTER.md).
+    extras_require={'ray': ['ray==2.60.0']},
     zip_safe=True,
     maintainer='ued_ros developers',
     maintainer_email='ued-ros@example.org',
