@@ -21,19 +21,12 @@ _DOMAINS = itertools.count(os.getpid() % len(_DOMAIN_RANGE))
 
 
 def _next_domain():
-    """A free domain id and the open lock file that reserves it (closed at the test's end)."""
-    import fcntl
+    """A free domain id and the open lock file that reserves it (closed at the test's end);
+    the lock scheme of the Ray sweep backend's tasks, so tests and tasks never share one."""
+    from ued_ros.cli.sweep_backend import lock_domain
 
-    for _ in range(len(_DOMAIN_RANGE)):
-        domain = _DOMAIN_RANGE[next(_DOMAINS) % len(_DOMAIN_RANGE)]
-        lock = open(f'/tmp/ued_ros_domain_{domain}.lock', 'w')
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            continue
-        return domain, lock
-    raise RuntimeError(f'every ROS domain in {_DOMAIN_RANGE} is held by another test')
+    return lock_domain(_DOMAIN_RANGE.start, len(_DOMAIN_RANGE),
+                       start=next(_DOMAINS) % len(_DOMAIN_RANGE))
 
 
 @pytest.fixture

@@ -198,6 +198,20 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                    help='seconds before a run is stopped and counted failed (0: none)')
     p.add_argument('--summary-period', type=float, default=30.0,
                    help='seconds between progress summaries (default %(default)s)')
+    p.add_argument('--backend', default='local', choices=('local', 'ray'),
+                   help='local: this machine\'s process pool (default); ray: one Ray task per '
+                        'run on a cluster (docs/CLUSTER.md)')
+    p.add_argument('--address', default='', help="Ray cluster: auto (default) or HOST:PORT")
+    p.add_argument('--storage', default='shared', choices=('shared', 'none'),
+                   help='Ray: run dirs written under --out, which every node sees (shared, '
+                        'default), or sent back to the driver (none)')
+    p.add_argument('--max-retries', type=int, default=3,
+                   help='Ray: retries of a run whose node was lost (default %(default)s)')
+    p.add_argument('--cpus-per-run', type=int, default=0,
+                   help='Ray: CPUs a run requests (default: 1 composed, else 2 per student)')
+    p.add_argument('--scratch', default='',
+                   help='Ray, --storage none: node-local work folder (default '
+                        '$TMPDIR/ued_ros_sweeps)')
     p.add_argument('--no-report', action='store_true', help='train and evaluate only')
     p.add_argument('--dry-run', action='store_true', help='print the plan and exit')
     p.add_argument('--list-scales', action='store_true', help='print the scales and exit')
@@ -540,6 +554,9 @@ def run(args: argparse.Namespace, out=None) -> int:
                   f'{list(s.overrides)}', file=stream)
         return 0
     scale = resolve_scale(args)
+    from ued_ros.cli import sweep_backend
+
+    backend = sweep_backend.options_from_args(args)
     algos = _algos(args.algos)
     from ued_ros.core.levels import level_space
 
@@ -558,9 +575,11 @@ def run(args: argparse.Namespace, out=None) -> int:
     jobs = max(1, min(wanted, len(todo) or 1))
     print(f'sweep {scale.name}: {len(algos)} algorithms x {len(scale.envs)} envs x '
           f'{len(scale.seeds)} seeds = {len(plans)} runs ({len(plans) - len(todo)} already '
-          f'finished), {scale.steps} steps each, {jobs} in parallel on ROS domains '
-          f'{args.domain_base}..{args.domain_base + jobs - 1}; out {out_dir}', file=stream,
-          flush=True)
+          f'finished), {scale.steps} steps each, ' + (
+              f'{jobs} in parallel on ROS domains {args.domain_base}..'
+              f'{args.domain_base + jobs - 1}' if backend.backend == 'local' else
+              f'on Ray ({backend.address}), ROS domains from {args.domain_base} per node')
+          + f'; out {out_dir}', file=stream, flush=True)
     if args.dry_run:
         for p in plans:
             print(f'  {p.status:<5} {p.name}: {" ".join(p.argv[1:])}', file=stream)
@@ -571,10 +590,12 @@ def run(args: argparse.Namespace, out=None) -> int:
     previous = read_sweep_invocations(out_dir / 'sweep.json')
     config = {'scale': asdict(scale), 'algos': list(algos), 'jobs': jobs,
               'domain_base': args.domain_base, 'params_files': args.params_files,
+              'backend': {'name': backend.backend}, 'storage': backend.storage,
               'argv': sys.argv, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
               'provenance': provenance.collect(), 'invocations': previous}
     (out_dir / 'sweep.json').write_text(json.dumps(config, indent=2, default=str))
-    sweep = _Sweep(plans, scale, out_dir, jobs, args.domain_base, args.run_timeout, stream)
+    sweep = sweep_backend.make_runner(backend, plans, scale, out_dir, jobs, args.domain_base,
+                                      args.run_timeout, stream)
     # Explicit handlers: a sweep started in the background of a script inherits an ignored
     # SIGINT, and SIGTERM (CI timeouts) should stop the runs cleanly too.
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -587,6 +608,7 @@ def run(args: argparse.Namespace, out=None) -> int:
         for sig, handler in old.items():
             signal.signal(sig, handler)
     wall = time.time() - sweep.started
+    config['backend'] = sweep.describe()
     failed = [p for p in plans if p.status == 'failed']
     print(sweep.summary(), file=stream)
     sweep.load_samples.append(_loadavg())

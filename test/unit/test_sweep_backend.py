@@ -1,0 +1,131 @@
+"""The sweep-backend boundary's pure pieces: resume argv, ROS-domain locks, run-dir transport,
+resource requests, option checks and the one-line error without Ray (no cluster here; the
+Ray cluster tests are test/e2e/test_sweep_ray.py)."""
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from ued_ros.cli import sweep_backend as sb
+from ued_ros.core.errors import ConfigError
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+
+
+def _args(**kw):
+    base = dict(backend='local', address='', storage='shared', max_retries=3, cpus_per_run=0,
+                scratch='')
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def test_resume_argv_drops_overrides_and_params_files_and_adds_resume():
+    argv = ['py', '-m', 'ued_ros.cli.main', 'train', '--env', 'Hopper-v5', '--set',
+            'policy.eval_interval=200', '--composed', '--params-file', '/x/a.yaml',
+            '--run-dir', '/o/runs/r']
+    assert sb.resume_argv(argv) == ['py', '-m', 'ued_ros.cli.main', 'train', '--env',
+                                    'Hopper-v5', '--composed', '--run-dir', '/o/runs/r',
+                                    '--resume']
+
+
+def test_localize_argv_points_run_dir_and_params_files_at_the_node(tmp_path):
+    argv = ['py', 'train', '--params-file', '/driver/p.yaml', '--run-dir', '/driver/runs/r']
+    out = sb._localize_argv(argv, tmp_path / 'runs' / 'r', {'/driver/p.yaml': 'a: 1\n'},
+                            tmp_path / 'pf')
+    assert out[out.index('--run-dir') + 1] == str(tmp_path / 'runs' / 'r')
+    local = pathlib.Path(out[out.index('--params-file') + 1])
+    assert local.parent == tmp_path / 'pf' and local.read_text() == 'a: 1\n'
+
+
+def test_lock_domain_gives_distinct_domains_until_released(tmp_path):
+    a, la = sb.lock_domain(141, span=2, lock_dir=str(tmp_path))
+    b, lb = sb.lock_domain(141, span=2, lock_dir=str(tmp_path))
+    assert {a, b} == {141, 142}
+    with pytest.raises(RuntimeError, match='141..142 is held'):
+        sb.lock_domain(141, span=2, lock_dir=str(tmp_path))
+    la.close()
+    c, lc = sb.lock_domain(141, span=2, lock_dir=str(tmp_path))
+    assert c == a
+    lb.close()
+    lc.close()
+
+
+def test_lock_domain_never_leaves_the_valid_range(tmp_path):
+    d, lock = sb.lock_domain(231, span=64, start=5, lock_dir=str(tmp_path))
+    lock.close()
+    assert d in (231, 232)
+
+
+def test_pack_and_unpack_move_a_run_dir_and_rewrite_its_paths(tmp_path):
+    old = tmp_path / 'node' / 'runs' / 'r'
+    (old / 'checkpoints').mkdir(parents=True)
+    (old / 'logs').mkdir()
+    (old / 'bag').mkdir()
+    (old / 'ros_logs').mkdir()
+    (old / 'bag' / 'b.mcap').write_bytes(b'x' * 100)
+    (old / 'ros_logs' / 'x.log').write_text('ros')
+    (old / 'checkpoints' / 'policy_protagonist.pt').write_bytes(b'\x00ckpt')
+    (old / 'checkpoints' / '.tmp-1.pt').write_bytes(b'partial')
+    os.utime(old / 'checkpoints' / 'policy_protagonist.pt', (1000.0, 1000.0))
+    (old / 'logs' / 'episodes.csv').write_text('step,return\n1,2\n')
+    (old / 'run.json').write_text(json.dumps({'params': {'log_dir': str(old / 'logs')}}))
+    (old / 'params.yaml').write_text(f"log_dir: {old / 'logs'}\n")
+    data = sb.pack_run(old)
+    new = tmp_path / 'driver' / 'runs' / 'r'
+    new.mkdir(parents=True)
+    (new / 'stale').write_text('left by an interrupted attempt')
+    sb.unpack_run(data, new, str(old.resolve()))
+    assert sorted(str(p.relative_to(new)) for p in new.rglob('*') if p.is_file()) == [
+        'checkpoints/policy_protagonist.pt', 'logs/episodes.csv', 'params.yaml', 'run.json']
+    assert json.loads((new / 'run.json').read_text()) == {
+        'params': {'log_dir': str(new.resolve() / 'logs')}}
+    assert (new / 'params.yaml').read_text() == f"log_dir: {new.resolve() / 'logs'}\n"
+    assert (new / 'checkpoints' / 'policy_protagonist.pt').read_bytes() == b'\x00ckpt'
+    assert os.path.getmtime(new / 'checkpoints' / 'policy_protagonist.pt') == 1000.0
+    assert not (new.parent / 'r.unpack').exists()
+
+
+def test_cpus_per_run_counts_the_processes_a_run_starts():
+    assert sb.cpus_per_run('dr', composed=True) == 1
+    assert sb.cpus_per_run('dr', composed=False) == 2  # a simulator and a policy
+    assert sb.cpus_per_run('paired', composed=False) == 4  # two students
+    assert sb.cpus_per_run('paired', composed=True) == 1
+
+
+def test_options_reject_ray_options_with_the_local_backend():
+    assert sb.options_from_args(_args()).backend == 'local'
+    with pytest.raises(ConfigError, match='--storage none .* allowed with --backend local'):
+        sb.options_from_args(_args(storage='none'))
+    with pytest.raises(ConfigError, match='--max-retries -1'):
+        sb.options_from_args(_args(max_retries=-1))
+
+
+def test_ray_backend_without_ray_is_one_line_saying_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, 'ray', None)  # import ray -> ImportError
+    with pytest.raises(ConfigError) as err:
+        sb.options_from_args(_args(backend='ray'))
+    assert "pip install -e '.[ray]'" in str(err.value) and '\n' not in str(err.value)
+
+
+def test_sweep_cli_without_ray_exits_2_with_the_install_line(tmp_path):
+    code = ('import sys; sys.modules["ray"] = None; from ued_ros.cli.main import main; '
+            f'sys.exit(main(["sweep", "--backend", "ray", "--out", {str(tmp_path / "s")!r}]))')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=120, cwd=REPO)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('error: --backend ray needs Ray'), lines
+    assert "pip install -e '.[ray]'" in lines[0]
+    assert not (tmp_path / 's').exists()  # nothing written
+
+
+def test_ray_pin_is_the_same_in_setup_py_and_requirements_ray():
+    pins = [ln.strip() for ln in (REPO / 'requirements-ray.txt').read_text().splitlines()
+            if ln.strip() and not ln.startswith('#')]
+    assert pins == [sb.RAY_PIN]
+    assert f"extras_require={{'ray': ['{sb.RAY_PIN}']}}" in (REPO / 'setup.py').read_text()

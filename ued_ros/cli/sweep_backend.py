@@ -1,0 +1,718 @@
+"""Sweep backends: turn the run plans of ``ued-ros sweep`` into finished run directories.
+
+The boundary is one call, :func:`make_runner`, which returns a runner for a list of
+:class:`~ued_ros.cli.sweep.RunPlan` (each: name, ``ued-ros train`` argv, run directory). The
+runner's :meth:`execute` trains and evaluates every 'todo' plan and sets its ``status``
+('done', 'failed', 'stopped'), ``seconds``, ``returncode``, ``domain`` and ``note``; the sweep
+then writes sweep.json and the report the same way for every backend. A runner has
+``started``, ``load_samples``, :meth:`summary` (one progress line) and :meth:`describe` (what
+sweep.json records under ``backend``). A Slurm backend would be one more class here.
+
+- ``local`` (default): the embedded pool of :class:`ued_ros.cli.sweep._Sweep`, ``--jobs`` runs at
+  a time on ROS domains ``--domain-base + slot``.
+- ``ray``: each run is one Ray task (``--address auto|HOST:PORT`` of a running cluster) that
+  requests the CPUs the run starts (:func:`cpus_per_run`) and runs the same ``ued-ros train``
+  command on whichever node Ray picks, then its transfer (and robustness) evaluation there.
+  On its node the task holds a ROS domain no other task on that node uses (an ``flock`` on
+  ``/tmp/ued_ros_domain_<id>.lock``, :func:`lock_domain`, the scheme the test suite uses) and
+  keeps discovery on localhost, so a run stays on one node.
+
+Storage (``--storage``, recorded in sweep.json): ``shared`` (default): run directories are
+written in place under ``--out``, which every node must see at the same path (NFS and the like).
+``none``: a task works in a node-local scratch folder (``--scratch``, default
+``$TMPDIR/ued_ros_sweeps``) and sends the run directory back (CSVs, JSON, run.json, params,
+logs, transfer/robustness files, final checkpoints; not bags or ROS logs); the driver writes
+it under ``--out`` with the scratch paths in run.json / params.yaml rewritten to the final
+ones. While it trains, every new checkpoint is also sent to a small ledger actor on the
+driver's node, so that a retry on another node can resume it.
+
+Faults (Ray backend). A node lost mid-run: Ray retries the task (``--max-retries``, default 3)
+on a live node; the retry finds the run's checkpoints (in the shared run directory, or the
+ledger's last snapshot) and continues with ``ued-ros train --resume``; a run already trained
+is not trained again. A run that fails for its own reasons (bad parameters: ``ued-ros train``
+exits non-zero) is returned as 'failed' with its log tail and not retried (only system
+failures are). Ctrl-C on the driver cancels every task (the train process of a running task
+gets SIGINT, then SIGKILL). A rerun skips finished runs, as with the local backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import tarfile
+import time
+from typing import Any, Sequence
+
+__all__ = ['BACKENDS', 'STORAGE', 'Options', 'make_runner', 'options_from_args', 'cpus_per_run',
+           'lock_domain', 'resume_argv', 'pack_run', 'unpack_run', 'require_ray']
+
+BACKENDS = ('local', 'ray')
+"""Allowed ``--backend`` values."""
+STORAGE = ('shared', 'none')
+"""Allowed ``--storage`` values: run dirs written in place under --out, or sent back."""
+DOMAIN_SPAN = 64
+"""ROS domains a Ray task may take on its node: ``--domain-base`` .. base + 63 (capped)."""
+RAY_PIN = 'ray==2.60.0'
+"""The Ray version the tests run with (setup.py extra ``ray``)."""
+INSTALL_HINT = ("--backend ray needs Ray, which is not installed here; install it with "
+                "pip install -e '.[ray]' (or pip install '" + RAY_PIN + "') on every node")
+_NOT_SENT_BACK = ('ros_logs',)
+"""Run-dir entries a ``--storage none`` task does not send back (plus ``bag*`` folders)."""
+
+
+@dataclasses.dataclass
+class Options:
+    """How the sweep's runs are executed (``ued-ros sweep`` options)."""
+
+    backend: str = 'local'
+    """'local' (the embedded process pool) or 'ray'."""
+    address: str = 'auto'
+    """Ray cluster address: 'auto' (the cluster this machine belongs to) or HOST:PORT."""
+    storage: str = 'shared'
+    """'shared' (run dirs under --out on every node) or 'none' (tasks send results back)."""
+    max_retries: int = 3
+    """Ray task retries after a system failure (a lost node or worker); not after a failed run."""
+    cpus_per_run: int = 0
+    """CPUs each Ray task requests (0: what the run starts, :func:`cpus_per_run`)."""
+    scratch: str = ''
+    """Node-local folder of ``--storage none`` runs ('' = $TMPDIR/ued_ros_sweeps)."""
+
+
+def options_from_args(args: Any) -> Options:
+    """Check the backend options of ``args``; raises ConfigError naming the bad value."""
+    from ued_ros.core.errors import ConfigError
+
+    opts = Options(backend=args.backend, address=args.address or 'auto', storage=args.storage,
+                   max_retries=args.max_retries, cpus_per_run=args.cpus_per_run,
+                   scratch=args.scratch)
+    if opts.backend not in BACKENDS:
+        raise ConfigError(f'--backend {opts.backend!r}; allowed: {", ".join(BACKENDS)}')
+    if opts.storage not in STORAGE:
+        raise ConfigError(f'--storage {opts.storage!r}; allowed: {", ".join(STORAGE)}')
+    if opts.max_retries < 0 or opts.cpus_per_run < 0:
+        raise ConfigError(f'--max-retries {opts.max_retries}, --cpus-per-run '
+                          f'{opts.cpus_per_run}; allowed: each >= 0')
+    if opts.backend == 'local' and (opts.storage != 'shared' or args.address):
+        raise ConfigError(f'--storage {opts.storage} / --address {args.address!r} are Ray '
+                          'options; allowed with --backend local: neither')
+    if opts.backend == 'ray':
+        require_ray()
+    return opts
+
+
+def require_ray() -> Any:
+    """Import ray, or raise ConfigError with the one line that says how to install it."""
+    from ued_ros.core.errors import ConfigError
+
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(INSTALL_HINT) from None
+    return ray
+
+
+def cpus_per_run(algo: str, composed: bool) -> int:
+    """CPUs a run keeps busy: 1 composed (one process), else a simulator and a policy process
+    per student (teacher, curriculum and recorder are light and share them)."""
+    from ued_ros.core.algo_graph import algo_graph
+
+    return 1 if composed else 2 * len(algo_graph(algo).roles)
+
+
+def make_runner(opts: Options, plans: list, scale: Any, out: pathlib.Path, jobs: int,
+                domain_base: int, run_timeout: float, stream) -> Any:
+    """The runner of ``opts.backend`` for ``plans`` (see the module docstring)."""
+    if opts.backend == 'local':
+        from ued_ros.cli.sweep import _Sweep
+
+        runner = _Sweep(plans, scale, out, jobs, domain_base, run_timeout, stream)
+        runner.describe = lambda: {'name': 'local', 'storage': 'shared', 'jobs': jobs}
+        return runner
+    return RayRunner(opts, plans, scale, out, domain_base, run_timeout, stream)
+
+
+# --- pieces shared by the task and the driver (pure, unit-tested) ----------------------------
+
+
+def lock_domain(base: int, span: int = DOMAIN_SPAN, start: int = 0,
+                lock_dir: str = '/tmp') -> tuple[int, Any]:
+    """A ROS domain in ``base .. base + span - 1`` that no other process on this machine holds,
+    and the open lock file that holds it (close it to give the domain back).
+
+    Each domain is an exclusive ``flock`` on ``lock_dir/ued_ros_domain_<id>.lock``; ``start``
+    rotates where the search begins. Raises RuntimeError when every domain is held.
+    """
+    import fcntl
+
+    from ued_ros.cli.sweep import MAX_DOMAIN_ID
+
+    ids = [d for d in range(base, base + span) if 0 <= d <= MAX_DOMAIN_ID]
+    for k in range(len(ids)):
+        domain = ids[(start + k) % len(ids)]
+        lock = open(os.path.join(lock_dir, f'ued_ros_domain_{domain}.lock'), 'w')
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        return domain, lock
+    raise RuntimeError(f'every ROS domain in {ids[0] if ids else base}..'
+                       f'{ids[-1] if ids else base} is held by another process on this node')
+
+
+def resume_argv(argv: Sequence[str]) -> list[str]:
+    """``argv`` of a ``ued-ros train`` run as its ``--resume`` (``--set`` / ``--params-file``
+    dropped: a resumed run keeps its own params.yaml)."""
+    out: list[str] = []
+    skip = False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a in ('--set', '--params-file'):
+            skip = True
+            continue
+        out.append(a)
+    return out + ['--resume']
+
+
+def _localize_argv(argv: Sequence[str], run_dir: pathlib.Path, files: dict[str, str],
+                   folder: pathlib.Path) -> list[str]:
+    """``argv`` with ``--run-dir`` set to ``run_dir`` and each ``--params-file`` written into
+    ``folder`` from ``files`` (path on the driver -> text) and pointing there."""
+    out = list(argv)
+    for i, a in enumerate(out[:-1]):  # noqa: B007 - out[i + 1] is replaced in place
+        if a == '--run-dir':
+            out[i + 1] = str(run_dir)
+        elif a == '--params-file':
+            folder.mkdir(parents=True, exist_ok=True)
+            key = hashlib.sha1(out[i + 1].encode()).hexdigest()[:8]
+            local = folder / f'{key}_{pathlib.Path(out[i + 1]).name}'
+            local.write_text(files[out[i + 1]])
+            out[i + 1] = str(local)
+    return out
+
+
+def pack_run(run_dir: pathlib.Path) -> bytes:
+    """The run directory as a gzipped tar (no bags, no ROS logs, no temporary files)."""
+    buf = io.BytesIO()
+
+    def keep(info: tarfile.TarInfo) -> 'tarfile.TarInfo | None':
+        parts = pathlib.PurePosixPath(info.name).parts
+        if len(parts) > 1 and (parts[1] in _NOT_SENT_BACK or parts[1].startswith('bag')):
+            return None
+        if pathlib.PurePosixPath(info.name).name.startswith('.tmp-'):
+            return None
+        return info
+
+    with tarfile.open(fileobj=buf, mode='w:gz', compresslevel=1) as tar:
+        tar.add(str(run_dir), arcname='run', filter=keep)
+    return buf.getvalue()
+
+
+def unpack_run(data: bytes, run_dir: pathlib.Path, old_path: str,
+               more: 'dict[str, str] | None' = None) -> None:
+    """Write a :func:`pack_run` archive as ``run_dir`` (replacing it), the paths of the run's
+    old location ``old_path`` (and each key of ``more``: old path -> new) in its top-level
+    JSON / YAML / text files rewritten (their modification times kept)."""
+    run_dir = pathlib.Path(run_dir)
+    tmp = run_dir.with_name(run_dir.name + '.unpack')
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(data), mode='r:gz') as tar:
+        tar.extractall(tmp, filter='data')
+    src = tmp / 'run'
+    swap = {k: v for k, v in {old_path: str(run_dir.resolve()), **(more or {})}.items()
+            if k and k != v}
+    for f in src.iterdir() if swap else ():
+        if f.is_file() and f.suffix in ('.json', '.yaml', '.txt'):
+            stat = f.stat()
+            text = new = f.read_text(errors='surrogateescape')
+            for old, to in swap.items():
+                new = new.replace(old, to)
+            if new != text:
+                f.write_text(new, errors='surrogateescape')
+                os.utime(f, (stat.st_atime, stat.st_mtime))
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    src.rename(run_dir)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _checkpoint_step(run_dir: pathlib.Path, role: str = 'protagonist') -> int:
+    """Env steps of the run's policy checkpoint (-1: none or unreadable)."""
+    from ued_ros.core import checkpoint
+    from ued_ros.core.errors import UedError
+
+    path = run_dir / 'checkpoints' / f'policy_{role}.pt'
+    if not path.is_file():
+        return -1
+    try:
+        return int(checkpoint.load(path).get('steps', -1))
+    except (UedError, OSError, ValueError):
+        return -1
+
+
+def _tail_lines(path: pathlib.Path, n: int = 12) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors='replace').splitlines() if ln.strip()]
+    except OSError:
+        return ''
+    return '\n'.join(lines[-n:])
+
+
+# --- the Ray task --------------------------------------------------------------------------
+
+
+def _node_ip() -> str:
+    import ray
+
+    return ray.util.get_node_ip_address()
+
+
+def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
+    """Train and evaluate one run on this Ray node; return its result (see RayRunner)."""
+    import ray
+
+    from ued_ros.cli.sweep import _child_env, _finished, _mismatch
+
+    name = task['name']
+    node = _node_ip()
+    begun = ray.get(ledger.begin.remote(name, node))
+    t0 = time.time()
+    domain, lock = lock_domain(task['domain_base'])  # the lowest free one
+    result: dict[str, Any] = {'name': name, 'node': node, 'attempt': begun['attempt'],
+                              'domain': domain, 'resumed_from': None, 'trained': False,
+                              'returncode': None, 'status': 'failed', 'note': ''}
+    try:
+        if task['storage'] == 'shared':
+            run_dir = pathlib.Path(task['run_dir'])
+            log_path = pathlib.Path(task['log'])
+            work = run_dir.parent.parent
+        else:
+            work = pathlib.Path(task['scratch'])
+            run_dir = work / 'runs' / name
+            log_path = work / 'logs' / f'{name}.train.log'
+            shutil.rmtree(run_dir, ignore_errors=True)  # only the ledger's copy counts
+            if begun['snapshot'] is not None:
+                unpack_run(begun['snapshot'], run_dir, begun['snapshot_path'])
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        argv = [sys.executable, *task['argv'][1:]]
+        if task['storage'] == 'none':
+            argv = _localize_argv(argv, run_dir, task['params_files'], work / 'params_files')
+            result['path_map'] = {b: a for a, b in zip(task['argv'], argv)
+                                  if a != b and a in task['params_files']}
+        scale = task['scale']
+        if begun['stop']:
+            result.update(status='stopped', note='cancelled before it started')
+        elif _finished(run_dir):
+            result['note'] = 'trained by an earlier attempt'
+            result['returncode'] = 0
+        else:
+            if (run_dir / 'run.json').is_file() and (run_dir / 'params.yaml').is_file() and \
+                    not _mismatch(run_dir, scale, task['env'], task['algo'], task['seed'], argv):
+                result['resumed_from'] = max(0, _checkpoint_step(run_dir))
+                argv = resume_argv(argv)
+            elif run_dir.exists():
+                shutil.rmtree(run_dir)
+            result['trained'] = True
+            result['returncode'], cancelled = _supervise(
+                task, argv, _child_env(domain, work), run_dir, log_path, ledger)
+            if cancelled:
+                result.update(status='stopped', note='cancelled by the user; resumes on a '
+                              f'rerun (ued-ros train exited {result["returncode"]})')
+        if result['status'] == 'stopped':
+            pass
+        elif result['returncode'] == 0:
+            from ued_ros.cli.report import evaluate_quiet
+
+            ok, text = evaluate_quiet(str(run_dir), 'protagonist', task['eval_episodes'])
+            if ok and task['robustness_points']:
+                from ued_ros.cli.robustness import evaluate_quiet as robustness_quiet
+
+                ok, more = robustness_quiet(str(run_dir), 'protagonist',
+                                            task['robustness_points'],
+                                            task['robustness_episodes'])
+                text += '; ' + more
+            result['status'] = 'done' if ok else 'failed'
+            result['note'] = '; '.join(t for t in (result['note'], text) if t)
+        else:
+            result['log_tail'] = _tail_lines(log_path)
+            last = result['log_tail'].splitlines()[-1:] or ['']
+            result['note'] = f'ued-ros train exited {result["returncode"]}: {last[0][:200]}'
+        if task['storage'] == 'none':
+            result['files'] = pack_run(run_dir) if run_dir.is_dir() else None
+            result['files_path'] = str(run_dir.resolve())
+            try:
+                result['log'] = log_path.read_bytes()
+            except OSError:
+                result['log'] = b''
+            shutil.rmtree(run_dir, ignore_errors=True)
+    finally:
+        lock.close()
+        result['seconds'] = time.time() - t0
+        try:
+            ray.get(ledger.end.remote(name, result['status']), timeout=30)
+        except Exception:  # noqa: BLE001 - the result itself still goes back
+            pass
+    return result
+
+
+def _supervise(task: dict[str, Any], argv: list[str], env: dict[str, str],
+               run_dir: pathlib.Path, log_path: pathlib.Path,
+               ledger: Any) -> tuple[int, bool]:
+    """Run ``ued-ros train``; report its step every second (and, ``--storage none``, each
+    new checkpoint) to the ledger; stop it (SIGINT to its group, then SIGKILL) when the
+    ledger says the sweep is cancelled, on a KeyboardInterrupt or past ``run_timeout``.
+    Return the exit code and whether the run was cancelled."""
+    import ray
+
+    from ued_ros.cli.sweep import _last_step
+    from ued_ros.cli.train import _pdeathsig
+    from ued_ros.core.procs import stop_groups
+
+    deadline = time.time() + task['run_timeout'] if task['run_timeout'] > 0 else float('inf')
+    seen = -1.0
+    cancelled = False
+    with open(log_path, 'ab') as log:
+        log.write(f'--- {time.strftime("%Y-%m-%dT%H:%M:%S")} on {_node_ip()}: '
+                  f'{" ".join(argv[1:])}\n'.encode())
+        log.flush()
+        # Own process group (signalled as one), and SIGTERM when this worker dies with its node.
+        proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                cwd=str(run_dir.parent), start_new_session=True,
+                                preexec_fn=_pdeathsig())
+        try:
+            while proc.poll() is None:
+                if time.time() > deadline:
+                    stop_groups([proc], signal.SIGINT, timeout_s=30.0, kill_timeout_s=5.0)
+                    break
+                time.sleep(1.0)
+                try:
+                    cancelled = ray.get(ledger.progress.remote(task['name'],
+                                                               _last_step(run_dir)), timeout=10)
+                except ray.exceptions.GetTimeoutError:
+                    cancelled = False
+                if cancelled:
+                    stop_groups([proc], signal.SIGINT, timeout_s=30.0, kill_timeout_s=5.0)
+                    break
+                if task['storage'] == 'none':
+                    seen = _send_snapshot(task['name'], run_dir, ledger, seen)
+        except BaseException:  # cancelled (KeyboardInterrupt) or the worker is shutting down
+            stop_groups([proc], signal.SIGINT, timeout_s=20.0, kill_timeout_s=5.0)
+            raise
+        code = proc.wait()
+    if task['storage'] == 'none' and code == 0:
+        _send_snapshot(task['name'], run_dir, ledger, -1.0, force=True)
+    return code, cancelled
+
+
+def _send_snapshot(name: str, run_dir: pathlib.Path, ledger: Any, seen: float,
+                   force: bool = False) -> float:
+    """Send the run directory to the ledger when a checkpoint changed since ``seen`` (mtime)."""
+    import ray
+
+    ckpts = run_dir / 'checkpoints'
+    try:
+        newest = max((f.stat().st_mtime for f in ckpts.glob('*.pt')), default=-1.0)
+    except OSError:
+        return seen
+    if newest <= seen and not force:
+        return seen
+    if newest < 0 and not force:
+        return seen
+    ray.get(ledger.put.remote(name, pack_run(run_dir), str(run_dir.resolve()),
+                              _checkpoint_step(run_dir)))
+    return newest
+
+
+class _Ledger:
+    """Ray actor on the driver's node: attempts, placement, step and last snapshot per run."""
+
+    def __init__(self) -> None:
+        self.runs: dict[str, dict[str, Any]] = {}
+        self.snapshots: dict[str, tuple[bytes, str, int]] = {}
+        self.stopping = False
+
+    def begin(self, name: str, node: str) -> dict[str, Any]:
+        r = self.runs.setdefault(name, {'attempts': [], 'state': 'todo', 'step': None})
+        r['attempts'].append({'node': node, 'started': time.time()})
+        r['state'] = 'running'
+        snap = self.snapshots.get(name)
+        return {'attempt': len(r['attempts']), 'stop': self.stopping, 'snapshot': snap[0] if snap else None,
+                'snapshot_path': snap[1] if snap else '', 'snapshot_step': snap[2] if snap
+                else None}
+
+    def progress(self, name: str, step: 'int | None') -> bool:
+        """Record the run's step; return whether the sweep is being cancelled."""
+        if name in self.runs:
+            self.runs[name]['step'] = step
+        return self.stopping
+
+    def stop(self) -> None:
+        """Cancel the sweep: running tasks stop their run, tasks yet to start do nothing."""
+        self.stopping = True
+
+    def put(self, name: str, data: bytes, path: str, step: int) -> None:
+        self.snapshots[name] = (data, path, step)
+
+    def end(self, name: str, status: str) -> None:
+        if name in self.runs:
+            self.runs[name]['state'] = status
+        if status == 'done':
+            self.snapshots.pop(name, None)
+
+    def state(self) -> dict[str, dict[str, Any]]:
+        return self.runs
+
+
+class RayRunner:
+    """Runs the plans as Ray tasks (see the module docstring)."""
+
+    def __init__(self, opts: Options, plans: list, scale: Any, out: pathlib.Path,
+                 domain_base: int, run_timeout: float, stream) -> None:
+        self.opts, self.plans, self.scale, self.out = opts, plans, scale, out
+        self.domain_base, self.run_timeout, self.stream = domain_base, run_timeout, stream
+        self.started = time.time()
+        from ued_ros.cli.sweep import _loadavg
+
+        self.load_samples = [_loadavg()]
+        self.total = sum(p.status == 'todo' for p in plans)
+        self.finished = 0
+        self.placement: dict[str, dict[str, Any]] = {}
+        self.cluster: dict[str, Any] = {}
+        self.capacity = 1
+        self.ledger = None
+        self.key = f'{out.name}_{hashlib.sha1(str(out).encode()).hexdigest()[:8]}'
+
+    def say(self, text: str) -> None:
+        """Print one progress line."""
+        print(text, file=self.stream, flush=True)
+
+    def describe(self) -> dict[str, Any]:
+        """What sweep.json records under ``backend``."""
+        return {'name': 'ray', 'address': self.opts.address, 'storage': self.opts.storage,
+                'max_retries': self.opts.max_retries, 'cluster': self.cluster,
+                'runs': self.placement}
+
+    def _connect(self) -> Any:
+        import logging
+
+        ray = require_ray()
+        from ued_ros.core.errors import ConfigError
+
+        try:
+            ray.init(address=self.opts.address, logging_level=logging.WARNING,
+                     log_to_driver=False, configure_logging=True)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(f'--address {self.opts.address!r}: cannot connect to a Ray '
+                              f'cluster ({first}); allowed: auto (a cluster this machine '
+                              'joined with ray start) or HOST:PORT of a running head') from None
+        nodes = [n for n in ray.nodes() if n.get('Alive')]
+        self.cluster = {'nodes': [{'ip': n['NodeManagerAddress'],
+                                   'cpus': n['Resources'].get('CPU', 0)} for n in nodes],
+                        'cpus': sum(n['Resources'].get('CPU', 0) for n in nodes)}
+        return ray
+
+    def _cpus(self, plan: Any) -> int:
+        return self.opts.cpus_per_run or cpus_per_run(plan.algo, self.scale.composed)
+
+    def _task(self, plan: Any) -> dict[str, Any]:
+        scratch = pathlib.Path(self.opts.scratch or pathlib.Path(
+            os.environ.get('TMPDIR', '/tmp')) / 'ued_ros_sweeps') / self.key
+        return {'name': plan.name, 'env': plan.env, 'algo': plan.algo, 'seed': plan.seed,
+                'argv': list(plan.argv), 'run_dir': str(plan.run_dir),
+                'log': str(self.out / 'logs' / f'{plan.name}.train.log'),
+                'storage': self.opts.storage, 'scratch': str(scratch), 'scale': self.scale,
+                'eval_episodes': self.scale.eval_episodes,
+                'robustness_points': self.scale.robustness_points,
+                'robustness_episodes': self.scale.robustness_episodes,
+                'domain_base': self.domain_base, 'run_timeout': self.run_timeout,
+                'params_files': {b: pathlib.Path(b).read_text() for a, b in
+                                 zip(plan.argv, plan.argv[1:]) if a == '--params-file'}}
+
+    def execute(self, summary_period: float) -> None:
+        """Submit every 'todo' plan as a task and collect the results; Ctrl-C cancels."""
+        from ued_ros.core.errors import ConfigError
+
+        ray = self._connect()
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        todo = [p for p in self.plans if p.status == 'todo']
+        biggest = max((n['cpus'] for n in self.cluster['nodes']), default=0)
+        need = max((self._cpus(p) for p in todo), default=1)
+        if need > biggest:
+            raise ConfigError(f'a run requests {need} CPUs but the largest node of the Ray '
+                              f'cluster has {biggest:g}; allowed: --cpus-per-run <= {biggest:g} '
+                              'or larger nodes')
+        self.capacity = max(1, int(sum(n['cpus'] // need for n in self.cluster['nodes'])))
+        self.say(f'ray cluster {self.opts.address}: {len(self.cluster["nodes"])} node(s) ('
+                 + ', '.join(f'{n["ip"]} {n["cpus"]:g} CPU' for n in self.cluster['nodes'])
+                 + f'); {need} CPU(s) per run, up to {self.capacity} runs at once; storage '
+                 f'{self.opts.storage}; up to {self.opts.max_retries} retries after a lost node')
+        here = ray.get_runtime_context().get_node_id()
+        self.ledger = ray.remote(num_cpus=0)(_Ledger).options(
+            scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote()
+        remote = ray.remote(run_task)
+        refs = {}
+        for p in todo:
+            if self.opts.storage == 'none' and (p.run_dir / 'params.yaml').is_file():
+                # Left by an interrupted sweep: the task on any node resumes from it.
+                ray.get(self.ledger.put.remote(p.name, pack_run(p.run_dir),
+                                               str(p.run_dir.resolve()),
+                                               _checkpoint_step(p.run_dir)))
+            p.status = 'queued'
+            ref = remote.options(num_cpus=self._cpus(p), max_retries=self.opts.max_retries,
+                                 retry_exceptions=False, name=f'ued-ros train {p.name}'
+                                 ).remote(self._task(p), self.ledger)
+            refs[ref] = p
+        pending = list(refs)
+        last = time.time()
+        # ray.init may have replaced the handlers that turn SIGINT/SIGTERM into Ctrl-C.
+        from ued_ros.cli.sweep import _raise_interrupt, _loadavg
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _raise_interrupt)
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+                for ref in ready:
+                    self._collect(ray, ref, refs[ref])
+                if pending and time.time() - last >= summary_period:
+                    last = time.time()
+                    self.say(self.summary())
+                    self.load_samples.append(_loadavg())
+        except KeyboardInterrupt:
+            self.say(f'interrupted: cancelling {len(pending)} Ray task(s) (a rerun resumes '
+                     'them) ...')
+            self._cancel(ray, pending, refs)
+            raise
+        finally:
+            self._note_attempts(ray)
+            ray.shutdown()  # the driver leaves; the cluster stays
+            self.ledger = None
+
+    def _cancel(self, ray: Any, pending: list, refs: dict) -> None:
+        """Running tasks stop their run (the ledger's flag, seen within a second) and return
+        'stopped'; queued ones are cancelled; whatever is left after 60 s is killed."""
+        ray.get(self.ledger.stop.remote(), timeout=30)
+        state = ray.get(self.ledger.state.remote(), timeout=30)
+        for ref in pending:
+            if state.get(refs[ref].name, {}).get('state') != 'running':
+                ray.cancel(ref, force=False)
+        done, rest = ray.wait(pending, num_returns=len(pending), timeout=60.0)
+        for ref in done:
+            self._collect(ray, ref, refs[ref])
+        for ref in rest:
+            ray.cancel(ref, force=True)
+        for ref in pending:
+            p = refs[ref]
+            if p.status in ('queued', 'running', 'todo'):
+                p.status = 'stopped'
+                p.note = 'cancelled by the user; resumes on a rerun'
+
+    def _note_attempts(self, ray: Any) -> None:
+        try:
+            state = ray.get(self.ledger.state.remote(), timeout=30)
+        except Exception:  # noqa: BLE001 - the sweep's results do not depend on it
+            return
+        for name, r in state.items():
+            self.placement.setdefault(name, {})['attempts'] = [
+                a['node'] for a in r['attempts']]
+
+    def _collect(self, ray: Any, ref: Any, plan: Any) -> None:
+        try:
+            res = ray.get(ref)
+        except ray.exceptions.TaskCancelledError:
+            plan.status, plan.note = 'stopped', 'cancelled; resumes on a rerun'
+            return
+        except ray.exceptions.RayError as exc:
+            last = (str(exc).strip().splitlines() or [type(exc).__name__])[-1][:300]
+            plan.status = 'failed'
+            if isinstance(exc, ray.exceptions.RayTaskError):  # raised by run_task: no retry
+                plan.note = f'the task failed (not retried): {last}'
+            else:
+                plan.note = (f'Ray gave up after {self.opts.max_retries} retries: '
+                             f'{type(exc).__name__}: {last}')
+            self._line(plan, '-', None)
+            return
+        if self.opts.storage == 'none':
+            self._write_back(plan, res)
+        plan.status = res['status']
+        plan.returncode = res['returncode']
+        plan.seconds = res['seconds']
+        plan.domain = res['domain']
+        how = []
+        if res['attempt'] > 1:
+            how.append(f'attempt {res["attempt"]}')
+        if res['resumed_from'] is not None:
+            how.append(f'resumed from step {res["resumed_from"]}')
+        plan.note = '; '.join(how + [res['note']] if res['note'] else how)
+        self.placement[plan.name] = {
+            'node': res['node'], 'attempt': res['attempt'], 'resumed_from': res['resumed_from'],
+            'trained': res['trained'], 'seconds': res['seconds'], 'domain': res['domain']}
+        self._line(plan, res['node'], res.get('log_tail'))
+
+    def _write_back(self, plan: Any, res: dict[str, Any]) -> None:
+        logs = self.out / 'logs'
+        logs.mkdir(parents=True, exist_ok=True)
+        (logs / f'{plan.name}.train.log').write_bytes(res.get('log') or b'')
+        if res.get('files'):
+            unpack_run(res['files'], plan.run_dir, res['files_path'], res.get('path_map'))
+
+    def _line(self, plan: Any, node: str, tail: 'str | None') -> None:
+        self.finished += 1
+        mark = {'done': 'done  ', 'failed': 'FAILED', 'stopped': 'stop  '}.get(plan.status,
+                                                                             plan.status)
+        self.say(f'[{self.finished:>3}/{self.total}] {mark} {plan.name:<34} {plan.seconds:6.0f} '
+                 f's  node {node} domain {plan.domain}  {plan.note}')
+        if tail:
+            self.say('      log tail (' + str(self.out / 'logs' / f'{plan.name}.train.log')
+                     + '):\n' + '\n'.join('      | ' + ln for ln in tail.splitlines()))
+
+    def summary(self) -> str:
+        """One line: done / running / failed counts, the running runs (node, step), an ETA."""
+        state: dict[str, Any] = {}
+        if self.ledger is not None:
+            import ray
+
+            try:
+                state = ray.get(self.ledger.state.remote(), timeout=10)
+            except Exception:  # noqa: BLE001 - a summary without placement
+                state = {}
+        ours = {p.name: p for p in self.plans}
+        for name, r in state.items():
+            p = ours.get(name)
+            if p is not None and p.status == 'queued' and r['state'] == 'running':
+                p.status = 'running'
+        done = [p for p in self.plans if p.status in ('done', 'failed', 'stopped')]
+        running = [n for n, r in state.items() if r['state'] == 'running'
+                   and ours.get(n) is not None and ours[n].status in ('queued', 'running')]
+        queued = sum(p.status == 'queued' for p in self.plans)
+        failed = sum(p.status == 'failed' for p in self.plans)
+        elapsed = time.time() - self.started
+        eta = ''
+        finished_ok = [p for p in done if p.seconds > 0]
+        left = len(running) + max(0, queued)
+        if finished_ok and left:
+            per = sum(p.seconds for p in finished_ok) / len(finished_ok)
+            eta = f', ETA ~{per * left / self.capacity / 60:.1f} min'
+        parts = []
+        for n in running:
+            r = state[n]
+            step = r.get('step')
+            parts.append(f'{n} @{r["attempts"][-1]["node"]} {step if step is not None else "-"}'
+                         f'/{self.scale.steps}' + (f' (attempt {len(r["attempts"])})'
+                                                   if len(r['attempts']) > 1 else ''))
+        return (f'[{elapsed:6.0f} s] {len(done) - failed}/{self.total} done, {len(running)} '
+                f'running, {max(0, queued)} queued, {failed} failed{eta}'
+                + (': ' + ', '.join(parts) if parts else ''))
