@@ -6,7 +6,6 @@ import argparse
 import json
 import os
 import pathlib
-import subprocess
 import sys
 
 import pytest
@@ -112,13 +111,12 @@ def test_ray_backend_without_ray_is_one_line_saying_how_to_install(monkeypatch):
     assert "pip install -e '.[ray]'" in str(err.value) and '\n' not in str(err.value)
 
 
-def test_sweep_cli_without_ray_exits_2_with_the_install_line(tmp_path):
-    code = ('import sys; sys.modules["ray"] = None; from ued_ros.cli.main import main; '
-            f'sys.exit(main(["sweep", "--backend", "ray", "--out", {str(tmp_path / "s")!r}]))')
-    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                          timeout=120, cwd=REPO)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+def test_sweep_cli_without_ray_exits_2_with_the_install_line(tmp_path, monkeypatch, capsys):
+    from ued_ros.cli.main import main
+
+    monkeypatch.setitem(sys.modules, 'ray', None)  # import ray -> ImportError
+    assert main(['sweep', '--backend', 'ray', '--out', str(tmp_path / 's')]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith('error: --backend ray needs Ray'), lines
     assert "pip install -e '.[ray]'" in lines[0]
     assert not (tmp_path / 's').exists()  # nothing written

@@ -290,7 +290,8 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
     domain, lock = lock_domain(task['domain_base'])  # the lowest free one
     result: dict[str, Any] = {'name': name, 'node': node, 'attempt': begun['attempt'],
                               'domain': domain, 'resumed_from': None, 'trained': False,
-                              'returncode': None, 'status': 'failed', 'note': ''}
+                              'returncode': None, 'status': 'failed', 'note': '',
+                              'started': t0, 'train_s': 0.0, 'eval_s': 0.0}
     try:
         if task['storage'] == 'shared':
             run_dir = pathlib.Path(task['run_dir'])
@@ -324,8 +325,10 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
             elif run_dir.exists():
                 shutil.rmtree(run_dir)
             result['trained'] = True
+            t_train = time.time()
             result['returncode'], cancelled = _supervise(
                 task, argv, _child_env(domain, work), run_dir, log_path, ledger)
+            result['train_s'] = time.time() - t_train
             if cancelled:
                 result.update(status='stopped', note='cancelled by the user; resumes on a '
                               f'rerun (ued-ros train exited {result["returncode"]})')
@@ -334,6 +337,7 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
         elif result['returncode'] == 0:
             from ued_ros.cli.report import evaluate_quiet
 
+            t_eval = time.time()
             ok, text = evaluate_quiet(str(run_dir), 'protagonist', task['eval_episodes'])
             if ok and task['robustness_points']:
                 from ued_ros.cli.robustness import evaluate_quiet as robustness_quiet
@@ -342,6 +346,7 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
                                             task['robustness_points'],
                                             task['robustness_episodes'])
                 text += '; ' + more
+            result['eval_s'] = time.time() - t_eval
             result['status'] = 'done' if ok else 'failed'
             result['note'] = '; '.join(t for t in (result['note'], text) if t)
         else:
@@ -488,6 +493,7 @@ class RayRunner:
         self.total = sum(p.status == 'todo' for p in plans)
         self.finished = 0
         self.placement: dict[str, dict[str, Any]] = {}
+        self.submitted: dict[str, float] = {}
         self.cluster: dict[str, Any] = {}
         self.capacity = 1
         self.ledger = None
@@ -571,6 +577,7 @@ class RayRunner:
                                                str(p.run_dir.resolve()),
                                                _checkpoint_step(p.run_dir)))
             p.status = 'queued'
+            self.submitted[p.name] = time.time()
             ref = remote.options(num_cpus=self._cpus(p), max_retries=self.opts.max_retries,
                                  retry_exceptions=False, name=f'ued-ros train {p.name}'
                                  ).remote(self._task(p), self.ledger)
@@ -659,7 +666,14 @@ class RayRunner:
         plan.note = '; '.join(how + [res['note']] if res['note'] else how)
         self.placement[plan.name] = {
             'node': res['node'], 'attempt': res['attempt'], 'resumed_from': res['resumed_from'],
-            'trained': res['trained'], 'seconds': res['seconds'], 'domain': res['domain']}
+            'trained': res['trained'], 'seconds': res['seconds'], 'domain': res['domain'],
+            # Per-task overhead: submit -> the (last) attempt starts on its node (scheduling,
+            # worker start, earlier attempts), the task's own time around the train and
+            # evaluation processes (domain lock, resume check, packing), and the way back.
+            'start_latency_s': res['started'] - self.submitted.get(plan.name, res['started']),
+            'train_s': res['train_s'], 'eval_s': res['eval_s'],
+            'task_other_s': res['seconds'] - res['train_s'] - res['eval_s'],
+            'return_s': time.time() - res['started'] - res['seconds']}
         self._line(plan, res['node'], res.get('log_tail'))
 
     def _write_back(self, plan: Any, res: dict[str, Any]) -> None:
