@@ -27,14 +27,15 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 class NetnsLab:
     """``hosts`` network namespaces; namespace 0 has a veth to each other one."""
 
-    def __init__(self, hosts: int = 2, tag: str = '') -> None:
-        """Name the namespaces and links ``ued<pid><tag>h<k>`` / ``uv<pid><tag><k>{a,b}``."""
+    def __init__(self, hosts: int = 2, tag: str = '', subnet: str = SUBNET) -> None:
+        """Name the namespaces and links ``ued<pid><tag>h<k>`` / ``uv<pid><tag><k>{a,b}``;
+        addresses ``<subnet>.<k+1>`` (a test of its own takes its own /24)."""
         base = f'{os.getpid() % 100000}{tag}'
         self.names = [f'ued{base}h{k}' for k in range(hosts)]
         self.links: list[tuple[str, str]] = []  # (link in namespace 0, peer in namespace k)
         for k in range(1, hosts):
             self.links.append((f'uv{base}{k}a', f'uv{base}{k}b'))
-        self.addresses = {name: f'{SUBNET}.{k + 1}' for k, name in enumerate(self.names)}
+        self.addresses = {name: f'{subnet}.{k + 1}' for k, name in enumerate(self.names)}
         self._made: list[str] = []
 
     def create(self) -> 'NetnsLab':
@@ -80,6 +81,11 @@ class NetnsLab:
         _ip('-n', self.names[0], 'link', 'set', dev, 'up' if up else 'down')
         if up:
             self._route(self.names[0], dev)
+
+    def pids(self, k: int) -> list[int]:
+        """Ids of every process in namespace ``k`` (what runs there was started there)."""
+        out = _ip('netns', 'pids', self.names[k], check=False).stdout
+        return [int(x) for x in out.split() if x.isdigit()]
 
     def cleanup(self) -> list[str]:
         """Delete every namespace this lab made (their links go with them); return leftovers."""

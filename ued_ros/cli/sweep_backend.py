@@ -201,19 +201,33 @@ def _localize_argv(argv: Sequence[str], run_dir: pathlib.Path, files: dict[str, 
 
 
 def pack_run(run_dir: pathlib.Path) -> bytes:
-    """The run directory as a gzipped tar (no bags, no ROS logs, no temporary files)."""
+    """The run directory as a gzipped tar (no bags, no ROS logs, no temporary files). Safe
+    while the run writes: a file that is replaced or removed while it is packed is taken as it
+    was when opened, or left out (a checkpoint's temporary file)."""
+    run_dir = pathlib.Path(run_dir)
     buf = io.BytesIO()
-
-    def keep(info: tarfile.TarInfo) -> 'tarfile.TarInfo | None':
-        parts = pathlib.PurePosixPath(info.name).parts
-        if len(parts) > 1 and (parts[1] in _NOT_SENT_BACK or parts[1].startswith('bag')):
-            return None
-        if pathlib.PurePosixPath(info.name).name.startswith('.tmp-'):
-            return None
-        return info
-
     with tarfile.open(fileobj=buf, mode='w:gz', compresslevel=1) as tar:
-        tar.add(str(run_dir), arcname='run', filter=keep)
+        tar.add(str(run_dir), arcname='run', recursive=False)
+        for folder, dirs, files in os.walk(run_dir):
+            rel = pathlib.Path(folder).relative_to(run_dir)
+            if rel == pathlib.Path('.'):
+                dirs[:] = [d for d in dirs if d not in _NOT_SENT_BACK and not d.startswith('bag')]
+            dirs.sort()
+            for d in dirs:
+                try:
+                    tar.add(os.path.join(folder, d), arcname=str('run' / rel / d),
+                            recursive=False)
+                except FileNotFoundError:
+                    pass
+            for f in sorted(files):
+                if f.startswith('.tmp-'):
+                    continue
+                try:
+                    with open(os.path.join(folder, f), 'rb') as fh:
+                        info = tar.gettarinfo(arcname=str('run' / rel / f), fileobj=fh)
+                        tar.addfile(info, fh)
+                except FileNotFoundError:
+                    pass
     return buf.getvalue()
 
 
@@ -427,15 +441,19 @@ def _send_snapshot(name: str, run_dir: pathlib.Path, ledger: Any, seen: float,
 
     ckpts = run_dir / 'checkpoints'
     try:
-        newest = max((f.stat().st_mtime for f in ckpts.glob('*.pt')), default=-1.0)
+        newest = max((f.stat().st_mtime for f in ckpts.glob('*.pt')
+                      if not f.name.startswith('.tmp-')), default=-1.0)
     except OSError:
         return seen
     if newest <= seen and not force:
         return seen
     if newest < 0 and not force:
         return seen
-    ray.get(ledger.put.remote(name, pack_run(run_dir), str(run_dir.resolve()),
-                              _checkpoint_step(run_dir)))
+    try:
+        ray.get(ledger.put.remote(name, pack_run(run_dir), str(run_dir.resolve()),
+                                  _checkpoint_step(run_dir)), timeout=120)
+    except (ray.exceptions.RayError, OSError):
+        return seen  # tried again at the next poll; a retry resumes from the last one sent
     return newest
 
 
@@ -468,6 +486,8 @@ class _Ledger:
 
     def put(self, name: str, data: bytes, path: str, step: int) -> None:
         self.snapshots[name] = (data, path, step)
+        if name in self.runs:
+            self.runs[name]['saved'] = step
 
     def end(self, name: str, status: str) -> None:
         if name in self.runs:
@@ -726,7 +746,9 @@ class RayRunner:
             step = r.get('step')
             parts.append(f'{n} @{r["attempts"][-1]["node"]} {step if step is not None else "-"}'
                          f'/{self.scale.steps}' + (f' (attempt {len(r["attempts"])})'
-                                                   if len(r['attempts']) > 1 else ''))
+                                                   if len(r['attempts']) > 1 else '')
+                         + (f' [checkpoint {r["saved"]} at the driver]'
+                            if r.get('saved') is not None else ''))
         return (f'[{elapsed:6.0f} s] {len(done) - failed}/{self.total} done, {len(running)} '
                 f'running, {max(0, queued)} queued, {failed} failed{eta}'
                 + (': ' + ', '.join(parts) if parts else ''))
