@@ -1,1 +1,2 @@
-"""Analysis of finished runs: rollouts that write result files, statistics, tables, figures, report."""
+"""Analysis of finished runs: rollouts that write result files, statistics, tables, figures,
+report and diagnoses (SFL's, sfl_diagnosis)."""
