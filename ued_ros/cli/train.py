@@ -31,7 +31,8 @@ from typing import Any
 
 from ued_ros.core.algo_graph import FOREIGN_MARK, algo_graph, check_run_id, make_run_id
 from ued_ros.core.errors import ConfigError, UedError
-from ued_ros.core.params_files import NodeParams, dump_params, load_params_file, merge
+from ued_ros.core.params_files import (NodeParams, dump_params, load_params_file, merge,
+                                       parse_value)
 from ued_ros.core.procs import stop_groups
 from ued_ros.core.simulators import check_simulators, shared_remaps, simulator_namespace
 
@@ -119,8 +120,6 @@ FATAL = {EXIT_BAD_INPUT: 'rejected its input', EXIT_NUMERICAL: 'hit a numerical 
 
 
 def _parse_override(text: str) -> tuple[str, str, Any]:
-    import yaml
-
     if '=' not in text or '.' not in text.split('=', 1)[0]:
         raise ConfigError(f'override {text!r} must look like node.param=value '
                           f'(node: one of {", ".join(NODES)})')
@@ -129,7 +128,7 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
     if node not in NODES:
         raise ConfigError(f'override {text!r}: unknown node {node!r}; allowed: '
                           f'{", ".join(NODES)}')
-    return node, param, yaml.safe_load(rhs)
+    return node, param, parse_value(rhs, f'override {text!r}')  # as rcl reads -p values
 
 
 def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:

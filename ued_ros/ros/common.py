@@ -519,9 +519,7 @@ def init_ros(argv: Sequence[str], **kwargs) -> 'str | None':
     rcl rejects a malformed params file with a traceback-worthy RCLError; our own reader names
     the file, the line and the key first. Any other init failure comes back as one line.
     """
-    import yaml
-
-    from ued_ros.core.params_files import load_params_file
+    from ued_ros.core.params_files import load_params_file, parse_value
 
     try:
         for i, a in enumerate(argv[:-1]):
@@ -532,8 +530,8 @@ def init_ros(argv: Sequence[str], **kwargs) -> 'str | None':
                 try:
                     if not sep or not name:
                         raise ValueError('expected NAME:=VALUE')
-                    yaml.safe_load(value)
-                except (ValueError, yaml.YAMLError) as exc:
+                    parse_value(value)  # rcl's rules, as the params files
+                except ValueError as exc:
                     return (f'{a} {argv[i + 1]!r}: not a valid parameter override '
                             f'({str(exc).splitlines()[0]}); allowed: NAME:=VALUE with a YAML '
                             'value, e.g. -p num_envs:=2 -p varied:="[gravity]"')
