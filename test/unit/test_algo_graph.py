@@ -101,7 +101,7 @@ class _Context:
 
 
 def _stub_launch_modules(monkeypatch, share):
-    made = []
+    made = _Made()
 
     def module(name, **attrs):
         mod = types.ModuleType(name)
@@ -113,7 +113,7 @@ def _stub_launch_modules(monkeypatch, share):
         pass
 
     class DeclareLaunchArgument:
-        def __init__(self, name, default_value=''):
+        def __init__(self, name, default_value=None, description=''):
             self.name, self.default_value = name, default_value
 
     class OpaqueFunction:
@@ -123,6 +123,25 @@ def _stub_launch_modules(monkeypatch, share):
     class SetEnvironmentVariable:
         def __init__(self, name, value):
             self.name, self.value = name, value
+
+    class Shutdown:
+        def __init__(self, reason=''):
+            self.reason = reason
+
+    class Logger:
+        def __init__(self):
+            self.lines = []
+
+        def info(self, text):
+            self.lines.append(('info', text))
+
+        def warning(self, text):
+            self.lines.append(('warning', text))
+
+        def error(self, text):
+            self.lines.append(('error', text))
+
+    logger = Logger()
 
     class LaunchConfiguration:
         def __init__(self, name):
@@ -137,31 +156,43 @@ def _stub_launch_modules(monkeypatch, share):
 
     module('launch', LaunchDescription=LaunchDescription)
     module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument,
-           OpaqueFunction=OpaqueFunction, SetEnvironmentVariable=SetEnvironmentVariable)
+           OpaqueFunction=OpaqueFunction, SetEnvironmentVariable=SetEnvironmentVariable,
+           Shutdown=Shutdown)
+    module('launch.logging', get_logger=lambda name='launch': logger)
     module('launch.substitutions', LaunchConfiguration=LaunchConfiguration)
     module('launch_ros')
     module('launch_ros.actions', Node=node)
     module('ament_index_python')
     module('ament_index_python.packages',
            get_package_share_directory=lambda pkg: str(share) if pkg == 'ued_ros' else None)
+    made.logger = logger
     return made
 
 
-def _run_launch_file(monkeypatch, **overrides):
+class _Made(list):
+    logger = None
+
+
+def _run_launch_file(monkeypatch, launch_file=LAUNCH_FILE, **overrides):
     # The source tree has the installed share/ued_ros layout (params/, launch/).
     made = _stub_launch_modules(monkeypatch, REPO)
-    desc = runpy.run_path(str(LAUNCH_FILE))['generate_launch_description']()
+    desc = runpy.run_path(str(launch_file))['generate_launch_description']()
     args = {a.name: a.default_value for a in desc if hasattr(a, 'default_value')}
     assert 'roles' not in args  # roles come from the algorithm, never from an argument
     args.update(overrides)
     (opaque,) = [a for a in desc if hasattr(a, 'function')]
     returned = opaque.function(_Context(args))
     assert returned == made
+    # Every node has an on_exit handler (respawn or shut down: never silently gone).
+    handlers = [n.pop('on_exit') for n in made]
+    assert all(callable(h) for h in handlers)
+    made.handlers = handlers
     return args, made
 
 
 @pytest.mark.parametrize('algo', sorted(ROLES))
-def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, algo):
+def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, tmp_path, algo):
+    monkeypatch.chdir(tmp_path)
     args, made = _run_launch_file(monkeypatch, algo=algo)
     roles = ROLES[algo]
     # No run_id given: a fresh one, so two launches never share a namespace.
@@ -170,17 +201,87 @@ def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, algo):
     assert _students(made) == sorted((f'/ued/{rid}/{r}', e) for r in roles
                                      for e in ('simulator', 'policy'))
     assert made == launch_nodes(algo, args['env'], str(REPO / 'params'),
-                                record=args['record'] == 'true', run_id=rid)
+                                record=args['record'] == 'true', run_id=rid,
+                                run_dir=str(tmp_path / 'runs' / rid))
 
 
-def test_launch_file_arguments(monkeypatch):
+def test_launch_file_arguments(monkeypatch, tmp_path):
+    run = tmp_path / 'r2'
     args, made = _run_launch_file(monkeypatch, algo='paired', env='Ant-v5', record='false',
-                                  params_file='/tmp/mine.yaml', run_id='r2')
+                                  params_file='/tmp/mine.yaml', run_id='r2', run_dir=str(run),
+                                  respawns='1')
     assert made == launch_nodes('paired', 'Ant-v5', str(REPO / 'params'),
-                                user_files=['/tmp/mine.yaml'], record=False, run_id='r2')
+                                user_files=['/tmp/mine.yaml'], record=False, run_id='r2',
+                                run_dir=str(run), respawns=1)
     assert {n['namespace'] for n in made} == {'/ued/r2', '/ued/r2/protagonist',
                                               '/ued/r2/antagonist'}
     assert args['algo'] == 'paired'
+
+
+class _Exit:
+    def __init__(self, returncode):
+        self.returncode = returncode
+
+
+class _ExitContext:
+    def __init__(self, is_shutdown=False):
+        self.is_shutdown = is_shutdown
+
+
+def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
+    """A node that dies is respawned or ends the launch with one error line: never silent."""
+    args, made = _run_launch_file(monkeypatch, algo='paired', run_id='s1',
+                                  run_dir=str(tmp_path / 'run'), respawns='2')
+    by = {(n['namespace'].rsplit('/', 1)[-1], n['executable']): (n, h)
+          for n, h in zip(made, made.handlers)}
+    assert {k: n['respawn'] for k, (n, _) in by.items()} == {
+        ('protagonist', 'simulator'): True, ('protagonist', 'policy'): True,
+        ('antagonist', 'simulator'): True, ('antagonist', 'policy'): True,
+        ('s1', 'teacher'): True, ('s1', 'curriculum'): True, ('s1', 'recorder'): False}
+    node, handle = by[('s1', 'curriculum')]
+    assert node['respawn_max_retries'] == 2 and node['respawn_delay'] > 0
+    # Killed: respawned twice (a warning each), the third death ends the launch.
+    lines = made.logger.lines
+    assert handle(_Exit(-9), _ExitContext()) is None
+    assert lines[-1][0] == 'warning' and 'respawning in 2 s (1/2)' in lines[-1][1]
+    assert handle(_Exit(1), _ExitContext()) is None
+    (stop,) = handle(_Exit(-9), _ExitContext())
+    assert 'curriculum in /ued/s1 died 3 times' in stop.reason and lines[-1] == ('error',
+                                                                                  stop.reason)
+    # Bad input: never respawned.
+    (stop,) = by[('s1', 'teacher')][1](_Exit(2), _ExitContext())
+    assert 'teacher in /ued/s1 rejected its input (exit 2' in stop.reason
+    (stop,) = by[('s1', 'recorder')][1](_Exit(-15), _ExitContext())
+    assert 'recorder in /ued/s1 exited with -15, not respawned' in stop.reason
+    # The protagonist's budget ends the run; the antagonist's policy has none.
+    (stop,) = by[('protagonist', 'policy')][1](_Exit(0), _ExitContext())
+    assert 'finished (total_steps reached)' in stop.reason
+    assert by[('antagonist', 'policy')][1](_Exit(0), _ExitContext()) is None
+    # While the launch stops every node exits: nothing to do.
+    assert by[('protagonist', 'simulator')][1](_Exit(-2), _ExitContext(True)) is None
+    # Respawned policies and teacher resume from the run directory's checkpoints.
+    pol = by[('protagonist', 'policy')][0]['parameters'][-1]
+    assert pol['checkpoint_path'] == str(tmp_path / 'run' / 'checkpoints' /
+                                         'policy_protagonist.pt') and pol['resume'] is True
+    assert by[('s1', 'recorder')][0]['parameters'][-1]['bag_path'] == str(tmp_path / 'run' /
+                                                                            'bag')
+
+
+def test_launch_run_dir_is_new_unless_resumed(tmp_path):
+    from ued_ros.core.algo_graph import launch_run_dir
+    from ued_ros.core.errors import ConfigError
+
+    run = tmp_path / 'r'
+    assert launch_run_dir(str(run), 'x') == str(run)
+    (run / 'logs').mkdir(parents=True)
+    with pytest.raises(ConfigError, match='already holds a run; allowed: a new directory'):
+        launch_run_dir(str(run), 'x')
+    assert launch_run_dir(str(run), 'x', resume=True) == str(run)
+    (run / 'bag').mkdir()
+    nodes = launch_nodes('dr', 'Hopper-v5', PARAMS, run_id='x', run_dir=str(run))
+    assert nodes[-1]['parameters'][-1]['bag_path'] == str(run / 'bag_1')
+    with pytest.raises(ConfigError, match='respawns:=-1 is not allowed'):
+        launch_nodes('dr', 'Hopper-v5', PARAMS, respawns=-1)
 
 
 def test_launch_file_derives_nothing_itself():
@@ -188,7 +289,7 @@ def test_launch_file_derives_nothing_itself():
     tree = ast.parse(LAUNCH_FILE.read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
                 for a in n.names if n.module == 'ued_ros.core.algo_graph'}
-    assert imported == {'launch_nodes'}
+    assert imported == {'launch_nodes', 'launch_exit', 'launch_run_dir', 'make_run_id'}
     names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     attrs = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     assert not {'REGISTRY', 'roles', 'needs_value_scores'} & (names | attrs)

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ['NAMESPACE', 'AlgoGraph', 'algo_graph', 'launch_nodes', 'make_run_id',
-           'check_run_id', 'run_namespace', 'FOREIGN_MARK']
+           'check_run_id', 'run_namespace', 'FOREIGN_MARK', 'LAUNCH_EXITS', 'launch_exit',
+           'launch_run_dir']
 
 NAMESPACE = '/ued'
 """Root namespace: a run's nodes live under ``/ued/<run_id>`` (:func:`run_namespace`)."""
@@ -133,7 +134,8 @@ def algo_graph(algo: str, run_id: str = '') -> AlgoGraph:
 def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
                  user_files: 'list[str] | tuple[str, ...]' = (),
                  record: bool = True, run_id: 'str | None' = None, simulators: int = 1,
-                 num_envs: 'int | None' = None) -> list[dict[str, Any]]:
+                 num_envs: 'int | None' = None, run_dir: 'str | os.PathLike | None' = None,
+                 respawns: int = 3) -> list[dict[str, Any]]:
     """Keyword arguments of every ``launch_ros.actions.Node`` that ``train.launch.py`` starts.
 
     One simulator and one policy per role of ``algo`` (under ``/ued/<role>``), then the
@@ -148,6 +150,12 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
     k >= 1 under ``<role>/sim_<k>`` with the shared topics remapped), ``num_envs`` slots each
     (default 1); the policy then gets K x num_envs slots and the curriculum the mapping. With
     one simulator and no ``num_envs`` the params files decide the slots, as before.
+
+    ``run_dir`` (:func:`launch_run_dir`): the run directory of ``ued-ros train``'s layout
+    (``logs/<role>/episodes.csv``, ``logs/teacher_*.csv``, ``checkpoints/*.pt``, ``bag``),
+    so that a respawned policy or teacher resumes from its checkpoint. Supervision
+    (``respawn``, ``respawn_delay``, ``respawn_max_retries`` = ``respawns``; the launch file
+    acts on exits with :func:`launch_exit`): every node but the recorder respawns.
     """
     from ued_ros.core.simulators import check_simulators, shared_remaps, simulator_namespace
 
@@ -172,6 +180,21 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
         files.append(overlay)
     user = list(user_files)
     scoring = {'score_episodes': graph.score_episodes}
+
+    def run_files(kind: str, role: str = '') -> dict[str, Any]:
+        """Where ued-ros train puts a node's logs, checkpoints and bag in its run directory."""
+        if run_dir is None:
+            return {}
+        run = os.fspath(run_dir)
+        if kind == 'recorder':  # a resumed run: the first free bag, bag_<k>
+            bags = (os.path.join(run, f'bag_{k}' if k else 'bag') for k in range(10**6))
+            return {'bag_path': next(b for b in bags if not os.path.exists(b)
+                                     and not os.path.exists(b + '.repairing'))}
+        name = f'policy_{role}' if role else kind
+        return {'checkpoint_path': os.path.join(run, 'checkpoints', f'{name}.pt'),
+                'log_dir': os.path.join(run, 'logs', *([role] if role else [])),
+                'resume': True}
+
     nodes: list[dict[str, Any]] = []
     for role in graph.roles:
         ns = graph.namespace(role)
@@ -188,15 +211,93 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
         nodes.append({'package': 'ued_ros', 'executable': 'policy', 'namespace': ns,
                       'parameters': [*files, scoring, *user,
                                      {'env': env, **rid, **graph.policy_params(role),
-                                      **policy_size}]})
+                                      **policy_size, **run_files('policy', role)}]})
     ns = graph.namespace()
     nodes.append({'package': 'ued_ros', 'executable': 'teacher', 'namespace': ns,
-                  'parameters': [*files, *user, {'env': env, 'algo': algo, **rid}]})
+                  'parameters': [*files, *user, {'env': env, 'algo': algo, **rid,
+                                                 **run_files('teacher')}]})
     nodes.append({'package': 'ued_ros', 'executable': 'curriculum', 'namespace': ns,
                   'parameters': [*files, *user, {'roles': list(graph.roles), **rid,
                                                  **curriculum_size}]})
     if record:
         nodes.append({'package': 'ued_ros', 'executable': 'recorder', 'namespace': ns,
                       'parameters': [*files, *user,
-                                     {'topics': graph.recorder_topics(simulators), **rid}]})
+                                     {'topics': graph.recorder_topics(simulators), **rid,
+                                      **run_files('recorder')}]})
+    if respawns < 0:
+        from ued_ros.core.errors import ConfigError
+
+        raise ConfigError(f'respawns:={respawns} is not allowed; allowed: an integer >= 0')
+    for node in nodes:
+        again = node['executable'] in LAUNCH_RESPAWNS and respawns > 0
+        node.update(respawn=again, respawn_delay=LAUNCH_RESPAWN_DELAY_S,
+                    respawn_max_retries=respawns if again else 0)
     return nodes
+
+
+LAUNCH_RESPAWN_DELAY_S = 2.0
+"""Seconds before launch_ros respawns a node: a fatal exit (:data:`LAUNCH_EXITS`) shuts the
+launch down within them, so a node that rejects its input is never respawned."""
+
+LAUNCH_RESPAWNS = {
+    'simulator': 'starts new episodes; the policy discards the interrupted ones',
+    'policy': 'resumes from its last checkpoint',
+    'teacher': 'resumes from its last checkpoint',
+    'curriculum': 'assignments in flight are lost (levels repeat once)',
+}
+"""What a respawned node of ``train.launch.py`` does (the recorder is not respawned: see
+:func:`launch_exit`)."""
+
+LAUNCH_EXITS = {2: 'rejected its input', 3: 'hit a numerical fault (its last good checkpoint '
+                                           'is kept)',
+                5: 'lost its simulator stream (a checkpoint was saved)'}
+"""Exit codes that end a launch (as they end ``ued-ros train``): a respawn would repeat them."""
+
+
+def launch_run_dir(run_dir: str, run_id: str, resume: bool = False) -> str:
+    """The absolute run directory of a launch: ``run_dir`` or ``runs/<run_id>`` ('' given).
+
+    Refuses a directory that already holds files unless ``resume`` (its checkpoints would be
+    loaded: a reused ``run_id`` must never continue another run silently).
+    """
+    from ued_ros.core.errors import ConfigError
+
+    path = os.path.abspath(run_dir or os.path.join('runs', check_run_id(run_id) or 'run'))
+    if os.path.isfile(path):
+        raise ConfigError(f'run_dir:={path!r} is a file; allowed: a directory')
+    if not resume and os.path.isdir(path) and os.listdir(path):
+        raise ConfigError(f'run_dir:={path!r} already holds a run; allowed: a new directory '
+                          '(another run_id:= or run_dir:=), or resume:=true to continue it')
+    return path
+
+
+def launch_exit(node: dict[str, Any], returncode: int, exits: int) -> tuple[bool, str]:
+    """What ``train.launch.py`` does when ``node`` (a :func:`launch_nodes` entry) exits.
+
+    ``exits``: how many times it has exited so far, this one included. Returns (shut down,
+    message): a fatal code (:data:`LAUNCH_EXITS`), the protagonist's policy finishing (code 0:
+    its ``total_steps`` reached), a node that is not respawned (the recorder: a second bag
+    would start from a gap, and its unfinished bag needs ``ued-ros`` to repair it) or one
+    out of respawns shuts the launch down; anything else is respawned by launch_ros after
+    :data:`LAUNCH_RESPAWN_DELAY_S`.
+    """
+    last = node['parameters'][-1]
+    kind = node['executable']
+    label = f'{last["role"]}/{kind}' if 'role' in last else kind
+    where = f'{label} in {node["namespace"]}'
+    main = kind == 'policy' and 'total_steps' not in last  # AlgoGraph.policy_params
+    if main and returncode == 0:
+        return True, f'{where} finished (total_steps reached); stopping the launch'
+    if returncode in LAUNCH_EXITS:
+        return True, (f'{where} {LAUNCH_EXITS[returncode]} (exit {returncode}; its log is '
+                      'above); stopping the launch: respawning it would do the same again')
+    if not node.get('respawn'):
+        why = (' (no recorder means no bag for the rest of the run; ued-ros train restarts it '
+               'into a new bag)' if kind == 'recorder' else '')
+        return True, f'{where} exited with {returncode}, not respawned{why}; stopping the launch'
+    if exits > node['respawn_max_retries']:
+        return True, (f'{where} died {exits} times (last exit {returncode}); giving up: '
+                      'stopping the launch')
+    return False, (f'{where} exited with {returncode}; respawning in '
+                   f'{node["respawn_delay"]:g} s ({exits}/{node["respawn_max_retries"]}): '
+                   f'{LAUNCH_RESPAWNS[kind]}')
