@@ -284,6 +284,45 @@ def test_launch_run_dir_is_new_unless_resumed(tmp_path):
         launch_nodes('dr', 'Hopper-v5', PARAMS, respawns=-1)
 
 
+DEPLOY_FILE = REPO / 'launch' / 'deploy.launch.py'
+
+
+def test_deploy_launch_file(monkeypatch, tmp_path):
+    from ued_test_helpers import write_policy_checkpoint
+
+    ckpt = str(write_policy_checkpoint(tmp_path / 'policy_protagonist.pt'))
+    args, made = _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt)
+    assert args['autostart'] == 'true' and args['robot'] == 'false'
+    (deploy,) = made
+    assert deploy['executable'] == 'deploy' and deploy['remappings'] == []
+    assert deploy['parameters'] == [{'checkpoint': ckpt, 'env': '', 'obs_mode': '',
+                                     'autostart': True}]
+    (stop,) = made.handlers[0](_Exit(-9), _ExitContext())  # no respawn by default
+    assert 'deploy node /deploy exited with -9' in stop.reason
+    # The stand-in robot, paused, both remapped, in a namespace; autostart passes through.
+    args, made = _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, robot='true',
+                                  robot_paused='true', autostart='false', namespace='/hop1',
+                                  joint_states='/hw/joint_states', respawn='true')
+    deploy, robot = made
+    remaps = [('joint_states', '/hw/joint_states')]
+    assert deploy['remappings'] == remaps and robot['remappings'] == remaps
+    assert deploy['namespace'] == robot['namespace'] == '/hop1'
+    assert deploy['parameters'][-1]['autostart'] is False
+    assert robot['parameters'] == [{'env': 'Hopper-v5', 'obs_mode': 'full', 'level': 'default',
+                                    'paused': True}]  # the checkpoint's env
+    assert made.handlers[0](_Exit(-9), _ExitContext()) is None  # respawn:=true
+    (stop,) = made.handlers[0](_Exit(2), _ExitContext())
+    assert 'rejected its input' in stop.reason
+    (stop,) = made.handlers[1](_Exit(0), _ExitContext())
+    assert 'stand-in robot /hop1/robot exited with 0' in stop.reason
+    from ued_ros.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match='robot_paused:=true is not allowed without robot'):
+        _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, robot_paused='true')
+    with pytest.raises(ConfigError, match="respawn:='maybe' is not allowed; allowed: true"):
+        _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, respawn='maybe')
+
+
 def test_launch_file_derives_nothing_itself():
     """The launch file reads no registry and builds no role list of its own."""
     tree = ast.parse(LAUNCH_FILE.read_text())

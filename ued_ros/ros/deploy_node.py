@@ -105,6 +105,12 @@ class DeployNode(Node):
         self.rt_note = set_realtime_priority(rt)
         if self.rt_note:
             self.get_logger().warning(self.rt_note)
+        autostart = declare('autostart', True, 'true: command as soon as a state arrives (the '
+                            'only mode of this node, which is not a lifecycle node; '
+                            'deploy.launch.py passes its autostart argument here)')
+        if not autostart:
+            raise ConfigError('parameter autostart is false; allowed: true (this deploy node '
+                              'is not a lifecycle node: it commands as soon as it has a state)')
         diag_period = declare('diagnostics_period_s', 1.0, 'seconds between /diagnostics '
                               'messages (also sent at once on a level change)',
                               floats=(0.01, 3600.0))
