@@ -37,11 +37,12 @@ def _on_exit(spec):
         if context.is_shutdown:
             return None  # the launch is stopping: every node exits
         exits.append(event.returncode)
-        stop, message = launch_exit(spec, event.returncode, len(exits))
-        if not stop:
-            get_logger('ued_ros').warning(message)
+        action, message = launch_exit(spec, event.returncode, len(exits))
+        log = get_logger('ued_ros')
+        if action == 'respawn':
+            log.warning(message)
             return None
-        get_logger('ued_ros').error(message)
+        (log.info if action == 'done' else log.error)(message)
         return [Shutdown(reason=message)]
 
     return handle

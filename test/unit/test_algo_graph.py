@@ -256,6 +256,7 @@ def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
     # The protagonist's budget ends the run; the antagonist's policy has none.
     (stop,) = by[('protagonist', 'policy')][1](_Exit(0), _ExitContext())
     assert 'finished (total_steps reached)' in stop.reason
+    assert lines[-1] == ('info', stop.reason)  # a run that ends as asked is no error
     assert by[('antagonist', 'policy')][1](_Exit(0), _ExitContext()) is None
     # While the launch stops every node exits: nothing to do.
     assert by[('protagonist', 'simulator')][1](_Exit(-2), _ExitContext(True)) is None

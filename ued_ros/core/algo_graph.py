@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ['NAMESPACE', 'AlgoGraph', 'algo_graph', 'launch_nodes', 'make_run_id',
-           'check_run_id', 'run_namespace', 'FOREIGN_MARK', 'LAUNCH_EXITS', 'launch_exit',
+           'check_run_id', 'run_namespace', 'FOREIGN_MARK', 'LAUNCH_EXITS', 'LAUNCH_ACTIONS', 'launch_exit',
            'launch_run_dir']
 
 NAMESPACE = '/ued'
@@ -254,6 +254,10 @@ LAUNCH_EXITS = {2: 'rejected its input', 3: 'hit a numerical fault (its last goo
 """Exit codes that end a launch (as they end ``ued-ros train``): a respawn would repeat them."""
 
 
+LAUNCH_ACTIONS = ('done', 'stop', 'respawn')
+"""What :func:`launch_exit` tells ``train.launch.py`` to do about a node's exit."""
+
+
 def launch_run_dir(run_dir: str, run_id: str, resume: bool = False) -> str:
     """The absolute run directory of a launch: ``run_dir`` or ``runs/<run_id>`` ('' given).
 
@@ -271,15 +275,16 @@ def launch_run_dir(run_dir: str, run_id: str, resume: bool = False) -> str:
     return path
 
 
-def launch_exit(node: dict[str, Any], returncode: int, exits: int) -> tuple[bool, str]:
+def launch_exit(node: dict[str, Any], returncode: int, exits: int) -> tuple[str, str]:
     """What ``train.launch.py`` does when ``node`` (a :func:`launch_nodes` entry) exits.
 
-    ``exits``: how many times it has exited so far, this one included. Returns (shut down,
-    message): a fatal code (:data:`LAUNCH_EXITS`), the protagonist's policy finishing (code 0:
-    its ``total_steps`` reached), a node that is not respawned (the recorder: a second bag
-    would start from a gap, and its unfinished bag needs ``ued-ros`` to repair it) or one
-    out of respawns shuts the launch down; anything else is respawned by launch_ros after
-    :data:`LAUNCH_RESPAWN_DELAY_S`.
+    ``exits``: how many times it has exited so far, this one included. Returns (action,
+    message), action one of :data:`LAUNCH_ACTIONS`: ``'done'`` when the protagonist's policy
+    finished (code 0: its ``total_steps`` reached; the launch stops, logged as info);
+    ``'stop'`` (logged as an error) for a fatal code (:data:`LAUNCH_EXITS`), a node that is
+    not respawned (the recorder: a second bag would start from a gap, and its unfinished bag
+    needs ``ued-ros`` to repair it) or one out of respawns; ``'respawn'`` (a warning) for anything else: launch_ros respawns it
+    after :data:`LAUNCH_RESPAWN_DELAY_S`.
     """
     last = node['parameters'][-1]
     kind = node['executable']
@@ -287,17 +292,18 @@ def launch_exit(node: dict[str, Any], returncode: int, exits: int) -> tuple[bool
     where = f'{label} in {node["namespace"]}'
     main = kind == 'policy' and 'total_steps' not in last  # AlgoGraph.policy_params
     if main and returncode == 0:
-        return True, f'{where} finished (total_steps reached); stopping the launch'
+        return 'done', f'{where} finished (total_steps reached); stopping the launch'
     if returncode in LAUNCH_EXITS:
-        return True, (f'{where} {LAUNCH_EXITS[returncode]} (exit {returncode}; its log is '
-                      'above); stopping the launch: respawning it would do the same again')
+        return 'stop', (f'{where} {LAUNCH_EXITS[returncode]} (exit {returncode}; its log is '
+                        'above); stopping the launch: respawning it would do the same again')
     if not node.get('respawn'):
         why = (' (no recorder means no bag for the rest of the run; ued-ros train restarts it '
                'into a new bag)' if kind == 'recorder' else '')
-        return True, f'{where} exited with {returncode}, not respawned{why}; stopping the launch'
+        return 'stop', (f'{where} exited with {returncode}, not respawned{why}; stopping the '
+                        'launch')
     if exits > node['respawn_max_retries']:
-        return True, (f'{where} died {exits} times (last exit {returncode}); giving up: '
-                      'stopping the launch')
-    return False, (f'{where} exited with {returncode}; respawning in '
-                   f'{node["respawn_delay"]:g} s ({exits}/{node["respawn_max_retries"]}): '
-                   f'{LAUNCH_RESPAWNS[kind]}')
+        return 'stop', (f'{where} died {exits} times (last exit {returncode}); giving up: '
+                        'stopping the launch')
+    return 'respawn', (f'{where} exited with {returncode}; respawning in '
+                       f'{node["respawn_delay"]:g} s ({exits}/{node["respawn_max_retries"]}): '
+                       f'{LAUNCH_RESPAWNS[kind]}')
