@@ -18,11 +18,11 @@ Supervision (docs/LAUNCH.md): the deploy node rejecting its input (exit 2: a bad
 joints or rate) or the stand-in robot exiting shuts the launch down with one error line; any
 other deploy exit respawns it (``respawn:=true``, up to three times, 1 s apart) or, by default,
 shuts the launch down too: a robot whose controller is gone holds its last effort command, so
-whoever started it must know at once.
+whoever started it must know at once. A launch stopped so exits with 1.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.logging import get_logger
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -50,7 +50,8 @@ def _on_exit(what, respawns, gone):
             why = f'exited with {code}' + (f' {len(exits)} times' if respawns else '') + gone
         message = f'{what} {why}; stopping the launch'
         get_logger('ued_ros').error(message)
-        return [Shutdown(reason=message)]
+        # Shuts the launch down as Shutdown does, and `ros2 launch` exits with 1, not 0.
+        raise RuntimeError(f'{message} (ros2 launch exits with 1)')
 
     return handle
 

@@ -12,8 +12,9 @@ bag) go to ``run_dir`` (default ``runs/<run_id>``) in ``ued-ros train``'s layout
 Supervision (docs/LAUNCH.md): simulators, policies, teacher and curriculum respawn after a
 crash (policy and teacher resume from their checkpoints), up to ``respawns`` times each; a
 node that rejects its input (exit 2), hits a numerical fault (3) or loses its stream (5), the
-recorder dying, a node out of respawns, or the protagonist's policy finishing its
-``total_steps`` shut the whole launch down with one error line saying why.
+recorder dying or a node out of respawns shut the whole launch down with one error line
+saying why, and ``ros2 launch`` exits with 1; the protagonist's policy finishing its
+``total_steps`` ends it too (exit 0).
 """
 
 import os
@@ -42,8 +43,13 @@ def _on_exit(spec):
         if action == 'respawn':
             log.warning(message)
             return None
-        (log.info if action == 'done' else log.error)(message)
-        return [Shutdown(reason=message)]
+        if action == 'done':
+            log.info(message)
+            return [Shutdown(reason=message)]
+        log.error(message)
+        # An exception shuts the launch down like Shutdown does, and makes `ros2 launch` exit
+        # with 1 (after Shutdown it exits with 0): a script sees the run failed.
+        raise RuntimeError(f'{message} (ros2 launch exits with 1)')
 
     return handle
 

@@ -90,3 +90,73 @@ def write_csv(path, header, rows):
         w = csv.writer(f)
         w.writerow(header)
         w.writerows(rows)
+
+
+def launch_ros_params_args(parameters, tmp_dir):
+    """The ``--params-file`` arguments launch_ros (jazzy) gives a Node with ``parameters``.
+
+    Paths pass through; each dict becomes a temporary file, written by launch_ros's own
+    functions when it is installed (``normalize_parameters``, ``evaluate_parameters``, then
+    ``Node._create_params_file_from_dict``'s ``yaml.dump``), else by :func:`launch_ros_dump`,
+    which does what those functions do. Returns (argv, source) with source 'launch_ros' or
+    'emulated'.
+    """
+    import itertools
+    import os
+
+    import yaml
+
+    try:
+        from launch import LaunchContext
+        from launch_ros.utilities import evaluate_parameters, normalize_parameters
+    except ImportError:
+        evaluated = [launch_ros_evaluate(p) if isinstance(p, dict) else pathlib.Path(p)
+                     for p in parameters]
+        source = 'emulated'
+    else:
+        evaluated = evaluate_parameters(LaunchContext(), normalize_parameters(parameters))
+        source = 'launch_ros'
+    argv, count = [], itertools.count()
+    for p in evaluated:
+        if isinstance(p, dict):  # launch_ros/actions/node.py _create_params_file_from_dict
+            path = os.path.join(tmp_dir, f'launch_params_{next(count)}_{os.getpid()}')
+            while os.path.exists(path):
+                path = os.path.join(tmp_dir, f'launch_params_{next(count)}_{os.getpid()}')
+            with open(path, 'w') as h:
+                yaml.dump({'/**': {'ros__parameters': p}}, h, default_flow_style=False)
+            p = path
+        argv += ['--params-file', str(p)]
+    return argv, source
+
+
+def launch_ros_evaluate(tree, prefix=''):
+    """A parameters dict as launch_ros (jazzy) evaluates it, without launch_ros.
+
+    utilities/normalize_parameters.py (``normalize_parameter_dict``: nested dicts flattened
+    with '.', a str through ``yaml.dump``, a list of all-int / all-float / all-bool kept as
+    a tuple of that type, any other list element-wise through ``yaml.dump``), then
+    utilities/evaluate_parameters.py (``evaluate_parameter_dict``: those strings back through
+    ``yaml.safe_load``, every list a tuple).
+    """
+    import yaml
+
+    out = {}
+    for key, value in tree.items():
+        name = f'{prefix}.{key}' if prefix else key
+        if isinstance(value, dict):
+            out.update(launch_ros_evaluate(value, name))
+        elif isinstance(value, str):
+            out[name] = yaml.safe_load(yaml.dump(value))
+        elif isinstance(value, (list, tuple)):
+            kinds = {type(v) for v in value}
+            if kinds == {int}:
+                out[name] = tuple(int(v) for v in value)
+            elif kinds in ({float}, {int, float}):
+                out[name] = tuple(float(v) for v in value)
+            elif kinds == {bool}:
+                out[name] = tuple(value)
+            else:
+                out[name] = tuple(yaml.safe_load(yaml.dump(v)) for v in value)
+        else:
+            out[name] = value
+    return out

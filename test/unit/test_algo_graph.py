@@ -228,6 +228,17 @@ class _ExitContext:
         self.is_shutdown = is_shutdown
 
 
+def _stops(handle, returncode):
+    """The error message of an exit that stops the launch with exit code 1.
+
+    The handler raises: launch shuts down on an exception (as on Shutdown) and ``ros2 launch``
+    then exits with 1 (launch/launch_service.py ``run_async``), where Shutdown gives 0.
+    """
+    with pytest.raises(RuntimeError, match=r'\(ros2 launch exits with 1\)$') as err:
+        handle(_Exit(returncode), _ExitContext())
+    return str(err.value).removesuffix(' (ros2 launch exits with 1)')
+
+
 def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
     """A node that dies is respawned or ends the launch with one error line: never silent."""
     args, made = _run_launch_file(monkeypatch, algo='paired', run_id='s1',
@@ -245,14 +256,12 @@ def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
     assert handle(_Exit(-9), _ExitContext()) is None
     assert lines[-1][0] == 'warning' and 'respawning in 2 s (1/2)' in lines[-1][1]
     assert handle(_Exit(1), _ExitContext()) is None
-    (stop,) = handle(_Exit(-9), _ExitContext())
-    assert 'curriculum in /ued/s1 died 3 times' in stop.reason and lines[-1] == ('error',
-                                                                                  stop.reason)
+    stop = _stops(handle, -9)
+    assert 'curriculum in /ued/s1 died 3 times' in stop and lines[-1] == ('error', stop)
     # Bad input: never respawned.
-    (stop,) = by[('s1', 'teacher')][1](_Exit(2), _ExitContext())
-    assert 'teacher in /ued/s1 rejected its input (exit 2' in stop.reason
-    (stop,) = by[('s1', 'recorder')][1](_Exit(-15), _ExitContext())
-    assert 'recorder in /ued/s1 exited with -15, not respawned' in stop.reason
+    assert 'teacher in /ued/s1 rejected its input (exit 2' in _stops(by[('s1', 'teacher')][1], 2)
+    assert 'recorder in /ued/s1 exited with -15, not respawned' in _stops(
+        by[('s1', 'recorder')][1], -15)
     # The protagonist's budget ends the run; the antagonist's policy has none.
     (stop,) = by[('protagonist', 'policy')][1](_Exit(0), _ExitContext())
     assert 'finished (total_steps reached)' in stop.reason
@@ -298,8 +307,7 @@ def test_deploy_launch_file(monkeypatch, tmp_path):
     assert deploy['executable'] == 'deploy' and deploy['remappings'] == []
     assert deploy['parameters'] == [{'checkpoint': ckpt, 'env': '', 'obs_mode': '',
                                      'autostart': True}]
-    (stop,) = made.handlers[0](_Exit(-9), _ExitContext())  # no respawn by default
-    assert 'deploy node /deploy exited with -9' in stop.reason
+    assert 'deploy node /deploy exited with -9' in _stops(made.handlers[0], -9)  # no respawn
     # The stand-in robot, paused, both remapped, in a namespace; autostart passes through.
     args, made = _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, robot='true',
                                   robot_paused='true', autostart='false', namespace='/hop1',
@@ -312,10 +320,8 @@ def test_deploy_launch_file(monkeypatch, tmp_path):
     assert robot['parameters'] == [{'env': 'Hopper-v5', 'obs_mode': 'full', 'level': 'default',
                                     'paused': True}]  # the checkpoint's env
     assert made.handlers[0](_Exit(-9), _ExitContext()) is None  # respawn:=true
-    (stop,) = made.handlers[0](_Exit(2), _ExitContext())
-    assert 'rejected its input' in stop.reason
-    (stop,) = made.handlers[1](_Exit(0), _ExitContext())
-    assert 'stand-in robot /hop1/robot exited with 0' in stop.reason
+    assert 'rejected its input' in _stops(made.handlers[0], 2)
+    assert 'stand-in robot /hop1/robot exited with 0' in _stops(made.handlers[1], 0)
     from ued_ros.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match='robot_paused:=true is not allowed without robot'):

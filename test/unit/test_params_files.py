@@ -173,43 +173,30 @@ def _graph_nodes(tmp_path):
 
 
 def _launch_ros_file(tmp_path, params):
-    """A params file as launch_ros (jazzy) writes a Node's dict parameters.
-
-    launch_ros/utilities/normalize_parameters.py (``normalize_parameter_dict``: nested dicts
-    flattened with '.', a str through ``yaml.dump``, a list of str element-wise), then
-    evaluate_parameters.py (``evaluate_parameter_dict``: those strings back through
-    ``yaml.safe_load``, every list a tuple), then actions/node.py
-    (``_create_params_file_from_dict``: ``yaml.dump({'/**': {'ros__parameters': params}},
-    default_flow_style=False)`` when the node has no name).
-    """
+    """A params file as launch_ros (jazzy) writes a Node's dict parameters (emulated: no
+    launch_ros needed; :func:`test_emulation_is_launch_ros` checks it against the real one)."""
     import yaml
-
-    def evaluated(tree, prefix=''):
-        out = {}
-        for key, value in tree.items():
-            name = f'{prefix}.{key}' if prefix else key
-            if isinstance(value, dict):
-                out.update(evaluated(value, name))
-            elif isinstance(value, str):
-                out[name] = yaml.safe_load(yaml.dump(value))
-            elif isinstance(value, (list, tuple)):
-                kinds = {type(v) for v in value}
-                if kinds == {int}:
-                    out[name] = tuple(int(v) for v in value)
-                elif kinds in ({float}, {int, float}):
-                    out[name] = tuple(float(v) for v in value)
-                elif kinds == {bool}:
-                    out[name] = tuple(value)
-                else:
-                    out[name] = tuple(yaml.safe_load(yaml.dump(v)) for v in value)
-            else:
-                out[name] = value
-        return out
+    from ued_test_helpers import launch_ros_evaluate
 
     path = tmp_path / 'launch_params_x'
-    with open(path, 'w') as h:
-        yaml.dump({'/**': {'ros__parameters': evaluated(params)}}, h, default_flow_style=False)
+    with open(path, 'w') as h:  # launch_ros/actions/node.py _create_params_file_from_dict
+        yaml.dump({'/**': {'ros__parameters': launch_ros_evaluate(params)}}, h,
+                  default_flow_style=False)
     return path
+
+
+def test_emulation_is_launch_ros(tmp_path):
+    """The emulated launch_ros file is byte for byte what the real launch_ros writes."""
+    pytest.importorskip('launch_ros', reason='launch_ros (ros2/launch_ros, jazzy) is not '
+                        'installed: no PyPI wheel; docs/LAUNCH.md says how to build it')
+    from ued_test_helpers import launch_ros_params_args
+
+    for k, node in enumerate(_graph_nodes(tmp_path)):
+        inline = node['parameters'][-1]
+        (tmp_path / str(k)).mkdir()
+        argv, source = launch_ros_params_args([inline], tmp_path / str(k))
+        assert source == 'launch_ros'
+        assert pathlib.Path(argv[1]).read_text() == _launch_ros_file(tmp_path, inline).read_text()
 
 
 def test_launch_ros_params_files_read(tmp_path):
