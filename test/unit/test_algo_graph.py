@@ -251,6 +251,7 @@ def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
         ('s1', 'teacher'): True, ('s1', 'curriculum'): True, ('s1', 'recorder'): False}
     node, handle = by[('s1', 'curriculum')]
     assert node['respawn_max_retries'] == 2 and node['respawn_delay'] > 0
+    assert {n['sigterm_timeout'] for n, _ in by.values()} == {'15'}  # launch's 5 s cut shutdowns
     # Killed: respawned twice (a warning each), the third death ends the launch.
     lines = made.logger.lines
     assert handle(_Exit(-9), _ExitContext()) is None

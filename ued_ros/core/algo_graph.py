@@ -231,13 +231,19 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
     for node in nodes:
         again = node['executable'] in LAUNCH_RESPAWNS and respawns > 0
         node.update(respawn=again, respawn_delay=LAUNCH_RESPAWN_DELAY_S,
-                    respawn_max_retries=respawns if again else 0)
+                    respawn_max_retries=respawns if again else 0,
+                    sigterm_timeout=f'{LAUNCH_SIGTERM_TIMEOUT_S:g}')
     return nodes
 
 
 LAUNCH_RESPAWN_DELAY_S = 2.0
 """Seconds before launch_ros respawns a node: a fatal exit (:data:`LAUNCH_EXITS`) shuts the
 launch down within them, so a node that rejects its input is never respawned."""
+
+LAUNCH_SIGTERM_TIMEOUT_S = 15.0
+"""Seconds launch waits after SIGINT before SIGTERM (its default 5 s cut the teacher's final
+checkpoint short under load); ``ued-ros train`` waits 10 s, and a node itself exits hard
+:data:`ued_ros.ros.common.SHUTDOWN_GRACE_S` after closing its files."""
 
 LAUNCH_RESPAWNS = {
     'simulator': 'starts new episodes; the policy discards the interrupted ones',
