@@ -278,6 +278,38 @@ def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
                                                                             'bag')
 
 
+def test_finished_policy_hung_in_teardown_is_done_not_respawned(tmp_path):
+    """A finished policy that hangs in DDS teardown exits with 1 (common.exit_after).
+
+    Its checkpoint at the total_steps rcl gives it says it finished: the launch ends instead of
+    respawning it into a finished run (seen under ros2 launch: PAIRED, simulators:=2).
+    """
+    from ued_ros.core import checkpoint as ckpt
+    from ued_ros.core.algo_graph import launch_exit
+
+    user = tmp_path / 'mine.yaml'
+    # rcl: the last file setting it for a matching key wins; /other/... does not match.
+    user.write_text('/**/policy:\n  ros__parameters:\n    total_steps: 500\n'
+                    '/ued/r9/*/policy:\n  ros__parameters:\n    total_steps: 600\n'
+                    '/other/**/policy:\n  ros__parameters:\n    total_steps: 7\n')
+    nodes = launch_nodes('paired', 'Hopper-v5', PARAMS, user_files=[str(user)], run_id='r9',
+                         run_dir=str(tmp_path / 'run'))
+    policy = next(n for n in nodes if n['executable'] == 'policy'
+                  and n['namespace'] == '/ued/r9/protagonist')
+    path = policy['parameters'][-1]['checkpoint_path']
+    assert launch_exit(policy, 1, 1)[0] == 'respawn'  # no checkpoint: a crash
+    (tmp_path / 'run' / 'checkpoints').mkdir(parents=True)
+    ckpt.save(path, {'steps': 599})
+    assert launch_exit(policy, 1, 1)[0] == 'respawn'  # short of total_steps: a crash
+    ckpt.save(path, {'steps': 600})
+    action, message = launch_exit(policy, 1, 1)
+    assert action == 'done' and 'its checkpoint is at total_steps 600' in message
+    assert launch_exit(policy, 3, 1)[0] == 'stop'  # a numerical fault stays one
+    antagonist = next(n for n in nodes if n['namespace'] == '/ued/r9/antagonist'
+                      and n['executable'] == 'policy')
+    assert launch_exit(antagonist, 1, 1)[0] == 'respawn'  # total_steps 0: never finishes
+
+
 def test_launch_run_dir_is_new_unless_resumed(tmp_path):
     from ued_ros.core.algo_graph import launch_run_dir
     from ued_ros.core.errors import ConfigError

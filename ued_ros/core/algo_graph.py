@@ -299,6 +299,12 @@ def launch_exit(node: dict[str, Any], returncode: int, exits: int) -> tuple[str,
     main = kind == 'policy' and 'total_steps' not in last  # AlgoGraph.policy_params
     if main and returncode == 0:
         return 'done', f'{where} finished (total_steps reached); stopping the launch'
+    if main and returncode not in LAUNCH_EXITS:
+        total, steps = _launch_param(node, 'total_steps'), _checkpoint_steps(last)
+        if isinstance(total, int) and 0 < total <= steps:
+            return 'done', (f'{where} finished (its checkpoint is at total_steps {total}) but '
+                            f'exited with {returncode} (a hang in DDS teardown ends with 1); '
+                            'stopping the launch')
     if returncode in LAUNCH_EXITS:
         return 'stop', (f'{where} {LAUNCH_EXITS[returncode]} (exit {returncode}; its log is '
                         'above); stopping the launch: respawning it would do the same again')
@@ -313,3 +319,46 @@ def launch_exit(node: dict[str, Any], returncode: int, exits: int) -> tuple[str,
     return 'respawn', (f'{where} exited with {returncode}; respawning in '
                        f'{node["respawn_delay"]:g} s ({exits}/{node["respawn_max_retries"]}): '
                        f'{LAUNCH_RESPAWNS[kind]}')
+
+
+def _launch_param(node: dict[str, Any], name: str) -> Any:
+    """The value of parameter ``name`` that ``node`` (a :func:`launch_nodes` entry) gets.
+
+    As rcl resolves it: the node's params files and dicts in order, the last one that sets it
+    for a key matching the node's fully qualified name (``/**``, ``*`` wildcards) wins.
+    """
+    from ued_ros.core.params_files import load_params_file
+
+    fqn = f'{node["namespace"].rstrip("/")}/{node.get("name", node["executable"])}'
+    value = None
+    for layer in node['parameters']:
+        if isinstance(layer, dict):
+            value = layer.get(name, value)
+            continue
+        for key, params in load_params_file(layer).items():
+            if name in params and _key_matches(key, fqn):
+                value = params[name]
+    return value
+
+
+def _key_matches(key: str, fqn: str) -> bool:
+    """Whether params-file node key ``key`` applies to node ``fqn`` (rcl's wildcards)."""
+    pattern = ''
+    for part in key.strip('/').split('/'):
+        pattern += (r'(?:/[^/]+)*' if part == '**' else r'/[^/]+' if part == '*'
+                    else '/' + re.escape(part))
+    return re.fullmatch(pattern, fqn) is not None
+
+
+def _checkpoint_steps(inline: dict[str, Any]) -> int:
+    """Env steps of the policy checkpoint at ``inline['checkpoint_path']`` (-1: none)."""
+    from ued_ros.core import checkpoint as ckpt
+    from ued_ros.core.errors import UedError
+
+    path = inline.get('checkpoint_path')
+    if not path or not os.path.isfile(path):
+        return -1
+    try:
+        return int(ckpt.load(path)['steps'])
+    except (UedError, KeyError, TypeError, ValueError):
+        return -1
