@@ -76,7 +76,7 @@ def _nodes(context):
                           'the stand-in robot); allowed: robot:=true robot_paused:=true')
     if robot and not env:
         # The stand-in must be the checkpoint's robot: read it (this also checks the file).
-        from ued_ros.core.deploy import load_deploy_policy
+        from ued_ros.robot.deploy import load_deploy_policy
 
         policy = load_deploy_policy(checkpoint, None, obs_mode or None)
         env, obs_mode = policy.env_id, policy.obs_mode
