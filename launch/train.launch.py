@@ -73,6 +73,10 @@ def _nodes(context):
                          run_dir=run_dir, respawns=int(arg('respawns')))
     get_logger('ued_ros').info(f'run id {run_id}, namespace /ued/{run_id}, run directory '
                                f'{run_dir}')
+    # launch_exit reads the protagonist policy's checkpoint (torch) when the policy exits: import
+    # torch now, as importing it then took longer under load than the respawn delay that the
+    # decision must beat (launch respawned a finished policy).
+    import torch  # noqa: F401
     return [Node(**spec, on_exit=_on_exit(spec)) for spec in specs]
 
 
