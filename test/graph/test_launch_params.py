@@ -95,8 +95,9 @@ def test_graph_starts_on_launch_ros_params_files(ros_env, tmp_path):
         rows = list(csv.DictReader(f))
     assert {r['role'] for r in rows} == {'protagonist', 'antagonist'}
     assert {int(r['slot']) for r in rows} == {0, 1}  # two simulators per role, one slot each
-    scored = [r for r in rows if not math.isnan(float(r['score']))]
-    assert scored, 'no level was scored (PAIRED regret)'
+    with open(run / 'logs' / 'teacher_events.csv') as f:
+        regrets = [float(r['value']) for r in csv.DictReader(f) if r['kind'] == 'regret']
+    assert regrets and all(math.isfinite(v) for v in regrets), 'no level scored (regret)'
     for role in ('protagonist', 'antagonist'):
         with open(run / 'logs' / role / 'episodes.csv') as f:
             assert len(list(csv.DictReader(f))) >= 2, role
