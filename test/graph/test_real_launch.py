@@ -60,8 +60,10 @@ def launch_env(ros_env, tmp_path):
     marker.parent.mkdir(parents=True)
     marker.write_text('')
     (prefix / 'share' / 'ued_ros').mkdir()
-    for sub in ('params', 'launch'):
-        (prefix / 'share' / 'ued_ros' / sub).symlink_to(REPO / sub)
+    (prefix / 'share' / 'ued_ros' / 'params').symlink_to(REPO / 'params')
+    (prefix / 'share' / 'ued_ros' / 'launch').mkdir()  # ros2 launch walks it: no dir link
+    for launch_file in (REPO / 'launch').glob('*.launch.py'):
+        (prefix / 'share' / 'ued_ros' / 'launch' / launch_file.name).symlink_to(launch_file)
     (prefix / 'lib' / 'ued_ros').mkdir(parents=True)
     for exe in NODES:
         (prefix / 'lib' / 'ued_ros' / exe).symlink_to(BIN / exe)

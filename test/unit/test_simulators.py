@@ -156,15 +156,16 @@ def test_bad_simulators_and_resume_checks(tmp_path):
 
 
 
-def test_launch_file_starts_k_simulators_per_role(monkeypatch):
+def test_launch_file_starts_k_simulators_per_role(monkeypatch, tmp_path):
     from test_algo_graph import REPO, _run_launch_file
 
     from ued_ros.core.algo_graph import launch_nodes
 
+    monkeypatch.chdir(tmp_path)  # the launch's default run_dir: runs/<run_id>
     args, made = _run_launch_file(monkeypatch, algo='paired', run_id='r3', simulators='2',
                                   num_envs='3')
     assert made == launch_nodes('paired', 'Hopper-v5', str(REPO / 'params'), run_id='r3',
-                                simulators=2, num_envs=3)
+                                simulators=2, num_envs=3, run_dir=str(tmp_path / 'runs' / 'r3'))
     sims = [n for n in made if n['executable'] == 'simulator']
     assert [(n['namespace'], n['parameters'][-1]['simulator_index']) for n in sims] == [
         ('/ued/r3/protagonist', 0), ('/ued/r3/protagonist/sim_1', 1),
