@@ -279,3 +279,15 @@ def test_updates_without_the_private_torch_calls_match_the_private_path(monkeypa
     assert f.trunk.relu_backward is fused_module._relu_backward_public
     assert_same_weights(private, public, atol=1e-5)
     assert public.alpha == pytest.approx(private.alpha, rel=1e-5)
+
+
+def test_a_missing_fused_adam_is_said_not_silent(monkeypatch, caplog):
+    monkeypatch.delattr(torch, '_fused_adam_')
+    with caplog.at_level('WARNING', logger='ued_ros.core.sac.fused'):
+        agent = _agent(fused_adam=True)
+    assert not agent.fused_adam_active
+    assert len(agent.fallbacks) == 1  # one line for the three optimisers
+    assert 'fused Adam requested (sac.fused_adam: true) but not used' in agent.fallbacks[0]
+    assert 'no torch._fused_adam_ kernel' in agent.fallbacks[0]
+    assert agent.fallbacks[0] in caplog.text
+    assert _agent(fused_adam=False).fallbacks == []  # not asked for: nothing to say

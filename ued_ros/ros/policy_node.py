@@ -206,6 +206,10 @@ class PolicyNode(Node):
             f'SAC on {self.env_id} ({self.role}): obs {self.obs_dim}, act {self.act_dim}, '
             f'schedule {self.sac_config.update_interval}/{self.sac_config.updates_per_interval}, '
             f'learning starts at {self.sac_config.learning_starts}')
+        # A configured speed-up this machine cannot run (e.g. no fused Adam kernel) is said once.
+        self.counters['fallbacks'] = len(self.agent.fallbacks)
+        for note in self.agent.fallbacks:
+            self.get_logger().warning(note)
 
     # -- checkpoints -----------------------------------------------------------------------
     def _load(self, path: str) -> None:

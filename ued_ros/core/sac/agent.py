@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from ued_ros.core.errors import CheckpointError, ConfigError
 from ued_ros.core.sac.config import SACConfig
-from ued_ros.core.sac.fused import FusedUpdate, has_foreach_lerp, has_fused_adam, lerp_all_
+from ued_ros.core.sac.fused import FusedUpdate, lerp_all_, make_adam
 from ued_ros.core.sac.networks import Actor, NumpyActor, TwinQ
 from ued_ros.core.sac.normalize import ObsNormalizer, RewardNormalizer
 from ued_ros.core.sac.replay import Batch, ReplayBuffer
@@ -104,17 +104,6 @@ class UpdateSchedule:
         self.steps = int(state['steps'])
 
 
-def _make_adam(params: list[torch.Tensor], lr: float, fused: bool) -> torch.optim.Adam:
-    """Adam, fused where asked and this torch has the kernel; else the public for-loop one."""
-    if fused and has_fused_adam():
-        try:
-            return torch.optim.Adam(params, lr=lr, fused=True)
-        except (RuntimeError, ValueError, TypeError):
-            pass
-    # Without the private multi-tensor ops the foreach implementation would fail too.
-    return torch.optim.Adam(params, lr=lr, foreach=None if has_foreach_lerp() else False)
-
-
 class SACAgent:
     """Soft actor-critic with twin critics, alpha autotuning, normalisers and replay.
 
@@ -153,14 +142,16 @@ class SACAgent:
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.numpy_actor = NumpyActor(self.actor)
 
-        self.actor_opt = _make_adam(list(self.actor.parameters()), config.actor_lr,
-                                    config.fused_adam)
-        self.critic_opt = _make_adam(list(self.critic.parameters()), config.critic_lr,
-                                     config.fused_adam)
+        self.fallbacks: list[str] = []
+        """What this agent runs other than configured (no fused Adam kernel, ...), one per line."""
+        self.actor_opt = make_adam(list(self.actor.parameters()), config.actor_lr,
+                                   config.fused_adam, self.fallbacks)
+        self.critic_opt = make_adam(list(self.critic.parameters()), config.critic_lr,
+                                    config.fused_adam, self.fallbacks)
         self.log_alpha = torch.tensor(math.log(config.init_alpha), device=self.device,
                                       requires_grad=config.autotune_alpha)
-        self.alpha_opt = (_make_adam([self.log_alpha], config.alpha_lr, config.fused_adam)
-                          if config.autotune_alpha else None)
+        self.alpha_opt = (make_adam([self.log_alpha], config.alpha_lr, config.fused_adam,
+                                    self.fallbacks) if config.autotune_alpha else None)
         self.alpha = float(config.init_alpha)
         self.target_entropy = float(config.target_entropy if config.target_entropy is not None
                                     else -self.act_dim)

@@ -40,7 +40,8 @@ them (a plain ``torch.optim.Adam(fused=False).step()``, ``Tensor.masked_fill_``,
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+import logging
+from typing import Any, Callable, Protocol, Sequence
 
 import torch
 from torch import nn
@@ -48,11 +49,10 @@ from torch import nn
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinQ
 
-if TYPE_CHECKING:  # pragma: no cover
-    from ued_ros.core.sac.agent import SACAgent
+__all__ = ['FusedUpdate', 'UpdateOwner', 'check_networks', 'has_foreach_lerp', 'has_fused_adam',
+           'lerp_all_', 'make_adam', 'relu_backward_fn']
 
-__all__ = ['FusedUpdate', 'check_networks', 'has_foreach_lerp', 'has_fused_adam', 'lerp_all_',
-           'relu_backward_fn']
+_log = logging.getLogger(__name__)
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 _LOG2 = math.log(2.0)
@@ -76,6 +76,33 @@ def has_fused_adam() -> bool:
 def has_foreach_lerp() -> bool:
     """Whether ``torch._foreach_lerp_`` exists."""
     return _private(torch, '_foreach_lerp_') is not None
+
+
+def make_adam(params: list[torch.Tensor], lr: float, fused: bool,
+              notes: 'list[str] | None' = None) -> torch.optim.Adam:
+    """Adam, fused where asked and this torch has the kernel; else the public for-loop one.
+
+    A fused Adam that was asked for but cannot be had is never silent: the reason is logged
+    (``logging`` warning of this module) and appended to ``notes`` (``SACAgent.fallbacks``,
+    which the policy node logs at start and counts in its stats as ``fallbacks``).
+    """
+    if fused:
+        reason = None
+        if has_fused_adam():
+            try:
+                return torch.optim.Adam(params, lr=lr, fused=True)
+            except (RuntimeError, ValueError, TypeError) as exc:
+                reason = f'torch.optim.Adam(fused=True) failed ({type(exc).__name__}: {exc})'
+        else:
+            reason = f'this torch ({torch.__version__}) has no torch._fused_adam_ kernel'
+        note = (f'fused Adam requested (sac.fused_adam: true) but not used: {reason}; using '
+                'the for-each Adam (same arithmetic, slower)')
+        if notes is None or note not in notes:
+            _log.warning(note)
+            if notes is not None:
+                notes.append(note)
+    # Without the private multi-tensor ops the foreach implementation would fail too.
+    return torch.optim.Adam(params, lr=lr, foreach=None if has_foreach_lerp() else False)
 
 
 def lerp_all_(targets: Sequence[torch.Tensor], sources: Sequence[torch.Tensor],
@@ -112,6 +139,28 @@ def relu_backward_fn() -> Callable[[torch.Tensor, torch.Tensor], None]:
 
 
 # ------------------------------------------------------------- what the backward passes assume
+class UpdateOwner(Protocol):
+    """What :class:`FusedUpdate` reads from its agent (``SACAgent`` is one).
+
+    A protocol, not an import of the agent module: the agent imports this module, never the
+    other way round.
+    """
+
+    obs_dim: int
+    act_dim: int
+    device: torch.device
+    config: Any
+    actor: nn.Module
+    critic: nn.Module
+    critic_target: nn.Module
+    alpha: float
+    log_alpha: torch.Tensor
+    update_gen: torch.Generator
+    actor_opt: torch.optim.Optimizer
+    critic_opt: torch.optim.Optimizer
+    alpha_opt: 'torch.optim.Optimizer | None'
+
+
 def _refuse(where: str, what: str) -> ConfigError:
     return ConfigError(
         f"update_impl 'fused': {where} is {what}; allowed: exactly the networks of "
@@ -157,7 +206,7 @@ def _stack(seq: Any, where: str, in_dim: int, out_dim: 'int | None',
     return layers
 
 
-def check_networks(agent: SACAgent) -> None:
+def check_networks(agent: UpdateOwner) -> None:
     """Raise :class:`ConfigError` unless the agent's networks are those fused differentiates.
 
     That is: ``actor`` exactly an :class:`Actor` (Linear/ReLU trunk, Linear mean and log-std
@@ -288,7 +337,7 @@ class _AdamStep:
 class FusedUpdate:
     """Buffers and hand-written backward passes for one agent at one batch size."""
 
-    def __init__(self, agent: SACAgent, batch: int):
+    def __init__(self, agent: UpdateOwner, batch: int):
         check_networks(agent)
         self.agent = agent
         self.batch = batch
