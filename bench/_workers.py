@@ -13,6 +13,8 @@ Workers:
   syncvec     gymnasium SyncVectorEnv collection (random or numpy-policy actions): steps/s
   roofline    SAC update time against matmul throughput measured in the same process
   replay      replay bytes of ued_ros and SB3 buffers, by formula and by instantiation
+  update_split  one SAC update split by network and phase (bench/breakdown.py)
+  node_step   one lockstep round of the real simulator + policy node code, split by part
 """
 
 from __future__ import annotations
@@ -547,8 +549,23 @@ def replay(a: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def update_split(a: dict[str, Any]) -> dict[str, Any]:
+    """The update split by network and phase (``bench/breakdown.py``)."""
+    import breakdown
+
+    return breakdown.update_split(a)
+
+
+def node_step(a: dict[str, Any]) -> dict[str, Any]:
+    """One lockstep round of the real node code split by part (``bench/breakdown.py``)."""
+    import breakdown
+
+    return breakdown.node_step(a)
+
+
 WORKERS = {'inprocess': inprocess, 'sb3': sb3, 'sb3_learn': sb3_learn, 'syncvec': syncvec,
-           'roofline': roofline, 'replay': replay}
+           'roofline': roofline, 'replay': replay, 'update_split': update_split,
+           'node_step': node_step}
 
 
 def main(argv: list[str]) -> int:

@@ -20,7 +20,11 @@ shared machine's load hits all of them alike, and prints a table of raw figures 
 5. replay bytes of 1e6 Humanoid transitions / SB3's default buffer (formula and instantiated);
 6. state->action round-trip latency of the graph (median, p99): a timed simulator node in this
    process in lockstep with a real policy process, for both executors;
-7. K simulator processes per student (``--simulators K``): collection and training steps/s for
+7. where one training step's wall and CPU time go (``bench/breakdown.py``): the update split
+   by network (forward, backward, Adam), the real node code of one lockstep round split by
+   part (MuJoCo, conversions, serialisation, acting, replay, normalisers, bookkeeping), and
+   the graph's measured round minus both (executor, DDS transport), at 1 and 16 slots;
+8. K simulator processes per student (``--simulators K``): collection and training steps/s for
    K = 1, 2, 4 side by side, and the per-step CPU cost of one lockstep stream
    (``bench/simulators.py``).
 
@@ -44,6 +48,7 @@ from typing import Any
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import _harness as H  # noqa: E402
+import breakdown as BD  # noqa: E402
 import simulators as K  # noqa: E402
 
 TARGETS = {
@@ -426,6 +431,8 @@ def table(res: dict[str, Any]) -> str:
             f'{rp["ours_bytes_instantiated"] / 1e9:.2f} GB',
             f'{rp["sb3_bytes_instantiated"] / 1e9:.2f} GB', rp['ratio'], 'replay_bytes_vs_sb3')
     out = '\n'.join(lines)
+    if res.get('breakdown'):
+        out += '\n\n' + BD.table(res['breakdown'])
     if res.get('simulators'):
         out += '\n\n' + K.table(res['simulators'])
     for env_id, t in res.get('train', {}).items():
@@ -522,7 +529,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--envs', default='', help='comma list of envs (default: '
                    f'{",".join(TRAIN_ENVS)} for perf)')
     p.add_argument('--only', default='', help='comma list of perf sections to run: '
-                   'replay,roofline,rtt,collect,train,simulators (default all)')
+                   'replay,roofline,breakdown,rtt,collect,train,simulators (default all)')
     p.add_argument('--out', default='', help='JSON path (default results/bench/<host-tag>.json)')
     p.add_argument('--host-tag', default='', help='file-name tag (default from the CPU / GPU)')
     p.add_argument('--render', default='', metavar='JSON',
@@ -565,8 +572,8 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     check_device(args.device)
     s = _settings(args)
     envs = [e for e in args.envs.split(',') if e] or list(TRAIN_ENVS)
-    sections = [x for x in (args.only or 'replay,roofline,rtt,collect,train,simulators'
-                            ).split(',') if x]
+    sections = [x for x in (args.only or 'replay,roofline,breakdown,rtt,collect,train,'
+                            'simulators').split(',') if x]
     tag = args.host_tag or H.host_tag(args.device)
     out_path = pathlib.Path(args.out) if args.out else H.REPO / 'results' / 'bench' / f'{tag}.json'
     res: dict[str, Any] = {
@@ -582,6 +589,10 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
             res['replay'] = H.run_worker('replay', {'env': 'Humanoid-v5', 'capacity': 10**6})
         if 'roofline' in sections:
             res['roofline'] = bench_roofline(s, args.device, envs)
+        if 'breakdown' in sections:
+            res['breakdown'] = BD.bench_breakdown(BD.settings(args.quick), args.device,
+                                                  args.executor, tmp, _graph_overrides,
+                                                  ENV_DIMS)
         if 'rtt' in sections:
             res['rtt'] = bench_rtt(s, args.device, 'HalfCheetah-v5', tmp)
         if 'collect' in sections:

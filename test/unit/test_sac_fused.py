@@ -291,3 +291,14 @@ def test_a_missing_fused_adam_is_said_not_silent(monkeypatch, caplog):
     assert 'no torch._fused_adam_ kernel' in agent.fallbacks[0]
     assert agent.fallbacks[0] in caplog.text
     assert _agent(fused_adam=False).fallbacks == []  # not asked for: nothing to say
+
+
+def test_numpy_blas_threads_follow_torch_threads(monkeypatch):
+    threadpoolctl = pytest.importorskip('threadpoolctl')
+    agent = _agent(torch_threads=1)
+    blas = [p for p in threadpoolctl.threadpool_info() if p['user_api'] == 'blas']
+    assert blas and all(p['num_threads'] == 1 for p in blas)
+    assert agent.fallbacks == []
+    monkeypatch.setitem(__import__('sys').modules, 'threadpoolctl', None)  # not installed
+    agent = _agent()
+    assert any('threadpoolctl is not installed' in n for n in agent.fallbacks)

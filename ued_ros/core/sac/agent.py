@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from ued_ros.core.errors import CheckpointError, ConfigError
 from ued_ros.core.sac.config import SACConfig
-from ued_ros.core.sac.fused import FusedUpdate, lerp_all_, make_adam
+from ued_ros.core.sac.fused import FusedUpdate, lerp_all_, limit_blas_threads, make_adam
 from ued_ros.core.sac.networks import Actor, NumpyActor, TwinQ
 from ued_ros.core.sac.normalize import ObsNormalizer, RewardNormalizer
 from ued_ros.core.sac.replay import Batch, ReplayBuffer
@@ -132,6 +132,9 @@ class SACAgent:
         self.num_slots = int(num_slots)
         self.device = torch.device(config.device)
         torch.set_num_threads(config.torch_threads)
+        self.fallbacks: list[str] = []
+        """What this agent runs other than configured (no fused Adam kernel, ...), one per line."""
+        limit_blas_threads(config.torch_threads, self.fallbacks)
 
         # Initialise the weights from the config seed without touching torch's global RNG.
         with torch.random.fork_rng(devices=[]):
@@ -142,8 +145,6 @@ class SACAgent:
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.numpy_actor = NumpyActor(self.actor)
 
-        self.fallbacks: list[str] = []
-        """What this agent runs other than configured (no fused Adam kernel, ...), one per line."""
         self.actor_opt = make_adam(list(self.actor.parameters()), config.actor_lr,
                                    config.fused_adam, self.fallbacks)
         self.critic_opt = make_adam(list(self.critic.parameters()), config.critic_lr,

@@ -63,7 +63,7 @@ class SACConfig:
     value_score_td: str = 'soft'
     """TD error of the PLR scores: soft (r - alpha log pi(a|s) + gamma V' - V, mean 0) or plain."""
     torch_threads: int = 1
-    """torch.set_num_threads value applied when the agent is built (process wide)."""
+    """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
     device: str = 'cpu'
     """Torch device of the networks and the update (cpu or cuda[:N])."""
     fused_adam: bool = True

@@ -50,7 +50,7 @@ from ued_ros.core.errors import ConfigError
 from ued_ros.core.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinQ
 
 __all__ = ['FusedUpdate', 'UpdateOwner', 'check_networks', 'has_foreach_lerp', 'has_fused_adam',
-           'lerp_all_', 'make_adam', 'relu_backward_fn']
+           'lerp_all_', 'limit_blas_threads', 'make_adam', 'relu_backward_fn']
 
 _log = logging.getLogger(__name__)
 
@@ -103,6 +103,27 @@ def make_adam(params: list[torch.Tensor], lr: float, fused: bool,
                 notes.append(note)
     # Without the private multi-tensor ops the foreach implementation would fail too.
     return torch.optim.Adam(params, lr=lr, foreach=None if has_foreach_lerp() else False)
+
+
+def limit_blas_threads(threads: int, notes: 'list[str] | None' = None) -> None:
+    """Cap numpy's BLAS thread pool (OpenBLAS) at ``threads``, process wide, as torch's.
+
+    The numpy actor's (n, 256) @ (256, 256) products on 16 env slots take ~45 us on one thread
+    and ~1 ms of CPU (4 ms wall) with OpenBLAS's default pool of one thread per core spinning
+    against the simulator process. Without ``threadpoolctl`` the pool stays as it is, and
+    that is logged and noted in ``notes``.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        note = ('threadpoolctl is not installed: numpy BLAS threads are not capped at '
+                f'torch_threads = {threads} (acting on many env slots is slower)')
+        if notes is None or note not in notes:
+            _log.warning(note)
+            if notes is not None:
+                notes.append(note)
+        return
+    threadpool_limits(limits=int(threads), user_api='blas')
 
 
 def lerp_all_(targets: Sequence[torch.Tensor], sources: Sequence[torch.Tensor],
