@@ -52,7 +52,7 @@ import breakdown as BD  # noqa: E402
 import simulators as K  # noqa: E402
 
 TARGETS = {
-    'graph_vs_sb3': ('>=', 1.3),
+    'graph_vs_sb3': ('>=', 2.0),  # issue 18's table
     'graph_vs_inprocess': ('>=', 0.95),
     'update_vs_roofline': ('<=', 1.15),
     'collect_vs_syncvec': ('>=', 0.5),

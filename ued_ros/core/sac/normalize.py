@@ -32,8 +32,14 @@ class RunningMeanStd:
         n = batch.shape[0]
         if n == 0:
             return
-        batch_mean = np.asarray(batch.mean(axis=0))
-        batch_var = np.asarray(batch.var(axis=0))
+        if n == 1:
+            # One sample (one env slot per step): its mean is itself and its variance 0
+            # (nan where it is not finite, as np.var), without np.var's passes over it.
+            batch_mean = batch[0].copy()
+            batch_var = np.square(batch_mean - batch_mean)
+        else:
+            batch_mean = np.asarray(batch.mean(axis=0))
+            batch_var = np.asarray(batch.var(axis=0))
         if self.count == 0:
             self.mean, self.var, self.count = batch_mean, batch_var, n
             return
