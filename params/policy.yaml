@@ -35,6 +35,7 @@
       value_samples: 4            # action samples of V(s) = E[min Q - alpha log pi]
       value_score_td: soft        # PLR TD error: soft (r - alpha log pi + gamma V' - V) or plain
       torch_threads: 1            # one thread per process: 2 threads collapse when cores are shared
+      update_threads: 0           # threads of an update phase (0: torch_threads); 2 if a core idles
       device: cpu
       fused_adam: true
       update_impl: fused          # hand-written backward (sac/fused.py); autograd = the reference

@@ -302,3 +302,14 @@ def test_numpy_blas_threads_follow_torch_threads(monkeypatch):
     monkeypatch.setitem(__import__('sys').modules, 'threadpoolctl', None)  # not installed
     agent = _agent()
     assert any('threadpoolctl is not installed' in n for n in agent.fallbacks)
+
+
+def test_update_threads_apply_to_an_update_phase_only():
+    ref, more = pair(), pair(update_threads=2)
+    torch.set_num_threads(1)
+    ref[1].update(4)
+    more[1].update(4)
+    assert torch.get_num_threads() == 1  # restored after the phase
+    assert_same_weights(ref[1], more[1], atol=1e-5)
+    with pytest.raises(ConfigError, match=r'update_threads = -1 is not allowed'):
+        SACConfig(update_threads=-1).validate()

@@ -331,6 +331,17 @@ class SACAgent:
         if num_updates <= 0:
             return sums
         step = self._fused_update if self.config.update_impl == 'fused' else self._autograd_update
+        threads = self.config.update_threads
+        if num_updates > 1 and threads and threads != torch.get_num_threads():
+            before = torch.get_num_threads()
+            torch.set_num_threads(threads)
+            try:
+                return self._updates(num_updates, step, sums)
+            finally:
+                torch.set_num_threads(before)
+        return self._updates(num_updates, step, sums)
+
+    def _updates(self, num_updates: int, step: Any, sums: dict[str, float]) -> dict[str, float]:
         for _ in range(num_updates):
             b = self._prepare(self.replay.sample(self.config.batch_size, self.sample_rng,
                                                  self.device))

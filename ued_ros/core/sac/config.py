@@ -64,6 +64,8 @@ class SACConfig:
     """TD error of the PLR scores: soft (r - alpha log pi(a|s) + gamma V' - V, mean 0) or plain."""
     torch_threads: int = 1
     """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
+    update_threads: int = 0
+    """torch threads in an update phase of several updates (0: torch_threads; for an idle core)."""
     device: str = 'cpu'
     """Torch device of the networks and the update (cpu or cuda[:N])."""
     fused_adam: bool = True
@@ -96,7 +98,7 @@ class SACConfig:
         for name in ('batch_size', 'update_interval', 'value_samples', 'torch_threads'):
             if not is_int(getattr(self, name)) or getattr(self, name) <= 0:
                 raise bad(name, 'allowed: an integer > 0')
-        for name in ('learning_starts', 'updates_per_interval'):
+        for name in ('learning_starts', 'updates_per_interval', 'update_threads'):
             if not is_int(getattr(self, name)) or getattr(self, name) < 0:
                 raise bad(name, 'allowed: an integer >= 0')
         if not is_int(self.buffer_size) or self.buffer_size < 2:

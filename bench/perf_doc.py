@@ -1,0 +1,179 @@
+"""Write docs/PERFORMANCE.md from the benchmark JSON files (no figure is typed by hand).
+
+    .venv/bin/python bench/perf_doc.py [--perf results/bench/X.json] [--e2e ...] [--out ...]
+
+Defaults: the newest ``results/bench/<host>.json`` perf result that has a ``breakdown``
+section, the newest ``results/bench/study_e2e_*.json`` and, when given, a ``--before`` perf or
+breakdown result of the starting code (its breakdown is printed beside the new one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+import _harness as H  # noqa: E402
+import breakdown as BD  # noqa: E402
+import perf  # noqa: E402
+
+BENCH = H.REPO / 'results' / 'bench'
+
+INTRO = """# Performance
+
+Every figure on this page is generated from the JSON files under `results/bench/` by
+`bench/perf_doc.py` (rerun it after a benchmark; do not edit the tables by hand). How the
+benchmark measures (rotated order, ratios taken within one round, CPU-second rates beside
+wall-clock rates) is in [bench/README.md](../bench/README.md).
+
+```bash
+.venv/bin/pip install -r requirements-bench.txt
+.venv/bin/ued-ros bench                        # full run (about an hour on 2 shared cores)
+.venv/bin/ued-ros bench --quick                # minutes
+.venv/bin/ued-ros bench --only breakdown       # where a training step's time goes
+.venv/bin/python bench/study_e2e.py --before /path/to/old/worktree --steps 50000
+.venv/bin/python bench/perf_doc.py             # regenerate this page
+```
+"""
+
+WHAT = """## What changed for speed (issue 18)
+
+- **numpy BLAS threads follow `sac.torch_threads`** (`core/sac/fused.limit_blas_threads`,
+  threadpoolctl). The numpy actor's products on many env slots ran in OpenBLAS's default pool
+  (one spinning thread per core) against the simulator process; the breakdown rows
+  "policy: acting" before and after show the difference at 16 slots.
+- **One-sample normaliser updates** skip `np.mean`/`np.var` (exact same statistics).
+- **Breakdown section** (`bench/breakdown.py`): the update split by network and phase, the
+  real node code of one lockstep round split by part, and the graph's measured round minus
+  both (executor, DDS transport, wake-ups).
+- **Not silent**: a fused Adam that is configured but unavailable, or a missing threadpoolctl,
+  is logged and listed in `SACAgent.fallbacks` (counted as `fallbacks` in `policy_stats`).
+"""
+
+
+def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
+    paths = sorted(BENCH.glob(pattern), key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in paths:
+        if p.name.startswith(('learning_', 'simulators_', 'study_e2e_')) and \
+                not pattern.startswith('study_e2e_'):
+            continue
+        if not need or need in json.loads(p.read_text()):
+            return p
+    return None
+
+
+def _f(x: Any, nd: int = 2) -> str:
+    return perf._fmt(x, nd)
+
+
+def targets(res: dict[str, Any]) -> str:
+    """Issue 18's table: each headline ratio, its target and whether it is met."""
+    names = {
+        'update_vs_roofline': 'SAC update (batch 256, 2x256) / FLOP roofline (CPU time)',
+        'graph_vs_sb3': 'graph training steps/s / Stable-Baselines3 SAC',
+        'graph_vs_inprocess': 'graph / the same learner in one process',
+        'collect_vs_syncvec': 'collection / SyncVectorEnv (16 slots, random actions)',
+        'replay_bytes_vs_sb3': 'replay bytes / SB3',
+    }
+    lines = ['| figure | wall clock | per CPU-second | target | met (wall / CPU) |',
+             '|---|---|---|---|---|']
+    for name, label in names.items():
+        t, c = res.get('targets', {}).get(name, {}), res.get('targets_cpu', {}).get(name, {})
+        met = lambda d: '-' if d.get('met') is None else 'yes' if d['met'] else 'no'  # noqa
+        lines.append(f'| {label} | {_f(t.get("value"))} | {_f(c.get("value"))} | '
+                     f'{t.get("target", "")} | {met(t)} / {met(c)} |')
+    return '\n'.join(lines)
+
+
+def roofline(res: dict[str, Any]) -> str:
+    """Update time, roofline and the autograd reference per env."""
+    envs = res.get('roofline', {}).get('envs', {})
+    if not envs:
+        return ''
+    lines = ['| env | update ms (CPU) | roofline ms | ratio | autograd ms | fused / autograd | '
+             'GEMMs alone ms | framework floor ms | matmul GFLOP/s |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for e, r in envs.items():
+        lines.append(f'| {e} | {_f(r["update_ms"])} | {_f(r["roofline_ms"])} | '
+                     f'{_f(r["update_vs_roofline"])} | {_f(r["update_ms_autograd"])} | '
+                     f'{_f(r["fused_vs_autograd"])} | {_f(r["gemm_sum_ms"])} | '
+                     f'{_f(r["framework_floor_ms"])} | {_f(r["matmul_gflops"], 1)} |')
+    return '\n'.join(lines)
+
+
+def e2e(res: dict[str, Any]) -> str:
+    """The study-scale runs: wall time and steps/s, before and after, alone and two at once."""
+    lines = [f'Study-scale run (`ued-ros sweep --scale study`\'s command for Hopper-v5 DR, '
+             f'{res["steps"]} steps), code before (`{res["before_commit"]}`) and after '
+             f'(`{res["after_commit"]}`), back to back on {res["machine"]["cpu"]} '
+             f'({res["machine"]["cores"]} cores):', '',
+             '| configuration | code | seed | wall s | steps/s | load before |',
+             '|---|---|---|---|---|---|']
+    for b in res['batches']:
+        for r in b['runs']:
+            lines.append(f'| {b["kind"].replace("_", " ")} | {r["label"]} | {r["seed"]} | '
+                         f'{_f(r["wall_s"], 0)} | {_f(r["steps_per_s"], 1)} | '
+                         f'{b["load_before"]} |')
+    lines.append('')
+    for kind, by in res['summary'].items():
+        if 'after_vs_before_steps_per_s' in by:
+            lines.append(f'- {kind.replace("_", " ")}: after / before steps/s '
+                         f'{_f(by["after_vs_before_steps_per_s"])}')
+    return '\n'.join(lines)
+
+
+def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
+           e2e_path: 'pathlib.Path | None', before: 'dict | None',
+           before_path: 'pathlib.Path | None') -> str:
+    """The page."""
+    m = res['machine']
+    rel = lambda p: p.resolve().relative_to(H.REPO)  # noqa: E731
+    out = [INTRO, f'## Targets of issue 18 (one `bench` run: [{rel(path)}](../{rel(path)}))', '',
+           f'Measured on {m["cpu"]}, {m["cores"]} cores, torch {m["torch"]}, started '
+           f'{res["started"]}, load average at start {res.get("load_start")} and end '
+           f'{res.get("load_end")} (the machine was shared with other work), command '
+           f'`{res["command"]}`.', '', targets(res), '', '### All rows of that run', '',
+           perf.table(res), '', '### The update and its roofline', '', roofline(res), '']
+    if res.get('breakdown'):
+        out += ['## Where a training step goes (after)', '',
+                'Milliseconds per lockstep round (all slots; the update rows are per round: '
+                'one update per env step). "wall" and "CPU" are the two clocks around the '
+                'same calls; the last row is the graph measured as it runs.', '',
+                BD.table(res['breakdown']), '']
+    if before and before.get('breakdown'):
+        out += [f'## Where a training step went (before: [{rel(before_path)}]'
+                f'(../{rel(before_path)}), started {before["started"]}, load '
+                f'{before.get("load_start")})', '', BD.table(before['breakdown']), '']
+    if e2e_res:
+        out += [f'## End to end ([{rel(e2e_path)}](../{rel(e2e_path)}))', '', e2e(e2e_res), '']
+    out += [WHAT]
+    return '\n'.join(out)
+
+
+def main(argv: 'list[str] | None' = None) -> int:
+    """Render and write the page."""
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--perf', default='')
+    p.add_argument('--before', default='')
+    p.add_argument('--e2e', default='')
+    p.add_argument('--out', default=str(H.REPO / 'docs' / 'PERFORMANCE.md'))
+    a = p.parse_args(argv)
+    path = pathlib.Path(a.perf) if a.perf else _newest('*.json', 'breakdown')
+    if path is None:
+        raise SystemExit('no perf result with a breakdown section under results/bench/')
+    e2e_path = pathlib.Path(a.e2e) if a.e2e else _newest('study_e2e_*.json')
+    before_path = pathlib.Path(a.before) if a.before else None
+    res = json.loads(path.read_text())
+    page = render(res, path, json.loads(e2e_path.read_text()) if e2e_path else None, e2e_path,
+                  json.loads(before_path.read_text()) if before_path else None, before_path)
+    pathlib.Path(a.out).write_text(page)
+    print(f'wrote {a.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
