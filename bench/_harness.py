@@ -1,8 +1,9 @@
 """Shared machinery of bench/perf.py and bench/learning.py: processes, ROS domains, the graph.
 
 Every ROS process started here runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a ROS
-domain of its own from 80-89 (``BENCH_DOMAIN_BASE`` moves the range; the test suite uses 20-59)
-and ``ROS_LOG_DIR`` in a temporary directory: no traffic leaves the host.
+domain of its own from 10-19, outside the test suite's 20-99 (``BENCH_DOMAIN_BASE`` and
+``BENCH_DOMAIN_COUNT`` move and size the range), and ``ROS_LOG_DIR`` in a temporary
+directory: no traffic leaves the host.
 """
 
 from __future__ import annotations
@@ -27,12 +28,14 @@ if str(REPO) not in sys.path:
 PY = sys.executable
 WORKERS = REPO / 'bench' / '_workers.py'
 
-_BASE = int(os.environ.get('BENCH_DOMAIN_BASE', '80'))
-_DOMAINS = itertools.cycle(range(_BASE, _BASE + 10))
+_BASE = int(os.environ.get('BENCH_DOMAIN_BASE', '10'))
+_COUNT = int(os.environ.get('BENCH_DOMAIN_COUNT', '10'))
+_DOMAINS = itertools.cycle(range(_BASE, _BASE + _COUNT))
 
 
 def next_domain() -> int:
-    """The next ROS domain id of the benchmark's range (80-89 unless BENCH_DOMAIN_BASE)."""
+    """The next ROS domain id of the benchmark's range (10-19 unless BENCH_DOMAIN_BASE and
+    BENCH_DOMAIN_COUNT say otherwise: base .. base + count - 1)."""
     return next(_DOMAINS)
 
 

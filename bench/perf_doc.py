@@ -107,22 +107,28 @@ def roofline(res: dict[str, Any]) -> str:
 
 def e2e(res: dict[str, Any]) -> str:
     """The study-scale runs: wall time and steps/s, before and after, alone and two at once."""
-    lines = [f'Study-scale run (`ued-ros sweep --scale study`\'s command for Hopper-v5 DR, '
-             f'{res["steps"]} steps), code before (`{res["before_commit"]}`) and after '
-             f'(`{res["after_commit"]}`), back to back on {res["machine"]["cpu"]} '
-             f'({res["machine"]["cores"]} cores):', '',
-             '| configuration | code | seed | wall s | steps/s | load before |',
-             '|---|---|---|---|---|---|']
-    for b in res['batches']:
+    m = res['machine']
+    lines = [f'Study-scale run (the command `ued-ros sweep --scale study` gives Hopper-v5 DR, '
+             f'scaled to {res["steps"]} steps), code before (`{res["before_commit"]}`) and after '
+             f'(`{res["after_commit"]}`), interleaved ({res.get("plan", "")} plan) on '
+             f'{m["cpu"]} ({m["cores"]} cores), started {res["started"]}. "load" is the '
+             '1-minute load average sampled every 5 s while the batch ran (other users of the '
+             'machine included).', '',
+             '| # | configuration | code | seed | wall s | steps/s | load during (mean) |',
+             '|---|---|---|---|---|---|---|']
+    for i, b in enumerate(res['batches'], 1):
+        load = b.get('load1_during', {}).get('mean')
         for r in b['runs']:
-            lines.append(f'| {b["kind"].replace("_", " ")} | {r["label"]} | {r["seed"]} | '
+            lines.append(f'| {i} | {b["kind"].replace("_", " ")} | {r["label"]} | {r["seed"]} | '
                          f'{_f(r["wall_s"], 0)} | {_f(r["steps_per_s"], 1)} | '
-                         f'{b["load_before"]} |')
+                         f'{_f(load, 1) if load is not None else b["load_before"]} |')
     lines.append('')
     for kind, by in res['summary'].items():
         if 'after_vs_before_steps_per_s' in by:
-            lines.append(f'- {kind.replace("_", " ")}: after / before steps/s '
-                         f'{_f(by["after_vs_before_steps_per_s"])}')
+            lines.append(f'- {kind.replace("_", " ")}: after / before mean steps/s '
+                         f'{_f(by["after_vs_before_steps_per_s"])} (before '
+                         f'{_f(by["before"]["mean_steps_per_s"], 1)}, after '
+                         f'{_f(by["after"]["mean_steps_per_s"], 1)})')
     return '\n'.join(lines)
 
 
