@@ -411,6 +411,11 @@ def _time_block(fn: Callable[[], Any], reps: int, device: str,
     return (clock() - t) / reps
 
 
+def _first_update(agent: Any, device: str, clock: Callable[[], float]) -> float:
+    """Milliseconds of an agent's first update (buffers, optimiser states: the warm-up)."""
+    return 1e3 * _time_block(lambda: agent.update(1), 1, device, clock)
+
+
 def roofline(a: dict[str, Any]) -> dict[str, Any]:
     """SAC update time against the time its FLOPs take at measured matmul throughput.
 
@@ -433,6 +438,9 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
     batch, hidden = h['batch_size'], tuple(h['hidden'])
     for env_name, (obs_dim, act_dim) in a['dims'].items():
         agent = _filled_agent(obs_dim, act_dim, a)
+        # Warm-up cost: the first update builds the fused buffers and the optimiser states
+        # (there is no compilation step: nothing is traced or compiled, in any process).
+        first = _first_update(agent, device, clock)
         agent.update(block)  # warm the allocator
         # The same update code on 8-unit networks and batch 8: no FLOPs to speak of, so its
         # time is the framework floor (Python, dispatch, autograd engine, optimizers, replay).
@@ -440,6 +448,7 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
         floor_agent.update(block)
         # The autograd reference implementation of the same update, timed alongside.
         ref_agent = _filled_agent(obs_dim, act_dim, a, update_impl='autograd')
+        first_ref = _first_update(ref_agent, device, clock)
         ref_agent.update(block)
         rec = _GemmRecorder()
         with rec.mode:
@@ -488,6 +497,7 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
             'update_ms': 1e3 * t_upd, 'update_ms_rounds': [1e3 * v for v in upd],
             'update_wall_ms': 1e3 * statistics.median(upd_wall),
             'update_impl': agent.config.update_impl,
+            'first_update_ms': first, 'first_update_ms_autograd': first_ref,
             'update_ms_autograd': 1e3 * statistics.median(upd_ref),
             'fused_vs_autograd': t_upd / statistics.median(upd_ref),
             'matmul_gflops': gflops, 'matmul_gflops_rounds': [sq_flops / v / 1e9 for v in sq],

@@ -29,7 +29,8 @@ shared machine's load hits all of them alike, and prints a table of raw figures 
    (``bench/simulators.py``).
 
 Writes ``results/bench/<host-tag>.json`` (``--out`` to change). Every ROS process runs with
-localhost discovery, a domain of 10-19 (outside the test suite's 20-99) and a temporary ROS_LOG_DIR.
+localhost discovery, a domain of 10-19 (outside the test suite's 20-99) and a temporary
+ROS_LOG_DIR.
 """
 
 from __future__ import annotations

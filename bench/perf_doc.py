@@ -90,18 +90,28 @@ def targets(res: dict[str, Any]) -> str:
 
 
 def roofline(res: dict[str, Any]) -> str:
-    """Update time, roofline and the autograd reference per env."""
+    """Update time, roofline, the autograd reference and the warm-up per env."""
     envs = res.get('roofline', {}).get('envs', {})
     if not envs:
         return ''
     lines = ['| env | update ms (CPU) | roofline ms | ratio | autograd ms | fused / autograd | '
-             'GEMMs alone ms | framework floor ms | matmul GFLOP/s |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'GEMMs alone ms | framework floor ms | matmul GFLOP/s | first update ms '
+             '(fused / autograd) |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     for e, r in envs.items():
+        first = (f'{_f(r["first_update_ms"], 1)} / {_f(r["first_update_ms_autograd"], 1)}'
+                 if 'first_update_ms' in r else '-')
         lines.append(f'| {e} | {_f(r["update_ms"])} | {_f(r["roofline_ms"])} | '
                      f'{_f(r["update_vs_roofline"])} | {_f(r["update_ms_autograd"])} | '
                      f'{_f(r["fused_vs_autograd"])} | {_f(r["gemm_sum_ms"])} | '
-                     f'{_f(r["framework_floor_ms"])} | {_f(r["matmul_gflops"], 1)} |')
+                     f'{_f(r["framework_floor_ms"])} | {_f(r["matmul_gflops"], 1)} | {first} |')
+    lines += ['', 'Warm-up: the first update of an agent builds the fused buffers and the Adam '
+              'states; nothing is traced or compiled (no `torch.compile`), so there is no '
+              'compile cost and no cache. The fused update is checked against the autograd '
+              'reference by `test/unit/test_sac_fused.py` (one update: gradients and weights '
+              'within rtol 1e-4, atol 1e-6; 20 updates in 4 configurations: weights within '
+              'rtol 1e-4, atol 1e-5; batches with terminated and truncated rows, every '
+              'network).']
     return '\n'.join(lines)
 
 

@@ -74,7 +74,7 @@ def check_import(tree: pathlib.Path) -> str:
 
 def argv(tree: pathlib.Path, steps: int, seed: int, run_dir: pathlib.Path,
          nice: int) -> list[str]:
-    """``sweep.train_argv`` of the study scale (Hopper-v5, DR) with ``steps``, ``tree``'s Python."""
+    """``sweep.train_argv`` of the study scale (Hopper-v5, DR), ``steps``, ``tree``'s Python."""
     import dataclasses
 
     from ued_ros.cli.sweep import SCALES, train_argv
@@ -151,7 +151,8 @@ def main(args: list[str] | None = None) -> int:
             b = run_batch(jobs, a.steps, a.domain_base, a.nice, pathlib.Path(tmpdir))
             for r in b['runs']:
                 H.log(f'  {r["label"]} seed {r["seed"]}: {r["wall_s"]:.0f} s, '
-                      f'{r["steps_per_s"]:.1f} steps/s (load1 mean {b["load1_during"]["mean"]:.1f})')
+                      f'{r["steps_per_s"]:.1f} steps/s '
+                      f'(load1 mean {b["load1_during"]["mean"]:.1f})')
             res['batches'].append({'kind': kind, 'load_before': load, 'load_after': H.loadavg(),
                                    **b})
             res['summary'] = summary(res)
