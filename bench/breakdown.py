@@ -365,3 +365,94 @@ def table(res: dict[str, Any]) -> str:
         f'**{f(c["graph_round_wall_ms"])}** ({c["graph_steps_per_s"]:.1f}) | '
         f'**{f(c["graph_round_cpu_ms"])}**' for c in cfgs.values()) + ' |')
     return '\n'.join(lines)
+
+
+# ------------------------------------------------------------------------------ parts only
+def bench_parts(s: dict[str, Any], device: str, dims: dict[str, tuple[int, int]]
+                ) -> dict[str, Any]:
+    """The in-process parts only (update split, node step split; no graph runs).
+
+    CPU-time figures of the code itself, for comparing two versions of the code (run this file
+    from each source tree) with less of the shared machine's load in them than a graph run.
+    """
+    out: dict[str, Any] = {'settings': s, 'load_before': H.loadavg(), 'machine':
+                           H.machine_info(device), 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+                           'envs': {}}
+    for env_id in s['envs']:
+        H.log(f'parts {env_id}: update split')
+        e = out['envs'][env_id] = {'update': H.run_worker('update_split', {
+            'dims': dims[env_id], 'device': device, 'updates': s['updates'],
+            'learning_starts': 0}), 'step': {}}
+        for n in s['slots']:
+            H.log(f'parts {env_id} x{n}: node step split')
+            e['step'][str(n)] = H.run_worker('node_step', {
+                'env': env_id, 'num_envs': n, 'rounds': s['rounds'], 'device': device,
+                'domain': H.next_domain()})
+    out['load_after'] = H.loadavg()
+    return out
+
+
+def parts_table(after: dict[str, Any], before: dict[str, Any]) -> str:
+    """Markdown: CPU ms of every part, before and after, per env and slot count."""
+    lines = []
+    for env_id, a in after['envs'].items():
+        b = before['envs'].get(env_id)
+        if b is None:
+            continue
+        cols = [('update', None)] + [('step', n) for n in a['step']]
+        for kind, n in cols:
+            pa = a[kind]['parts'] if n is None else a[kind][n]['parts']
+            pb = b[kind]['parts'] if n is None else b[kind].get(n, {}).get('parts', {})
+            what = ('one SAC update (ms CPU per update)' if n is None else
+                    f'one lockstep round of the node code, {n} slot(s) (ms CPU per round)')
+            lines += ['', f'**{env_id}, {what}**', '', '| part | before | after |',
+                      '|---|---|---|']
+            for k in list(dict.fromkeys([*pb, *pa])):
+                f = lambda d: f'{d[k]["cpu_ms"]:.3f}' if k in d else '-'  # noqa: E731
+                lines.append(f'| {k} | {f(pb)} | {f(pa)} |')
+            ta = a[kind]['total_cpu_ms'] if n is None else a[kind][n]['uninstrumented_cpu_ms']
+            tb = (b[kind]['total_cpu_ms'] if n is None else
+                  b[kind].get(n, {}).get('uninstrumented_cpu_ms'))
+            lines.append(f'| **total (uninstrumented for the round)** | '
+                         f'**{tb:.3f}** | **{ta:.3f}** |' if tb is not None else '')
+    return '\n'.join(lines)
+
+
+def _commit() -> str:
+    """The measured tree's commit: its ``COMMIT`` file (an exported snapshot), else git HEAD."""
+    import subprocess
+
+    mark = H.REPO / 'COMMIT'
+    if mark.is_file():
+        return mark.read_text().strip()
+    try:
+        return subprocess.run(['git', '-C', str(H.REPO), 'rev-parse', '--short', 'HEAD'],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ''
+
+
+def main(argv: 'list[str] | None' = None) -> int:
+    """``python bench/breakdown.py --parts-only --out X.json [--quick]``."""
+    import argparse
+    import json
+    import sys
+
+    p = argparse.ArgumentParser(description='in-process parts of the breakdown, one version')
+    p.add_argument('--parts-only', action='store_true', required=True)
+    p.add_argument('--quick', action='store_true')
+    p.add_argument('--device', default='cpu')
+    p.add_argument('--out', required=True)
+    a = p.parse_args(argv)
+    import perf
+
+    res = bench_parts(settings(a.quick), a.device, perf.ENV_DIMS)
+    res['command'] = ' '.join([sys.executable, *sys.argv])
+    res['commit'] = _commit()
+    pathlib.Path(a.out).write_text(json.dumps(res, indent=2, default=float) + '\n')
+    H.log(f'wrote {a.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

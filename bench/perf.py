@@ -535,6 +535,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--host-tag', default='', help='file-name tag (default from the CPU / GPU)')
     p.add_argument('--render', default='', metavar='JSON',
                    help='only recompute the headline keys and print the table of a result file')
+    p.add_argument('--merge', default='', metavar='JSON,JSON',
+                   help='join the sections of result files measured at the same time by '
+                        'parallel runs of this script (each with its own --only) into --out')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -561,6 +564,44 @@ def main(argv: list[str] | None = None) -> int:
     return run(build_parser().parse_args(argv), [sys.executable, 'bench/perf.py', *argv])
 
 
+SECTIONS = ('replay', 'roofline', 'breakdown', 'rtt', 'collect', 'train', 'simulators')
+
+
+def merge(paths: list[pathlib.Path], out_path: pathlib.Path, executor: str) -> int:
+    """Join the sections of ``paths`` (parallel runs, one ``--only`` each) into one result.
+
+    Each part's command, start time, load averages and sections are kept under ``parts``; a
+    section present in two files is an error (no silent choice).
+    """
+    parts = [json.loads(p.read_text()) for p in paths]
+    res: dict[str, Any] = {k: parts[0][k] for k in ('host_tag', 'machine', 'settings',
+                                                     'executor') if k in parts[0]}
+    res['parts'] = []
+    for path, part in zip(paths, parts):
+        have = [k for k in SECTIONS if k in part]
+        dup = [k for k in have if k in res]
+        if dup:
+            raise SystemExit(f'error: section(s) {dup} of {path} are already in another file')
+        if part.get('machine', {}).get('cpu') != res['machine'].get('cpu'):
+            raise SystemExit(f'error: {path} was measured on another CPU')
+        for k in have:
+            res[k] = part[k]
+        res['parts'].append({'file': str(path), 'command': part.get('command'),
+                             'started': part.get('started'), 'seconds': part.get('seconds'),
+                             'load_start': part.get('load_start'),
+                             'load_end': part.get('load_end'), 'sections': have})
+    res['command'] = ' ; '.join(str(x['command']) for x in res['parts'])
+    res['started'] = min(str(x['started']) for x in res['parts'])
+    res['load_start'] = res['parts'][0]['load_start']
+    res['load_end'] = res['parts'][-1]['load_end']
+    res.update(headline(res, res.get('executor', executor)))
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(res, indent=2, default=float) + '\n')
+    print(table(res))
+    print(f'wrote {out_path}')
+    return 0
+
+
 def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     """Run the benchmark; print the table; write the JSON."""
     if getattr(args, 'render', ''):
@@ -570,6 +611,9 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
         path.write_text(json.dumps(res, indent=2, default=float) + '\n')
         print(table(res))
         return 0
+    if getattr(args, 'merge', ''):
+        return merge([pathlib.Path(x) for x in args.merge.split(',') if x],
+                     pathlib.Path(args.out), args.executor)
     check_device(args.device)
     s = _settings(args)
     envs = [e for e in args.envs.split(',') if e] or list(TRAIN_ENVS)
@@ -583,23 +627,36 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
         'executor': args.executor, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
         'load_start': H.loadavg()}
     t0 = time.monotonic()
+
+    def save() -> None:
+        # After every section: a run stopped later keeps what it measured so far.
+        res.update(headline(res, args.executor))
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(json.dumps(res, indent=2, default=float) + '\n')
+
     with tempfile.TemporaryDirectory(prefix='ued_bench_') as tmpdir:
         tmp = pathlib.Path(tmpdir)
         if 'replay' in sections:
             H.log('replay bytes')
             res['replay'] = H.run_worker('replay', {'env': 'Humanoid-v5', 'capacity': 10**6})
+            save()
         if 'roofline' in sections:
             res['roofline'] = bench_roofline(s, args.device, envs)
+            save()
         if 'breakdown' in sections:
             res['breakdown'] = BD.bench_breakdown(BD.settings(args.quick), args.device,
                                                   args.executor, tmp, _graph_overrides,
                                                   ENV_DIMS)
+            save()
         if 'rtt' in sections:
             res['rtt'] = bench_rtt(s, args.device, 'HalfCheetah-v5', tmp)
+            save()
         if 'collect' in sections:
             res['collect'] = bench_collect(s, args.device, args.executor, 'HalfCheetah-v5', tmp)
+            save()
         if 'train' in sections:
             res['train'] = bench_train(s, args.device, args.executor, envs, tmp)
+            save()
         if 'simulators' in sections:
             res['simulators'] = K.bench_simulators(K.settings(args.quick, args.repeats),
                                                    args.device, args.executor, tmp)

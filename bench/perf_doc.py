@@ -142,6 +142,18 @@ def e2e(res: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def parts_of(res: dict[str, Any]) -> dict[str, Any]:
+    """A perf result's breakdown section in the layout of ``breakdown.bench_parts``."""
+    if 'envs' in res and 'breakdown' not in res:
+        return res
+    envs: dict[str, Any] = {}
+    for c in res.get('breakdown', {}).get('configs', {}).values():
+        e = envs.setdefault(c['env'], {'update': c['update'], 'step': {}})
+        e['step'][str(c['num_envs'])] = c['step']
+    return {'envs': envs, 'started': res.get('started'), 'load_before':
+            res.get('breakdown', {}).get('load_before')}
+
+
 def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            e2e_path: 'pathlib.Path | None', before: 'dict | None',
            before_path: 'pathlib.Path | None') -> str:
@@ -164,6 +176,16 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
         out += [f'## Where a training step went (before: [{rel(before_path)}]'
                 f'(../{rel(before_path)}), started {before["started"]}, load '
                 f'{before.get("load_start")})', '', BD.table(before['breakdown']), '']
+    elif before and before.get('envs') and res.get('breakdown'):
+        out += [f'## The parts before and after (before: [{rel(before_path)}]'
+                f'(../{rel(before_path)}), the code at `{before.get("commit", "?")}` measured by '
+                f'`bench/breakdown.py --parts-only`, started {before["started"]}, load '
+                f'{before.get("load_before")} to {before.get("load_after")}; after: the '
+                'breakdown section above)', '',
+                'CPU milliseconds of the same instrumented calls (in-process: no graph, so '
+                'less of the shared machine\'s load is in them than in a graph run; still, '
+                'compare differences of a few percent with care).',
+                BD.parts_table(parts_of(res), before), '']
     if e2e_res:
         out += [f'## End to end ([{rel(e2e_path)}](../{rel(e2e_path)}))', '', e2e(e2e_res), '']
     out += [WHAT]
