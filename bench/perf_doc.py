@@ -44,14 +44,37 @@ WHAT = """## What changed for speed (issue 18)
 
 - **numpy BLAS threads follow `sac.torch_threads`** (`core/sac/fused.limit_blas_threads`,
   threadpoolctl). The numpy actor's products on many env slots ran in OpenBLAS's default pool
-  (one spinning thread per core) against the simulator process; the breakdown rows
+  (one spinning thread per core) against the simulator process; the parts rows
   "policy: acting" before and after show the difference at 16 slots.
 - **One-sample normaliser updates** skip `np.mean`/`np.var` (exact same statistics).
+- **`sac.update_threads`**: torch threads for an update phase of several updates (the `cpu`
+  and `paper` schedules), for a machine where the simulator's core idles during the phase.
+  Default 0 (= `torch_threads`): with two runs per two cores (the study's `--jobs 2`) no core
+  idles, and on a shared machine a second thread only adds contention.
 - **Breakdown section** (`bench/breakdown.py`): the update split by network and phase, the
   real node code of one lockstep round split by part, and the graph's measured round minus
-  both (executor, DDS transport, wake-ups).
+  both (executor, DDS transport, wake-ups); `--parts-only` measures the in-process parts of
+  any code version (the before/after table above).
 - **Not silent**: a fused Adam that is configured but unavailable, or a missing threadpoolctl,
   is logged and listed in `SACAgent.fallbacks` (counted as `fallbacks` in `policy_stats`).
+- **Bench hygiene**: ROS domains 10-19 by default (80-89 lay inside the test suite's 20-99),
+  the JSON is written after every section, `--merge` joins parallel section runs,
+  `bench/study_e2e.py` runs the study scale's command from two source trees interleaved.
+
+## Not reached, and why (read with the tables above)
+
+- **Update / roofline.** The matmuls alone, timed with the update's own shapes and layouts,
+  already take most of the roofline budget (column "GEMMs alone"), and the same update code
+  on 8-unit networks (the framework floor: Python, dispatch, replay sampling, normalisers,
+  Adam) costs more than the remaining headroom by itself. Closing the gap needs fewer
+  kernels rather than faster ones: e.g. one compiled graph of the whole update with the
+  optimiser steps (inductor's C++ backend), which was not built in this change; the
+  hand-written fused update stays the default and the autograd update the reference.
+- **Graph / in-process, graph / SB3, collection / SyncVectorEnv.** The graph residual row
+  (executor, DDS transport, wake-ups of two processes per lockstep round) is the largest
+  non-update cost at one slot; at 16 slots the env wrappers and the per-slot episode
+  bookkeeping follow. None of the node hot paths was rewritten here (the policy node's stream
+  logic is being moved into `core/lockstep.py` in parallel work).
 """
 
 
@@ -124,13 +147,17 @@ def e2e(res: dict[str, Any]) -> str:
              f'{m["cpu"]} ({m["cores"]} cores), started {res["started"]}. "load" is the '
              '1-minute load average sampled every 5 s while the batch ran (other users of the '
              'machine included).', '',
-             '| # | configuration | code | seed | wall s | steps/s | load during (mean) |',
-             '|---|---|---|---|---|---|---|']
+             '| # | configuration | code | seed | wall s | steps/s | batch CPU s | '
+             'steps per CPU-s (batch) | load during (mean) |',
+             '|---|---|---|---|---|---|---|---|---|']
     for i, b in enumerate(res['batches'], 1):
         load = b.get('load1_during', {}).get('mean')
+        cpu = b.get('batch_cpu_s')
+        per_cpu = sum(r['steps'] for r in b['runs']) / cpu if cpu else None
         for r in b['runs']:
             lines.append(f'| {i} | {b["kind"].replace("_", " ")} | {r["label"]} | {r["seed"]} | '
-                         f'{_f(r["wall_s"], 0)} | {_f(r["steps_per_s"], 1)} | '
+                         f'{_f(r["wall_s"], 0)} | {_f(r["steps_per_s"], 1)} | {_f(cpu, 0)} | '
+                         f'{_f(per_cpu, 1)} | '
                          f'{_f(load, 1) if load is not None else b["load_before"]} |')
     lines.append('')
     for kind, by in res['summary'].items():
@@ -138,7 +165,8 @@ def e2e(res: dict[str, Any]) -> str:
             lines.append(f'- {kind.replace("_", " ")}: after / before mean steps/s '
                          f'{_f(by["after_vs_before_steps_per_s"])} (before '
                          f'{_f(by["before"]["mean_steps_per_s"], 1)}, after '
-                         f'{_f(by["after"]["mean_steps_per_s"], 1)})')
+                         f'{_f(by["after"]["mean_steps_per_s"], 1)}); per CPU-second '
+                         f'{_f(by.get("after_vs_before_steps_per_cpu_s"))}')
     return '\n'.join(lines)
 
 

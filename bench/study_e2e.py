@@ -125,14 +125,25 @@ def run_batch(jobs: list[tuple[str, pathlib.Path, int]], steps: int, domain: int
 def main(args: list[str] | None = None) -> int:
     """Run the plan; print and write the figures."""
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    p.add_argument('--before', required=True, help='source tree of the baseline')
+    p.add_argument('--before', default='', help='source tree of the baseline (required)')
     p.add_argument('--after', default=str(H.REPO), help='source tree of the new code')
     p.add_argument('--steps', type=int, default=50_000)
     p.add_argument('--plan', default='full', choices=sorted(PLANS))
     p.add_argument('--domain-base', type=int, default=101)
     p.add_argument('--nice', type=int, default=10)
     p.add_argument('--out', default='')
+    p.add_argument('--resummarize', default='', metavar='JSON',
+                   help='only recompute the summary of a result file (in place)')
     a = p.parse_args(args)
+    if a.resummarize:
+        path = pathlib.Path(a.resummarize)
+        res = json.loads(path.read_text())
+        res['summary'] = summary(res)
+        path.write_text(json.dumps(res, indent=2) + '\n')
+        print(json.dumps(res['summary'], indent=2))
+        return 0
+    if not a.before:
+        p.error('--before is required')
     trees = {'before': pathlib.Path(a.before).resolve(), 'after': pathlib.Path(a.after).resolve()}
     res: dict[str, Any] = {
         'machine': H.machine_info('cpu'), 'steps': a.steps, 'plan': a.plan,
@@ -163,22 +174,33 @@ def main(args: list[str] | None = None) -> int:
 
 
 def summary(res: dict[str, Any]) -> dict[str, Any]:
-    """Mean wall time and steps/s per (kind, label), and after / before ratios."""
+    """Mean wall time, steps/s and steps per CPU-second per (kind, label); after / before.
+
+    Steps per CPU-second (the batch's process trees, all runs of the batch together) depends
+    far less on what else runs on the machine than steps per wall-second does.
+    """
     s: dict[str, Any] = {}
     for b in res['batches']:
+        steps = sum(r['steps'] for r in b['runs'])
         for r in b['runs']:
             d = s.setdefault(b['kind'], {}).setdefault(r['label'], {
-                'wall_s': [], 'steps_per_s': [], 'load1_during': []})
+                'wall_s': [], 'steps_per_s': [], 'load1_during': [], 'steps_per_cpu_s': []})
             d['wall_s'].append(r['wall_s'])
             d['steps_per_s'].append(r['steps_per_s'])
             d['load1_during'].append(b['load1_during']['mean'])
+            d['steps_per_cpu_s'].append(steps / b['batch_cpu_s'] if b.get('batch_cpu_s')
+                                        else None)
     for kind, by in s.items():
         for d in by.values():
             d['mean_wall_s'] = statistics.fmean(d['wall_s'])
             d['mean_steps_per_s'] = statistics.fmean(d['steps_per_s'])
+            cpu = [x for x in d['steps_per_cpu_s'] if x]
+            d['mean_steps_per_cpu_s'] = statistics.fmean(cpu) if cpu else None
         if 'before' in by and 'after' in by:
             by['after_vs_before_steps_per_s'] = (by['after']['mean_steps_per_s']
                                                  / by['before']['mean_steps_per_s'])
+            a, b = by['after']['mean_steps_per_cpu_s'], by['before']['mean_steps_per_cpu_s']
+            by['after_vs_before_steps_per_cpu_s'] = a / b if a and b else None
     return s
 
 
