@@ -187,7 +187,11 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            before_path: 'pathlib.Path | None') -> str:
     """The page."""
     m = res['machine']
-    rel = lambda p: p.resolve().relative_to(H.REPO)  # noqa: E731
+
+    def rel(p: pathlib.Path) -> pathlib.Path:
+        p = p.resolve()
+        return p.relative_to(H.REPO) if p.is_relative_to(H.REPO) else p
+
     out = [INTRO, f'## Targets of issue 18 (one `bench` run: [{rel(path)}](../{rel(path)}))', '',
            f'Measured on {m["cpu"]}, {m["cores"]} cores, torch {m["torch"]}, started '
            f'{res["started"]}, load average at start {res.get("load_start")} and end '
