@@ -73,8 +73,11 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
     """The same learner the policy node drives, stepped in one loop without ROS.
 
     Order per step as in the graph: the step result arrives, the transition is stored, due
-    updates run, then the next action is chosen. At every episode end V(s) of the episode's
-    states is computed for the PLR scores, exactly as the policy node does. The window starts
+    updates run, then the next action is chosen. With ``score_episodes`` (default false, as
+    the policy node of a DR run) V(s) of every finished episode's states is computed for the
+    PLR scores, as the policy node of a PLR run does. (Results measured with the bench of
+    commit 415ab98 or older always computed them: they charge the in-process learner for work
+    the DR graph does not do.) The window starts
     once ``skip_updates`` updates ran (training) or ``skip_steps`` steps passed (collection).
     """
     _torch_setup(a.get('threads', 1))
@@ -88,6 +91,9 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
     cfg = _sac_config(a)
     agent = SACAgent(slots.obs_dim, slots.action_low, slots.action_high, cfg, num_slots=n)
     training = cfg.updates_per_interval > 0
+    # As the policy node: value scores only for teachers that read them (the graph of the
+    # benchmark runs DR, whose policy node has score_episodes false).
+    score = bool(a.get('score_episodes', False))
     skip_updates = int(a.get('skip_updates', 20))
     skip_steps = int(a.get('skip_steps', 200))
     window_s = float(a['window_s'])
@@ -108,7 +114,9 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
         steps += n
         for i in range(n):
             ep_rew[i].append(float(res.reward[i]))
-            if res.episode_start[i]:
+            if res.episode_start[i] and not score:
+                ep_obs[i], ep_rew[i] = [res.obs[i]], []
+            elif res.episode_start[i]:
                 values = agent.value(np.stack(ep_obs[i]))
                 last = 0.0 if res.terminated[i] else float(agent.value(res.final_obs[i][None])[0])
                 scale = agent.reward_scale()

@@ -109,6 +109,19 @@ def targets(res: dict[str, Any]) -> str:
         met = lambda d: '-' if d.get('met') is None else 'yes' if d['met'] else 'no'  # noqa
         lines.append(f'| {label} | {_f(t.get("value"))} | {_f(c.get("value"))} | '
                      f'{t.get("target", "")} | {met(t)} / {met(c)} |')
+    cores = res.get('machine', {}).get('cores') or 1
+    loads = [x for part in res.get('parts', [res]) for key in ('load_start', 'load_end')
+             for x in (part.get(key) or [])[:1]]
+    if loads and max(loads) > cores:
+        lines += ['', f'**The wall-clock ratios of this run are not valid comparisons.** The '
+                  f'1-minute load average reached {max(loads):.0f} on {cores} cores (other '
+                  'work on the machine). Under such a load the scheduler gives each runnable '
+                  'process about one share, so the graph (four processes) gets several times '
+                  'the CPU of Stable-Baselines3 or the in-process learner (one process each) '
+                  'and its wall-clock "advantage" is the scheduler\'s, not the code\'s. Read '
+                  'the per CPU-second column (all processes of each program summed); its '
+                  'figures are affected far less, but cache and memory contention under the '
+                  'load still inflate every CPU time.']
     return '\n'.join(lines)
 
 
