@@ -413,8 +413,9 @@ def parts_table(after: dict[str, Any], before: dict[str, Any]) -> str:
             ta = a[kind]['total_cpu_ms'] if n is None else a[kind][n]['uninstrumented_cpu_ms']
             tb = (b[kind]['total_cpu_ms'] if n is None else
                   b[kind].get(n, {}).get('uninstrumented_cpu_ms'))
-            lines.append(f'| **total (uninstrumented for the round)** | '
-                         f'**{tb:.3f}** | **{ta:.3f}** |' if tb is not None else '')
+            how = 'instrumented loop' if n is None else 'uninstrumented'
+            lines.append(f'| **total** ({how}) | **{tb:.3f}** | **{ta:.3f}** |'
+                         if tb is not None else '')
     return '\n'.join(lines)
 
 

@@ -70,11 +70,15 @@ WHAT = """## What changed for speed (issue 18)
   kernels rather than faster ones: e.g. one compiled graph of the whole update with the
   optimiser steps (inductor's C++ backend), which was not built in this change; the
   hand-written fused update stays the default and the autograd update the reference.
-- **Graph / in-process, graph / SB3, collection / SyncVectorEnv.** The graph residual row
-  (executor, DDS transport, wake-ups of two processes per lockstep round) is the largest
-  non-update cost at one slot; at 16 slots the env wrappers and the per-slot episode
-  bookkeeping follow. None of the node hot paths was rewritten here (the policy node's stream
-  logic is being moved into `core/lockstep.py` in parallel work).
+- **Graph / in-process, graph / SB3, collection / SyncVectorEnv.** Only the per CPU-second
+  ratios say anything on a machine this loaded, and of them only graph / in-process reaches
+  its target, and that one is optimistic: the in-process learner of the committed run (bench
+  of 415ab98) computed value scores at every episode end, which the DR graph's policy node
+  does not (fixed in the bench since; not re-measured). The graph residual row (graph round
+  minus the parts timed in one process) is noise under this load: parts timed in-process
+  under preemption can exceed the graph's measured round, so it goes negative. None of the
+  node hot paths was rewritten here (the policy node's stream logic is being moved into
+  `core/lockstep.py` in parallel work).
 """
 
 
