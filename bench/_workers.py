@@ -13,6 +13,8 @@ Workers:
   syncvec     gymnasium SyncVectorEnv collection (random or numpy-policy actions): steps/s
   roofline    SAC update time against matmul throughput measured in the same process
   replay      replay bytes of ued_ros and SB3 buffers, by formula and by instantiation
+  update_split  one SAC update split by network and phase (bench/breakdown.py)
+  node_step   one lockstep round of the real simulator + policy node code, split by part
 """
 
 from __future__ import annotations
@@ -71,8 +73,11 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
     """The same learner the policy node drives, stepped in one loop without ROS.
 
     Order per step as in the graph: the step result arrives, the transition is stored, due
-    updates run, then the next action is chosen. At every episode end V(s) of the episode's
-    states is computed for the PLR scores, exactly as the policy node does. The window starts
+    updates run, then the next action is chosen. With ``score_episodes`` (default false, as
+    the policy node of a DR run) V(s) of every finished episode's states is computed for the
+    PLR scores, as the policy node of a PLR run does. (Results measured with the bench of
+    commit 415ab98 or older always computed them: they charge the in-process learner for work
+    the DR graph does not do.) The window starts
     once ``skip_updates`` updates ran (training) or ``skip_steps`` steps passed (collection).
     """
     _torch_setup(a.get('threads', 1))
@@ -86,6 +91,9 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
     cfg = _sac_config(a)
     agent = SACAgent(slots.obs_dim, slots.action_low, slots.action_high, cfg, num_slots=n)
     training = cfg.updates_per_interval > 0
+    # As the policy node: value scores only for teachers that read them (the graph of the
+    # benchmark runs DR, whose policy node has score_episodes false).
+    score = bool(a.get('score_episodes', False))
     skip_updates = int(a.get('skip_updates', 20))
     skip_steps = int(a.get('skip_steps', 200))
     window_s = float(a['window_s'])
@@ -106,7 +114,9 @@ def inprocess(a: dict[str, Any]) -> dict[str, Any]:
         steps += n
         for i in range(n):
             ep_rew[i].append(float(res.reward[i]))
-            if res.episode_start[i]:
+            if res.episode_start[i] and not score:
+                ep_obs[i], ep_rew[i] = [res.obs[i]], []
+            elif res.episode_start[i]:
                 values = agent.value(np.stack(ep_obs[i]))
                 last = 0.0 if res.terminated[i] else float(agent.value(res.final_obs[i][None])[0])
                 scale = agent.reward_scale()
@@ -409,6 +419,11 @@ def _time_block(fn: Callable[[], Any], reps: int, device: str,
     return (clock() - t) / reps
 
 
+def _first_update(agent: Any, device: str, clock: Callable[[], float]) -> float:
+    """Milliseconds of an agent's first update (buffers, optimiser states: the warm-up)."""
+    return 1e3 * _time_block(lambda: agent.update(1), 1, device, clock)
+
+
 def roofline(a: dict[str, Any]) -> dict[str, Any]:
     """SAC update time against the time its FLOPs take at measured matmul throughput.
 
@@ -431,6 +446,9 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
     batch, hidden = h['batch_size'], tuple(h['hidden'])
     for env_name, (obs_dim, act_dim) in a['dims'].items():
         agent = _filled_agent(obs_dim, act_dim, a)
+        # Warm-up cost: the first update builds the fused buffers and the optimiser states
+        # (there is no compilation step: nothing is traced or compiled, in any process).
+        first = _first_update(agent, device, clock)
         agent.update(block)  # warm the allocator
         # The same update code on 8-unit networks and batch 8: no FLOPs to speak of, so its
         # time is the framework floor (Python, dispatch, autograd engine, optimizers, replay).
@@ -438,6 +456,7 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
         floor_agent.update(block)
         # The autograd reference implementation of the same update, timed alongside.
         ref_agent = _filled_agent(obs_dim, act_dim, a, update_impl='autograd')
+        first_ref = _first_update(ref_agent, device, clock)
         ref_agent.update(block)
         rec = _GemmRecorder()
         with rec.mode:
@@ -486,6 +505,7 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
             'update_ms': 1e3 * t_upd, 'update_ms_rounds': [1e3 * v for v in upd],
             'update_wall_ms': 1e3 * statistics.median(upd_wall),
             'update_impl': agent.config.update_impl,
+            'first_update_ms': first, 'first_update_ms_autograd': first_ref,
             'update_ms_autograd': 1e3 * statistics.median(upd_ref),
             'fused_vs_autograd': t_upd / statistics.median(upd_ref),
             'matmul_gflops': gflops, 'matmul_gflops_rounds': [sq_flops / v / 1e9 for v in sq],
@@ -547,8 +567,23 @@ def replay(a: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def update_split(a: dict[str, Any]) -> dict[str, Any]:
+    """The update split by network and phase (``bench/breakdown.py``)."""
+    import breakdown
+
+    return breakdown.update_split(a)
+
+
+def node_step(a: dict[str, Any]) -> dict[str, Any]:
+    """One lockstep round of the real node code split by part (``bench/breakdown.py``)."""
+    import breakdown
+
+    return breakdown.node_step(a)
+
+
 WORKERS = {'inprocess': inprocess, 'sb3': sb3, 'sb3_learn': sb3_learn, 'syncvec': syncvec,
-           'roofline': roofline, 'replay': replay}
+           'roofline': roofline, 'replay': replay, 'update_split': update_split,
+           'node_step': node_step}
 
 
 def main(argv: list[str]) -> int:
