@@ -127,9 +127,9 @@ def run(args: argparse.Namespace, out=None) -> int:
 
 def main(argv: 'list[str] | None' = None) -> int:
     """Run ``evaluate`` without the umbrella command (``python -m ued_ros.cli.evaluate``)."""
-    from ued_ros.cli.main import main as umbrella
+    from ued_ros.cli.entry import run_subcommand
 
-    return umbrella(['evaluate', *(sys.argv[1:] if argv is None else argv)])
+    return run_subcommand('evaluate', add_parser, argv)
 
 
 if __name__ == '__main__':

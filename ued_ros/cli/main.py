@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
-
-from ued_ros.core.errors import UedError
 
 __all__ = ['main', 'build_parser']
 
@@ -91,38 +88,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: 'list[str] | None' = None) -> int:
     """Entry point; bad input prints one ``error:`` line and exits 2."""
-    from ued_ros.ros.common import configure_ros_environment
+    from ued_ros.cli.entry import command_argv, run_guarded
 
-    configure_ros_environment()
-    try:
-        import rclpy.utilities
+    args = build_parser().parse_args(command_argv(argv))
+    if args.command != 'train':
+        return run_guarded(lambda: args.func(args))
 
-        argv = rclpy.utilities.remove_ros_args(sys.argv if argv is None else ['ued-ros', *argv])
-        argv = argv[1:]
-    except ModuleNotFoundError as exc:
-        if exc.name != 'rclpy':
-            raise  # rclpy is there but broken: show that, not a half-working command
-        argv = sys.argv[1:] if argv is None else argv  # no ROS: evaluate / report still work
-    args = build_parser().parse_args(argv)
-    try:
-        if args.command == 'train':
-            from ued_ros.cli.train import RunSpec, train
+    def train_run() -> int:
+        from ued_ros.cli.train import RunSpec, train
 
-            spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
-                           num_envs=args.num_envs, simulators=args.simulators,
-                           obs_mode=args.obs_mode, scale=args.scale,
-                           run_dir=args.run_dir,
-                           params_files=args.params_files,
-                           overrides=vary_overrides(args.env, args.vary, args.overrides),
-                           record=args.record, composed=args.composed, resume=args.resume,
-                           max_restarts=args.max_restarts, run_id=args.run_id,
-                           only=args.only)
-            return train(spec)
-        return int(args.func(args) or 0)
-    except UedError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+        spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
+                       num_envs=args.num_envs, simulators=args.simulators,
+                       obs_mode=args.obs_mode, scale=args.scale,
+                       run_dir=args.run_dir,
+                       params_files=args.params_files,
+                       overrides=vary_overrides(args.env, args.vary, args.overrides),
+                       record=args.record, composed=args.composed, resume=args.resume,
+                       max_restarts=args.max_restarts, run_id=args.run_id,
+                       only=args.only)
+        return train(spec)
 
+    return run_guarded(train_run)
 
 if __name__ == '__main__':
     raise SystemExit(main())

@@ -140,9 +140,9 @@ def print_provenance(report: Any, out=None) -> None:
 
 def main(argv: 'list[str] | None' = None) -> int:
     """Run ``report`` without the umbrella command (``python -m ued_ros.cli.report``)."""
-    from ued_ros.cli.main import main as umbrella
+    from ued_ros.cli.entry import run_subcommand
 
-    return umbrella(['report', *(sys.argv[1:] if argv is None else argv)])
+    return run_subcommand('report', add_parser, argv)
 
 
 if __name__ == '__main__':

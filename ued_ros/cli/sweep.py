@@ -665,9 +665,9 @@ def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],
 
 def main(argv: 'list[str] | None' = None) -> int:
     """Run ``sweep`` without the umbrella command (``python -m ued_ros.cli.sweep``)."""
-    from ued_ros.cli.main import main as umbrella
+    from ued_ros.cli.entry import run_subcommand
 
-    return umbrella(['sweep', *(sys.argv[1:] if argv is None else argv)])
+    return run_subcommand('sweep', add_parser, argv)
 
 
 if __name__ == '__main__':
