@@ -35,7 +35,7 @@ def test_configure_ros_environment_defaults_to_localhost():
 
 
 def test_train_supervisor_gives_its_nodes_localhost(monkeypatch, tmp_path):
-    from ued_ros.cli.train import _ros_env
+    from ued_ros.cli.processes import _ros_env
 
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
     assert _ros_env(tmp_path)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'

@@ -39,7 +39,9 @@ def test_foreign_messages_dropped_counted_logged_once_per_origin(ros_env):
 
 
 def test_disturbed_streams_are_not_a_clean_exit(tmp_path):
-    from ued_ros.cli.train import EXIT_DISTURBED, StreamHealth, _state
+    from ued_ros.cli.run_spec import EXIT_DISTURBED
+    from ued_ros.cli.stream_health import StreamHealth
+    from ued_ros.cli.supervise import _state
 
     proc = tmp_path / 'proc'
     proc.mkdir()

@@ -99,6 +99,7 @@ def test_one_simulator_keeps_the_plain_names(monkeypatch, tmp_path):
 
 def test_a_killed_simulator_restarts_with_its_own_command_line(monkeypatch, tmp_path):
     from ued_ros.cli import train
+    from ued_ros.cli.supervise import _restart_dead
 
     class Dead:
         """A node process that died (SIGKILL) once and is then running again."""
@@ -122,9 +123,9 @@ def test_a_killed_simulator_restarts_with_its_own_command_line(monkeypatch, tmp_
     procs['protagonist/simulator_0'].rc = None  # only simulator 1 died
     out = []
     spec = train.RunSpec(simulators=2)
-    assert train._restart_dead(procs, 'protagonist/policy', spec, tmp_path,
-                               type('O', (), {'write': lambda s, x: out.append(x),
-                                              'flush': lambda s: None})()) is None
+    assert _restart_dead(procs, 'protagonist/policy', spec, tmp_path,
+                         type('O', (), {'write': lambda s, x: out.append(x),
+                                        'flush': lambda s: None})()) is None
     assert procs['protagonist/simulator_1'].starts == [['argv 1']]
     assert procs['protagonist/simulator_0'].starts == []
     assert 'protagonist/simulator_1 exited with -9; restarting (1/3): starts new episodes' \

@@ -206,7 +206,7 @@ class _DeployGraph:
 
     # -- processes -------------------------------------------------------------------------
     def _start(self, name: str, module: str, params: list[str]) -> None:
-        from ued_ros.cli.train import _Proc, _ros_env
+        from ued_ros.cli.processes import _Proc, _ros_env
 
         logs = self.base / 'deploy_eval_logs'
         logs.mkdir(parents=True, exist_ok=True)

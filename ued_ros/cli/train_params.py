@@ -1,0 +1,131 @@
+"""The parameters of a run: node defaults, algorithm overlay, scale preset, user files and
+``--set`` flags merged into one params file (:func:`build_params`)."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+from ued_ros.cli.run_spec import NODES, RunSpec, node_key, params_dir
+from ued_ros.core.algo_graph import algo_graph
+from ued_ros.core.errors import ConfigError
+from ued_ros.core.params_files import NodeParams, load_params_file, merge
+
+__all__ = ['build_params']
+
+def _parse_override(text: str) -> tuple[str, str, Any]:
+    import yaml
+
+    if '=' not in text or '.' not in text.split('=', 1)[0]:
+        raise ConfigError(f'override {text!r} must look like node.param=value '
+                          f'(node: one of {", ".join(NODES)})')
+    lhs, rhs = text.split('=', 1)
+    node, param = lhs.split('.', 1)
+    if node not in NODES:
+        raise ConfigError(f'override {text!r}: unknown node {node!r}; allowed: '
+                          f'{", ".join(NODES)}')
+    return node, param, yaml.safe_load(rhs)
+
+
+def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
+    """Merge node defaults, the scale preset, the algorithm overlay, user files and flags."""
+    pdir = params_dir()
+    layers = [load_params_file(pdir / f'{n}.yaml') for n in NODES]
+    scale_file = pdir / 'scales' / f'{spec.scale}.yaml'
+    if not scale_file.is_file():
+        scales = sorted(p.stem for p in (pdir / 'scales').glob('*.yaml'))
+        from ued_ros.core.errors import UnknownNameError
+
+        raise UnknownNameError('scale', spec.scale, scales)
+    # Order: node defaults, the algorithm's paper values, the scale preset, user files, flags.
+    algo_file = pdir / 'algos' / f'{spec.algo}.yaml'
+    if algo_file.is_file():
+        layers.append(load_params_file(algo_file))
+    # Value scores cost the policy a forward pass over every finished episode: only the
+    # algorithms that read them get them (user files and --set can still turn them on).
+    graph = algo_graph(spec.algo)
+    layers.append({node_key('policy'): {'score_episodes': graph.score_episodes}})
+    layers.append(_only_algo_fields(load_params_file(scale_file), spec.algo))
+    layers += [_user_file(spec, p) for p in spec.params_files]
+    params = merge(*layers)
+    run = pathlib.Path(spec.run_dir).resolve()
+    common = {'env': spec.env, 'seed': spec.seed}
+    flags: NodeParams = {
+        node_key('simulator'): {**common, 'num_envs': spec.num_envs, 'obs_mode': spec.obs_mode},
+        node_key('policy'): {'env': spec.env, 'num_envs': spec.num_envs * spec.simulators,
+                             'simulators': spec.simulators, 'total_steps': spec.steps,
+                             'obs_mode': spec.obs_mode,
+                             'sac.seed': spec.seed, 'log_dir': str(run / 'logs'),
+                             'resume': True},
+        node_key('teacher'): {**common, 'algo': spec.algo,
+                              'checkpoint_path': str(run / 'checkpoints' / 'teacher.pt'),
+                              'log_dir': str(run / 'logs'), 'resume': True},
+        node_key('curriculum'): {'roles': list(roles), 'simulators': spec.simulators,
+                                 'num_envs': spec.num_envs},
+        node_key('recorder'): {'bag_path': str(run / 'bag'),
+                               'topics': graph.recorder_topics(spec.simulators)},
+    }
+    params = merge(params, flags)
+    for text in spec.overrides:
+        node, param, value = _parse_override(text)
+        params.setdefault(node_key(node), {})[param] = value
+        spec.sources[(node, param)] = f'--set {text!r}'
+    from ued_ros.core.levels import level_space
+
+    return _floats_where_floats(params, merge(*layers[:len(NODES)]),
+                                level_space(spec.env).float_names)
+
+
+def _floats_where_floats(params: NodeParams, defaults: NodeParams,
+                         level_names: 'tuple[str, ...] | list[str]') -> NodeParams:
+    """``gravity=12`` is YAML int 12: make it 12.0 where the parameter is a double.
+
+    Doubles are the level parameters ``env_<i>.<name>`` and every key whose default is a float.
+    """
+    import re
+
+    for node, values in params.items():
+        for key, value in values.items():
+            level = re.fullmatch(r'env_\d+\.(\w+)', key)
+            is_double = (level is not None and level.group(1) in level_names) or \
+                isinstance(defaults.get(node, {}).get(key), float)
+            if is_double and isinstance(value, int) and not isinstance(value, bool):
+                values[key] = float(value)
+    return params
+
+
+def _user_file(spec: RunSpec, path: str) -> NodeParams:
+    """Load a user params file; every node key must match a ued_ros node; note the sources."""
+    layer = load_params_file(path)
+    for key, values in layer.items():
+        last = key.rstrip('/').rsplit('/', 1)[-1]
+        if last not in NODES and last not in ('*', '**'):
+            raise ConfigError(
+                f'params file {str(path)!r}: node key {key!r} matches no ued_ros node; allowed: '
+                f'{", ".join(node_key(n) for n in NODES)} (or /ued[/<role>]/<node>)')
+        for param in values:
+            for node in (NODES if last in ('*', '**') else (last,)):
+                spec.sources[(node, param)] = f'params file {str(path)!r}'
+    return layer
+
+
+def _only_algo_fields(layer: NodeParams, algo: str) -> NodeParams:
+    """Keep a preset's ``algo_config.*`` teacher keys only where ``algo`` has that field.
+
+    Scale presets set buffer sizes, PPO rollouts and VAE steps for every algorithm at once; a
+    user's own params file is not filtered (an unknown key there is an error).
+    """
+    import dataclasses
+
+    from ued_ros.core.teachers.base import REGISTRY, algorithm_names
+
+    algorithm_names()
+    cls = REGISTRY.get(algo)
+    fields = {f.name for f in dataclasses.fields(cls.config_cls)} \
+        if cls is not None and cls.config_cls is not None else set()
+    out: NodeParams = {}
+    for node, params in layer.items():
+        out[node] = {k: v for k, v in params.items()
+                     if not (node == node_key('teacher') and k.startswith('algo_config.')
+                             and k.split('.', 1)[1] not in fields)}
+    return out
