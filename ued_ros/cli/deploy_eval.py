@@ -193,7 +193,8 @@ def run(args: argparse.Namespace, out=None) -> int:
 
 
 class _DeployGraph:
-    """The robot, deploy and recorder processes and an in-process evaluator node."""
+    """The robot, deploy and recorder processes and the in-process evaluator node
+    (:class:`~ued_ros.ros.deploy_eval_client.DeployEvalClient`)."""
 
     def __init__(self, policy, ckpt: pathlib.Path, args: argparse.Namespace,
                  limit: 'int | None', base: pathlib.Path):
@@ -201,8 +202,7 @@ class _DeployGraph:
         self.ns = f'/deploy_eval_{os.getpid()}'
         self.procs: list = []
         self.bag_path: 'pathlib.Path | None' = None
-        self.node = None
-        self.executor = None
+        self.client = None
 
     # -- processes -------------------------------------------------------------------------
     def _start(self, name: str, module: str, params: list[str]) -> None:
@@ -219,14 +219,7 @@ class _DeployGraph:
         self.procs.append(proc)
 
     def __enter__(self) -> '_DeployGraph':
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.parameter_client import AsyncParameterClient
-        from std_srvs.srv import Trigger
-        from ued_ros_msgs.msg import EpisodeResult
-
-        from ued_ros.ros.common import EVENT_QOS, configure_ros_environment
+        from ued_ros.ros.deploy_eval_client import DeployEvalClient
 
         p, a = self.policy, self.args
         env_p = [f'env:={p.env_id}', f'obs_mode:={p.obs_mode}']
@@ -248,30 +241,16 @@ class _DeployGraph:
                 topics.append('odom')
             self._start('recorder', 'recorder_node', [
                 f'bag_path:={self.bag_path}', 'topics:=[' + ','.join(topics) + ']'])
-        configure_ros_environment()
-        self.context = rclpy.Context()
-        rclpy.init(args=[], context=self.context)
-        self.node = rclpy.create_node('deploy_eval', namespace=self.ns, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.episodes: list = []
-        self.diag: dict[str, Any] = {}
-        self.node.create_subscription(EpisodeResult, 'robot_episode', self.episodes.append,
-                                      EVENT_QOS)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
-        self.params = AsyncParameterClient(self.node, f'{self.ns}/robot')
-        self.reset = self.node.create_client(Trigger, f'{self.ns}/reset')
-        self._wait_ready()
+        self.client = DeployEvalClient(self.ns, p.env_id, p.obs_mode, self.limit, a.drop_prob,
+                                       bool(a.bag), self._check_alive)
+        self.client.open()
         return self
 
     def __exit__(self, *exc) -> None:
-        import rclpy
-
         from ued_ros.core.procs import stop_groups
 
-        if self.node is not None:
-            self.node.destroy_node()
-            rclpy.try_shutdown(context=self.context)
+        if self.client is not None:
+            self.client.close()
         stop_groups([p.popen for p in self.procs if p.popen is not None])
 
     def _check_alive(self) -> None:
@@ -283,117 +262,6 @@ class _DeployGraph:
                 raise UedError(f'the {proc.name} process exited with code {code}:\n'
                                f'{proc.tail(8)}')
 
-    def _spin_until(self, done, timeout: float, what: str) -> None:
-        from ued_ros.core.errors import UedError
-
-        deadline = time.monotonic() + timeout
-        while not done():
-            if time.monotonic() > deadline:
-                raise UedError(f'deploy-eval: timed out after {timeout:g} s waiting for {what}')
-            self._check_alive()
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def _on_diag(self, msg) -> None:
-        for status in msg.status:
-            self.diag[status.name] = (time.monotonic(), status)
-
-    def _status(self, node: str) -> 'Any | None':
-        prefix = f'{self.ns}/{node}'
-        for name, (_, status) in self.diag.items():
-            if name.startswith(prefix):
-                return status
-        return None
-
-    def _wait_ready(self) -> None:
-        n = self.node
-        self._spin_until(lambda: self.params.services_are_ready() and self.reset.service_is_ready(),
-                         60.0, 'the robot node')
-        # The deploy node is up when it commands and listens; the recorder when it listens.
-        listeners = 2 if self.args.bag else 1
-        self._spin_until(lambda: n.count_publishers(f'{self.ns}/effort_controller/commands') >= 1
-                         and n.count_subscribers(f'{self.ns}/joint_states') >= listeners
-                         and self._status('deploy') is not None, 60.0, 'the deploy node')
-        if self.args.bag:
-            self._spin_until(lambda: n.count_subscribers(
-                f'{self.ns}/effort_controller/commands') >= 1, 30.0, 'the recorder')
-        settle = time.monotonic() + 1.0
-        self._spin_until(lambda: time.monotonic() > settle, 5.0, 'settling')
-
-    # -- cells -----------------------------------------------------------------------------
-    def _call(self, future, what: str):
-        self._spin_until(future.done, 10.0, what)
-        return future.result()
-
-    def _deploy_values(self) -> dict[str, float]:
-        status = self._status('deploy')
-        out = {}
-        for kv in (status.values if status is not None else []):
-            try:
-                out[kv.key] = float(kv.value)
-            except ValueError:
-                pass
-        return out
-
     def run_cell(self, cell, episodes: int) -> dict[str, Any]:
         """Run ``episodes`` real-time episodes of ``cell``; returns, lengths and figures."""
-        from rclpy.parameter import Parameter
-        from std_srvs.srv import Trigger
-
-        from ued_ros.core.errors import UedError
-
-        level = ','.join(f'{k}={v:.12g}' for k, v in cell.level.as_dict().items())
-        result = self._call(self.params.set_parameters_atomically([
-            Parameter('level', value=level),
-            Parameter('latency_ms', value=float(cell.latency_ms)),
-            Parameter('obs_noise_std', value=float(cell.noise)),
-            Parameter('drop_prob', value=float(self.args.drop_prob)),
-            Parameter('paused', value=False)]), 'the robot parameters')
-        if not result.result.successful:
-            raise UedError(f'robot refused cell {cell.key}: {result.result.reason}')
-        before = self._deploy_values()
-        self.episodes.clear()
-        answer = self._call(self.reset.call_async(Trigger.Request()), 'the robot reset')
-        if not answer.success:
-            raise UedError(f'robot reset failed: {answer.message}')
-        # Episodes of the new numbering end after the reset was answered (each lasts at least
-        # one control period); anything stamped before belongs to the interrupted run.
-        t_reset = self.node.get_clock().now().nanoseconds
-        steps = self.limit or 1000
-        mine = []
-
-        def collected() -> bool:
-            mine[:] = [m for m in self.episodes
-                       if m.stamp.sec * 10**9 + m.stamp.nanosec > t_reset]
-            return len(mine) >= episodes
-
-        self._spin_until(collected, episodes * steps * self.policy_dt() * 1.5 + 20.0,
-                         f'{episodes} episode(s) of {cell.key}')
-        # The diagnostics of the cell's last window, not of the next cell's first one.
-        stop_at = time.monotonic() + 1.2
-        self._spin_until(lambda: time.monotonic() > stop_at, 5.0, 'diagnostics')
-        self._call(self.params.set_parameters([Parameter('paused', value=True)]),
-                   'pausing the robot')
-        after = self._deploy_values()
-        mine.sort(key=lambda m: m.stamp.sec * 10**9 + m.stamp.nanosec)
-        mine = mine[:episodes]
-        got = [int(m.episode_index) for m in mine]
-        if got != list(range(episodes)):
-            raise UedError(f'cell {cell.key}: the robot reported episodes {got} after its reset; '
-                           f'expected 0..{episodes - 1} (a robot restarted or reset by someone '
-                           'else during the evaluation?)')
-        return {
-            'returns': [float(m.episode_return) for m in mine],
-            'lengths': [int(m.length) for m in mine],
-            'fell': [bool(m.terminated) for m in mine],
-            'episode_index': [int(m.episode_index) for m in mine],
-            'period_p50_ms': after.get('period_p50_ms', float('nan')),
-            'period_p99_ms': after.get('period_p99_ms', float('nan')),
-            'achieved_rate_hz': after.get('achieved_rate_hz', float('nan')),
-            'safe_commands': int(after.get('safe_commands', 0)
-                                 - before.get('safe_commands', 0)),
-        }
-
-    def policy_dt(self) -> float:
-        from ued_ros.robot.obs_mapping import robot_interface
-
-        return robot_interface(self.policy.env_id, self.policy.obs_mode).dt
+        return self.client.run_cell(cell, episodes)
