@@ -1,4 +1,4 @@
-"""The README's colcon recipe, as written, in a scratch workspace; then the installed train.
+"""The colcon recipe of docs/TRAINING.md, as written, in a scratch workspace; then the installed train.
 
 Builds ``ued_ros_msgs`` and ``ued_ros`` with colcon against the venv's PyPI ROS wheels (the
 workspace's ``src/ued_ros`` is a copy of this checkout's files instead of a clone) and runs the
@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.colcon, pytest.mark.e2e, pytest.mark.slow]
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
-# The README's lines from `cd ~/ws` on, verbatim (the clone is replaced by a copy).
+# docs/TRAINING.md's lines from `cd ~/ws` on, verbatim (the clone is replaced by a copy).
 RECIPE = [
     'export AMENT_PREFIX_PATH="$VIRTUAL_ENV" CMAKE_PREFIX_PATH="$VIRTUAL_ENV"',
     'python src/ued_ros/scripts/fix_wheel_cmake.py "$VIRTUAL_ENV"',
@@ -31,7 +31,7 @@ TRAIN = 'install/ued_ros/lib/ued_ros/ued-ros train --steps 500'
 
 
 def _readme_recipe() -> list[str]:
-    text = (REPO / 'README.md').read_text()
+    text = (REPO / 'docs' / 'TRAINING.md').read_text()
     section = text[text.index('## Jazzy colcon workspace'):]
     block = re.search(r'```bash\n(.*?)```', section, re.S).group(1)
     return [line.strip() for line in block.splitlines()]

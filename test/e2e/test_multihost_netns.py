@@ -1,4 +1,4 @@
-"""One run across two "hosts" (Linux network namespaces): the README "Scaling out" commands.
+"""One run across two "hosts" (Linux network namespaces): the docs/SCALING.md commands.
 
 The simulator runs in namespace h0 (``ued-ros train --only simulators --run-id R``), policy,
 teacher, curriculum and recorder in h1 (``--only learner --run-id R``), joined by one veth

@@ -135,7 +135,7 @@ def test_lockstep_levels_and_rejection(graph):
             checked += 1
     assert checked >= 3
     # A level runs on one slot only, and again only as the simulator's counted repeat: the same
-    # slot's next episode, when its next level had not arrived in time (README, "Levels").
+    # slot's next episode, when its next level had not arrived in time (docs/CURRICULA.md).
     uses = {}
     for e in ran:
         uses.setdefault(e.level.level_id, []).append((e.slot, e.episode_index, e.end_seq))

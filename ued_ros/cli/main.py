@@ -22,7 +22,7 @@ def _add_train(sub) -> None:
     p.add_argument('--num-envs', type=int, default=1, help='env slots per simulator')
     p.add_argument('--simulators', type=int, default=1,
                    help='simulator processes per student, --num-envs slots each (the policy '
-                        'learns from all of them; README "Scaling out")')
+                        'learns from all of them; docs/SCALING.md)')
     p.add_argument('--obs-mode', default='full', choices=('full', 'proprioceptive'),
                    help="observation: 'full' (Gymnasium default) or 'proprioceptive' (joint "
                         'positions and velocities only, no contact forces or body inertias: '
@@ -52,7 +52,7 @@ def _add_train(sub) -> None:
                         'keeps the run\'s); give the same one on every host of a run')
     p.add_argument('--only', default='all', choices=('all', 'simulators', 'learner'),
                    help='nodes started on this host: all (default), simulators, or learner '
-                        '(policies, teacher, curriculum, recorder); see README "Scaling out"')
+                        '(policies, teacher, curriculum, recorder); see docs/SCALING.md')
 
 
 def vary_overrides(env: str, vary: str, overrides: 'list[str]') -> 'list[str]':

@@ -7,8 +7,8 @@ import pathlib
 import sys
 from dataclasses import dataclass, field
 
-__all__ = ['EXIT_BAD_INPUT', 'EXIT_DISTURBED', 'EXIT_NUMERICAL', 'EXIT_STREAM_LOST', 'FATAL', 'NODES',
-           'ONLY', 'RunSpec', 'node_key', 'params_dir']
+__all__ = ['EXIT_BAD_INPUT', 'EXIT_DISTURBED', 'EXIT_NUMERICAL', 'EXIT_STREAM_LOST', 'FATAL',
+           'NODES', 'ONLY', 'RunSpec', 'node_key', 'params_dir']
 
 NODES = ('simulator', 'policy', 'curriculum', 'teacher', 'recorder')
 

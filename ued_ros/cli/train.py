@@ -110,7 +110,7 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
         raise ConfigError(f'--composed runs every node in one process; --only {spec.only!r} '
                           'is not allowed with it (allowed: leave --only out)')
     # Every run has its own id and namespace (/ued/<run_id>): runs never consume each other's
-    # messages, whatever the environment (README "Scaling out").
+    # messages, whatever the environment (docs/SCALING.md).
     spec.run_id = check_run_id(spec.run_id) or make_run_id(spec.env, spec.algo, spec.seed)
     level_space(spec.env)
     from ued_ros.core.obs_rules import gym_kwargs

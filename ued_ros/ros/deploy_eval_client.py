@@ -87,8 +87,8 @@ class DeployEvalClient:
 
     def _wait_ready(self) -> None:
         n = self.node
-        self._spin_until(lambda: self.params.services_are_ready() and self.reset.service_is_ready(),
-                         60.0, 'the robot node')
+        self._spin_until(lambda: self.params.services_are_ready()
+                         and self.reset.service_is_ready(), 60.0, 'the robot node')
         # The deploy node is up when it commands and listens; the recorder when it listens.
         listeners = 2 if self.recorder else 1
         self._spin_until(lambda: n.count_publishers(f'{self.ns}/effort_controller/commands') >= 1

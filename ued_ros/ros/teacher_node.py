@@ -179,7 +179,7 @@ class TeacherNode(Node):
         self._dirty = True
         if msg.level.origin == MANUAL_ORIGIN:
             # Set on the simulator from outside the curriculum: not a teacher's level, and its
-            # return says nothing about one (README, "Levels").
+            # return says nothing about one (docs/CURRICULA.md).
             self.counters['ignored_manual'] += 1
             self._publish_event('manual_ignored', msg.level.level_id, msg.episode_return,
                                 f'{msg.role} slot {msg.slot}: manual level (set from outside '
