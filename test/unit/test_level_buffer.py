@@ -193,6 +193,29 @@ def test_insert_fills_free_rows_then_replaces_only_with_a_higher_score():
     assert high.last_sampled[1] == high.episode_count
 
 
+def test_insert_events_translate_each_outcome_once_for_every_teacher():
+    """The one translation PLR, ACCEL and REPAIRED share: reject, duplicate, insert + evict."""
+    import collections
+
+    cfg = LevelBufferConfig(capacity=2, eviction='score', duplicate_tolerance=0.05)
+    counts = collections.Counter()
+    state = _filled(cfg, [1.0, 0.5])                      # ids 1, 2
+    low, ev = lb.insert(state, cfg, [0.9, 0.9], 10, 0.2)
+    events = lb.insert_events(ev, low, cfg, 10, 0.2, 'origin=new', counts)
+    assert [(e.kind, e.level_id, e.value, e.detail) for e in events] == \
+        [('reject', 10, 0.2, 'origin=new')]
+    high, ev = lb.insert(state, cfg, [0.9, 0.9], 11, 0.7)  # evicts level 2 (score 0.5)
+    events = lb.insert_events(ev, high, cfg, 11, 0.7, 'origin=edit', counts)
+    assert [(e.kind, e.level_id, e.value) for e in events] == [('insert', 11, 0.7),
+                                                               ('evict', 2, 0.5)]
+    assert events[1].detail == 'replaced by level 11 (origin=edit)'
+    dup, ev = lb.insert(high, cfg, [0.91, 0.88], 12, 3.0)  # within 0.05 of level 11
+    events = lb.insert_events(ev, dup, cfg, 12, 3.0, 'origin=new', counts)
+    assert [(e.kind, e.level_id, e.value) for e in events] == [('duplicate', 11, 3.0)]
+    assert events[0].detail == 'level 12 (origin=new) is within 0.05 of level 11'
+    assert counts == {'reject': 1, 'insert': 1, 'evict': 1, 'duplicate': 1}
+
+
 def test_default_eviction_is_the_lowest_replay_weight():
     # jaxued LevelSampler._get_next_idx: level_weights(sampler).argmin(); dcd
     # LevelSampler._next_buffer_index with seed_buffer_priority='replay_support' (its default).

@@ -371,6 +371,34 @@ def _eviction_row(state: LevelBufferState, config: LevelBufferConfig) -> int:
     return int(rows[np.argmin(key[rows])])
 
 
+def insert_events(ev: BufferEvent, state: LevelBufferState, config: LevelBufferConfig,
+                  level_id: int, score: float, detail: str,
+                  counts: 'dict[str, int]') -> list:
+    """The teacher events of one :func:`insert` that returned ``(state, ev)``, counted in
+    ``counts`` (``insert`` / ``reject`` / ``duplicate``, and ``evict`` for a replace).
+
+    One translation for every buffered teacher (PLR, PLR⊥, ACCEL, REPAIRED): 'reject', a
+    'duplicate' naming the kept level, or 'insert' followed by the 'evict' of a replaced level.
+    ``detail`` (the level's origin and so on) goes into each event's text.
+    """
+    from ued_ros.core.teachers.base import TeacherEvent
+
+    counts['insert' if ev.kind == 'replace' else ev.kind] += 1
+    if ev.kind == 'reject':
+        return [TeacherEvent('reject', level_id, score, detail)]
+    if ev.kind == 'duplicate':
+        kept = int(state.level_ids[ev.index])
+        return [TeacherEvent('duplicate', kept, float(state.scores[ev.index]),
+                             f'level {level_id} ({detail}) is within '
+                             f'{config.duplicate_tolerance:g} of level {kept}')]
+    events = [TeacherEvent('insert', level_id, score, detail)]
+    if ev.kind == 'replace':
+        counts['evict'] += 1
+        events.append(TeacherEvent('evict', ev.evicted_level_id, ev.evicted_score,
+                                   f'replaced by level {level_id} ({detail})'))
+    return events
+
+
 def insert(state: LevelBufferState, config: LevelBufferConfig, level_vector: np.ndarray,
            level_id: int, score: float,
            max_return: float = float('nan')) -> tuple[LevelBufferState, BufferEvent]:

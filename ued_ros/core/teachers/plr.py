@@ -240,20 +240,8 @@ class PLR(Teacher):
                 detail: str) -> list[TeacherEvent]:
         self.buffer, ev = lb.insert(self.buffer, self.config, entry.unit, entry.level_id, score,
                                     ret)
-        self.counts['insert' if ev.kind == 'replace' else ev.kind] += 1
-        if ev.kind == 'reject':
-            return [TeacherEvent('reject', entry.level_id, score, detail)]
-        if ev.kind == 'duplicate':
-            kept = int(self.buffer.level_ids[ev.index])
-            return [TeacherEvent('duplicate', kept, float(self.buffer.scores[ev.index]),
-                                 f'level {entry.level_id} ({detail}) is within '
-                                 f'{self.config.duplicate_tolerance:g} of level {kept}')]
-        events = [TeacherEvent('insert', entry.level_id, score, detail)]
-        if ev.kind == 'replace':
-            self.counts['evict'] += 1
-            events.append(TeacherEvent('evict', ev.evicted_level_id, ev.evicted_score,
-                                       f'replaced by level {entry.level_id}'))
-        return events
+        return lb.insert_events(ev, self.buffer, self.config, entry.level_id, score, detail,
+                                self.counts)
 
     def _after_replay(self, entry: _Pending) -> list[TeacherEvent]:
         """Hook run after a replayed level was scored (ACCEL edits here)."""

@@ -184,24 +184,11 @@ class RepairedTeacher(PairedTeacher):
         unit = np.clip(self.space.to_unit(proposal.level), 0.0, 1.0)
         self.buffers[role], ev = lb.insert(self.buffers[role], self.config, unit,
                                            proposal.level_id, score, max_return)
-        buf = self.buffers[role]
-        self.counts['insert' if ev.kind == 'replace' else ev.kind] += 1
         detail = f'origin={proposal.origin}'
         if self.per_student:
             detail += f' buffer={role}'
-        if ev.kind == 'reject':
-            return [TeacherEvent('reject', proposal.level_id, score, detail)]
-        if ev.kind == 'duplicate':
-            kept = int(buf.level_ids[ev.index])
-            return [TeacherEvent('duplicate', kept, float(buf.scores[ev.index]),
-                                 f'level {proposal.level_id} is within '
-                                 f'{self.config.duplicate_tolerance:g} of level {kept}')]
-        events = [TeacherEvent('insert', proposal.level_id, score, detail)]
-        if ev.kind == 'replace':
-            self.counts['evict'] += 1
-            events.append(TeacherEvent('evict', ev.evicted_level_id, ev.evicted_score,
-                                       f'replaced by level {proposal.level_id} ({detail})'))
-        return events
+        return lb.insert_events(ev, self.buffers[role], self.config, proposal.level_id, score,
+                                detail, self.counts)
 
     # -- statistics and checkpoints ---------------------------------------------------------
     def stats(self) -> dict[str, float]:
