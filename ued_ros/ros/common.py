@@ -30,6 +30,7 @@ __all__ = [
     'configure_ros_environment',
     'LOCKSTEP_QOS',
     'EVENT_QOS',
+    'CONTROL_QOS',
     'declare_config',
     'declare_param',
     'declare_level_slots',
@@ -55,6 +56,12 @@ LOCKSTEP_QOS = QoSProfile(depth=16, reliability=QoSReliabilityPolicy.RELIABLE,
 EVENT_QOS = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST,
                        durability=QoSDurabilityPolicy.VOLATILE)
+# Robot I/O (joint_states, odom, effort_controller/commands) of the deploy and robot nodes: the
+# ROS default (reliable, depth 10), as ros2_control's joint state broadcaster and forward
+# command controller use; a best-effort subscriber matches it.
+CONTROL_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+                         history=QoSHistoryPolicy.KEEP_LAST,
+                         durability=QoSDurabilityPolicy.VOLATILE)
 
 DISCOVERY_SETTLE_S = 0.3
 """Seconds between one side of a topic seeing the other and counting the link as up.

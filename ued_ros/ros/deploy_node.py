@@ -55,7 +55,7 @@ from ued_ros.robot.deploy import (LEVEL_OK, LEVEL_WARN, SAFE_COMMANDS, TRIGGERS,
                                  load_deploy_policy)
 from ued_ros.core.errors import ConfigError, UnknownNameError
 from ued_ros.core.procs import set_realtime_priority
-from ued_ros.ros.common import EVENT_QOS, declare_param, now_msg, run_node
+from ued_ros.ros.common import CONTROL_QOS, EVENT_QOS, declare_param, now_msg, run_node
 
 __all__ = ['DeployNode', 'SENSOR_QOS', 'COMMAND_QOS', 'main']
 
@@ -63,9 +63,7 @@ SENSOR_QOS = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.BEST_EFFORT,
                         history=QoSHistoryPolicy.KEEP_LAST,
                         durability=QoSDurabilityPolicy.VOLATILE)
 """Robot state subscriptions: best effort (matches reliable and best-effort publishers)."""
-COMMAND_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-                         history=QoSHistoryPolicy.KEEP_LAST,
-                         durability=QoSDurabilityPolicy.VOLATILE)
+COMMAND_QOS = CONTROL_QOS
 """Effort commands: reliable (ros2_control's command subscription is reliable)."""
 _MAX_RATE_HZ = 10_000.0
 _LOG_THROTTLE_S = 2.0

@@ -39,7 +39,6 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -50,15 +49,13 @@ from ued_ros.core.levels import level_space
 from ued_ros.core.procs import set_realtime_priority
 from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
-from ued_ros.ros.common import EVENT_QOS, declare_param, level_to_msg, now_msg, run_node
+from ued_ros.ros.common import (CONTROL_QOS, EVENT_QOS, declare_param, level_to_msg, now_msg,
+                                run_node)
 
 __all__ = ['RobotNode', 'main']
 
-ROBOT_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-                       history=QoSHistoryPolicy.KEEP_LAST,
-                       durability=QoSDurabilityPolicy.VOLATILE)
-"""joint_states, odom and commands: the ROS default (reliable, depth 10), as ros2_control's
-joint state broadcaster and forward command controller use; a best-effort subscriber matches."""
+ROBOT_QOS = CONTROL_QOS
+"""joint_states, odom and commands: :data:`~ued_ros.ros.common.CONTROL_QOS`."""
 
 DIAGNOSTICS_PERIOD_S = 1.0
 REJECT_LOG_PERIOD_S = 10.0

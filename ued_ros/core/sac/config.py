@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.scores import TD_FORMS
-from ued_ros.core.validation import is_int, is_number
+from ued_ros.core.validation import (BOOL, FINITE_POSITIVE, NON_NEGATIVE_INT, POSITIVE_INT, SIZES,
+                                      check_fields, config_error, is_int, is_number)
 
 __all__ = ['SACConfig', 'UPDATE_IMPLS', 'VALUE_SCORE_TDS']
 
@@ -81,24 +82,14 @@ class SACConfig:
     def validate(self) -> SACConfig:
         """Raise :class:`ConfigError` naming the field, the bad value and what is allowed."""
         def bad(name: str, allowed: str) -> ConfigError:
-            return ConfigError(
-                f'SACConfig.{name} = {getattr(self, name)!r} is not allowed; {allowed}')
+            return config_error(self, name, allowed.removeprefix('allowed: '))
 
-        sizes = self.hidden_sizes
-        if (not isinstance(sizes, tuple) or not sizes
-                or not all(is_int(h) and h > 0 for h in sizes)):
-            raise bad('hidden_sizes', 'allowed: a non-empty list of positive integers')
-        for name in ('actor_lr', 'critic_lr', 'alpha_lr', 'init_alpha', 'obs_clip',
-                     'reward_clip'):
-            value = getattr(self, name)
-            if not is_number(value) or not value > 0 or not math.isfinite(value):
-                raise bad(name, 'allowed: a finite number > 0')
-        for name in ('batch_size', 'update_interval', 'value_samples', 'torch_threads'):
-            if not is_int(getattr(self, name)) or getattr(self, name) <= 0:
-                raise bad(name, 'allowed: an integer > 0')
-        for name in ('learning_starts', 'updates_per_interval'):
-            if not is_int(getattr(self, name)) or getattr(self, name) < 0:
-                raise bad(name, 'allowed: an integer >= 0')
+        check_fields(self, [
+            (('hidden_sizes',), SIZES),
+            (('actor_lr', 'critic_lr', 'alpha_lr', 'init_alpha', 'obs_clip', 'reward_clip'),
+             FINITE_POSITIVE),
+            (('batch_size', 'update_interval', 'value_samples', 'torch_threads'), POSITIVE_INT),
+            (('learning_starts', 'updates_per_interval'), NON_NEGATIVE_INT)])
         if not is_int(self.buffer_size) or self.buffer_size < 2:
             raise bad('buffer_size', 'allowed: an integer >= 2 (>= 2 rows per env slot)')
         if not is_number(self.gamma) or not 0.0 <= self.gamma < 1.0:
@@ -108,9 +99,8 @@ class SACConfig:
         if self.target_entropy is not None and (
                 not is_number(self.target_entropy) or not math.isfinite(self.target_entropy)):
             raise bad('target_entropy', 'allowed: a finite number or null (= -act_dim)')
-        for name in ('autotune_alpha', 'normalize_obs', 'normalize_reward', 'fused_adam'):
-            if not isinstance(getattr(self, name), bool):
-                raise bad(name, 'allowed: true or false')
+        check_fields(self, [(('autotune_alpha', 'normalize_obs', 'normalize_reward', 'fused_adam'),
+                             BOOL)])
         if not isinstance(self.device, str) or not (
                 self.device == 'cpu' or self.device.startswith(('cuda', 'mps', 'xpu'))):
             raise bad('device', "allowed: 'cpu', 'cuda', 'cuda:N' (or another torch device)")

@@ -29,7 +29,8 @@ from torch.distributions import Normal
 
 from ued_ros.core.errors import CheckpointError, ConfigError
 from ued_ros.core.sac.normalize import RunningMeanStd
-from ued_ros.core.validation import is_int, is_number
+from ued_ros.core.validation import (BOOL, FINITE_NON_NEGATIVE, FINITE_POSITIVE, SIZES,
+                                      check_fields, config_error, int_at_least, is_int, is_number)
 
 __all__ = ['PPOConfig', 'GeneratorSample', 'PPOGenerator', 'config_error', 'SQUASHES']
 
@@ -94,27 +95,15 @@ class PPOConfig:
 
     def validate(self) -> 'PPOConfig':
         """Raise :class:`ConfigError` naming the field, the bad value and what is allowed."""
-        for name in ('lr', 'adam_eps', 'clip_coef', 'max_grad_norm'):
-            if not is_number(getattr(self, name)) or not 0 < getattr(self, name) < math.inf:
-                raise config_error(self, name, 'a finite number > 0')
-        for name in ('entropy_coef', 'value_coef'):
-            if not is_number(getattr(self, name)) or not 0 <= getattr(self, name) < math.inf:
-                raise config_error(self, name, 'a finite number >= 0')
-        for name in ('epochs', 'minibatches'):
-            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
-                raise config_error(self, name, 'an integer >= 1')
-        if not is_int(self.rollout_size) or self.rollout_size < 2:
-            raise config_error(self, 'rollout_size', 'an integer >= 2')
+        check_fields(self, [(('lr', 'adam_eps', 'clip_coef', 'max_grad_norm'), FINITE_POSITIVE),
+                            (('entropy_coef', 'value_coef'), FINITE_NON_NEGATIVE),
+                            (('epochs', 'minibatches'), int_at_least(1)),
+                            (('rollout_size',), int_at_least(2))])
         if self.minibatches > self.rollout_size:
             raise config_error(self, 'minibatches', f'an integer in [1, rollout_size = '
                                                     f'{self.rollout_size}]')
-        for name in ('normalize_rewards', 'normalize_advantages'):
-            if not isinstance(getattr(self, name), bool):
-                raise config_error(self, name, 'true or false')
-        sizes = self.hidden_sizes
-        if (not isinstance(sizes, tuple) or not sizes
-                or not all(is_int(h) and h > 0 for h in sizes)):
-            raise config_error(self, 'hidden_sizes', 'a non-empty list of positive integers')
+        check_fields(self, [(('normalize_rewards', 'normalize_advantages'), BOOL),
+                            (('hidden_sizes',), SIZES)])
         if not is_int(self.noise_dim) or self.noise_dim < 0:
             raise config_error(self, 'noise_dim', 'an integer >= 0 (0 = no input)')
         if not is_number(self.init_log_std) or not LOG_STD_MIN <= self.init_log_std <= 2.0:
@@ -126,12 +115,6 @@ class PPOConfig:
     def replace(self, **changes: Any) -> 'PPOConfig':
         """Return a validated copy with ``changes`` applied."""
         return dataclasses.replace(self, **changes).validate()
-
-
-def config_error(config: Any, name: str, allowed: str) -> ConfigError:
-    """Error naming ``Class.field``, its bad value and what is allowed."""
-    return ConfigError(f'{type(config).__name__}.{name} = {getattr(config, name)!r} is not '
-                       f'allowed; allowed: {allowed}')
 
 
 class GeneratorSample(NamedTuple):
