@@ -1,21 +1,28 @@
-"""In CI the ROS tests fail, not skip, when ``rclpy`` or ``ued_ros_msgs`` is missing.
+"""In CI the tests fail, not skip, when ``rclpy``, ``ued_ros_msgs``, ``gymnasium`` or ``mujoco``
+is missing.
 
 The graph, e2e and fault tests ``pytest.importorskip`` rclpy and the built ``ued_ros_msgs``
-interface package: on a machine without them they are skipped. In CI (environment variable
-``CI`` set to ``true``, ``1`` or ``yes``, as CI services and ``CI=true .ci/run`` do) such a
-missing module is a broken setup; these hooks turn each of those skips (at collection, in a
-conftest or in a test) into a failure, so the suite cannot go green by skipping them.
-``test/conftest.py`` imports the hooks; any other skip is left alone.
+interface package, and the tests that step a MuJoCo env ``importorskip`` gymnasium and mujoco:
+on a machine without them they are skipped. In CI (environment variable ``CI`` set to ``true``,
+``1`` or ``yes``, as CI services and ``CI=true .ci/run`` do) such a missing module is a broken
+setup (``scripts/setup.sh`` installs all four); these hooks turn each of those skips (at
+collection, in a conftest or in a test) into a failure, so the suite cannot go green by
+skipping them. ``test/conftest.py`` imports the hooks; any other skip is left alone.
 """
 
 import os
 
 import pytest
 
-__all__ = ['ROS_MODULES', 'in_ci', 'pytest_make_collect_report', 'pytest_runtest_makereport']
+__all__ = ['REQUIRED_MODULES', 'ROS_MODULES', 'SIM_MODULES', 'in_ci',
+           'pytest_make_collect_report', 'pytest_runtest_makereport']
 
 ROS_MODULES: tuple[str, ...] = ('rclpy', 'ued_ros_msgs')
-"""Top-level modules whose absence fails the tests in CI."""
+"""ROS modules whose absence fails the tests in CI."""
+SIM_MODULES: tuple[str, ...] = ('gymnasium', 'mujoco')
+"""Simulation modules whose absence fails the tests in CI."""
+REQUIRED_MODULES: tuple[str, ...] = ROS_MODULES + SIM_MODULES
+"""Every top-level module whose absence fails the tests in CI."""
 
 
 def in_ci() -> bool:
@@ -24,7 +31,8 @@ def in_ci() -> bool:
 
 
 def _missing_ros_module(report) -> 'str | None':
-    """The skip message of ``report`` if it skipped for a missing ROS module, else None."""
+    """The skip message of ``report`` if it skipped for a missing required module (ROS or
+    simulation, :data:`REQUIRED_MODULES`), else None."""
     if not report.skipped:
         return None
     longrepr = report.longrepr
@@ -32,21 +40,26 @@ def _missing_ros_module(report) -> 'str | None':
         longrepr)
     if 'could not import' not in message:
         return None
-    if any(f"'{m}'" in message or f"'{m}." in message for m in ROS_MODULES):
+    if any(f"'{m}'" in message or f"'{m}." in message for m in REQUIRED_MODULES):
         return message
     return None
 
 
 def _fail(report, message: str) -> None:
     report.outcome = 'failed'
-    report.longrepr = (f'{message}\nCI={os.environ.get("CI")!r}: in CI the ROS tests must run, '
-                       'not skip (rclpy and ued_ros_msgs are required; scripts/setup.sh builds '
-                       'ued_ros_msgs into the venv)')
+    if any(f"'{m}'" in message or f"'{m}." in message for m in SIM_MODULES):
+        why = ('in CI the MuJoCo tests must run, not skip (gymnasium and mujoco are required; '
+               'scripts/setup.sh installs them)')
+    else:
+        why = ('in CI the ROS tests must run, not skip (rclpy and ued_ros_msgs are required; '
+               'scripts/setup.sh builds ued_ros_msgs into the venv)')
+    report.longrepr = f'{message}\nCI={os.environ.get("CI")!r}: {why}'
+
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_make_collect_report(collector):
-    """A module or conftest that skipped for a missing ROS module fails in CI."""
+    """A module or conftest that skipped for a missing required module fails in CI."""
     outcome = yield
     report = outcome.get_result()
     message = _missing_ros_module(report) if in_ci() else None
@@ -56,7 +69,7 @@ def pytest_make_collect_report(collector):
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
-    """A test (or fixture) that skipped for a missing ROS module fails in CI."""
+    """A test (or fixture) that skipped for a missing required module fails in CI."""
     outcome = yield
     report = outcome.get_result()
     message = _missing_ros_module(report) if in_ci() else None

@@ -127,6 +127,25 @@ def test_missing_ros_messages_fail_in_ci_and_skip_elsewhere(tmp_path, where, ins
         assert ('1 skipped' if where else '2 skipped') in out, out
 
 
+@pytest.mark.parametrize('module', ['mujoco', 'gymnasium'])
+@pytest.mark.parametrize('ci', ['true', ''])
+def test_missing_mujoco_or_gymnasium_fails_in_ci_and_skips_elsewhere(tmp_path, module, ci):
+    (tmp_path / 'test_z.py').write_text(
+        f"import sys\n\nimport pytest\n\nsys.modules['{module}'] = None\n\n\n"
+        f"def test_needs_mujoco():\n    pytest.importorskip('{module}')\n")
+    env = {**os.environ, 'CI': ci, 'PYTHONPATH': str(REPO / 'test')}
+    done = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'ci_required',
+                           '-p', 'no:cacheprovider', '-o', 'addopts=', '--rootdir',
+                           str(tmp_path), str(tmp_path / 'test_z.py')],
+                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    out = done.stdout + done.stderr
+    if ci:
+        assert done.returncode == 1 and '1 failed' in out, out
+        assert 'in CI the MuJoCo tests must run, not skip' in out, out
+    else:
+        assert done.returncode == 0 and '1 skipped' in out and 'failed' not in out, out
+
+
 def test_a_conftest_skipping_for_missing_ros_messages_fails_in_ci(tmp_path):
     sub = tmp_path / 'faults'
     sub.mkdir()
