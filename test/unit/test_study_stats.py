@@ -332,3 +332,14 @@ def test_a_complete_separation_of_two_and_three_seeds_is_not_a_verdict():
     t = T.score_tables(samples, n_resamples=200)
     (res,) = S.check_claims(t, [_claim('repaired_best_hopper')], n_resamples=200)
     assert res.verdict == S.CONTRADICTED
+
+
+def test_unreadable_episode_lengths_are_counted_and_warned(tmp_path):
+    """The episodes.csv fallback of the learning-step count says what it left out."""
+    logs = tmp_path / 'logs' / 'protagonist'
+    logs.mkdir(parents=True)
+    write_csv(logs / 'episodes.csv', ['learn', 'length'],
+              [[1, 100], [1, 'x'], [0, 50], [1, 20]])
+    with pytest.warns(UserWarning, match=r'1 learn = 1 episode row\(s\) with an unreadable'):
+        assert S._episodes_learn_steps(tmp_path, 'protagonist') == (120, 1)
+    assert S._episodes_learn_steps(tmp_path, 'antagonist') == (None, 0)

@@ -374,6 +374,22 @@ def test_clutr_pretrains_once_then_reuses_the_cache(tmp_path, make):
     assert other_seed.stats()['vae_from_cache'] == 0.0 and len(list(tmp_path.iterdir())) == 2
 
 
+def test_an_unreadable_vae_cache_is_retrained_and_said(tmp_path, make, caplog):
+    first = make('clutr', cache_dir=str(tmp_path), vae_steps=50)
+    (cached,) = tmp_path.iterdir()
+    cached.write_bytes(b'not a torch file')
+    with caplog.at_level('WARNING', logger='ued_ros.core.teachers.vae'):
+        again = make('clutr', cache_dir=str(tmp_path), vae_steps=50)
+    assert again.stats()['vae_from_cache'] == 0.0
+    assert [r.levelname for r in caplog.records] == ['WARNING']
+    assert str(cached) in caplog.text and 'unreadable' in caplog.text
+    assert all(torch.equal(a, b) for a, b in         # same seed: the same VAE, rewritten
+               zip(first.vae.state_dict().values(), again.vae.state_dict().values()))
+    caplog.clear()
+    make('clutr', cache_dir=str(tmp_path), vae_steps=50)
+    assert caplog.records == []                         # the rewritten file loads quietly
+
+
 # -- checkpoints, stats, config -------------------------------------------------------------------
 
 @pytest.mark.parametrize('name', ALGOS)

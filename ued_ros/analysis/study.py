@@ -50,6 +50,7 @@ import math
 import os
 import pathlib
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
@@ -333,21 +334,26 @@ def _checkpoint_counts(path: pathlib.Path) -> 'dict[str, Any] | None':
         return None
 
 
-def _episodes_learn_steps(run: pathlib.Path, role: str) -> 'int | None':
+def _episodes_learn_steps(run: pathlib.Path, role: str) -> 'tuple[int | None, int]':
+    """The summed lengths of the learn = 1 episodes of episodes.csv (None without the file) and
+    how many such rows had an unreadable length and were left out (warned once per file)."""
     import csv
 
     path = run / 'logs' / role / 'episodes.csv'
     if not path.is_file():
-        return None
-    total = 0
+        return None, 0
+    total = skipped = 0
     with open(path, newline='') as f:
         for row in csv.DictReader(f):
             if str(row.get('learn', '1')).strip() in ('1', 'True', 'true'):
                 try:
                     total += int(float(row.get('length') or 0))
                 except ValueError:
-                    pass
-    return total
+                    skipped += 1
+    if skipped:
+        warnings.warn(f'{path}: {skipped} learn = 1 episode row(s) with an unreadable length '
+                      'left out of the learning-step count', stacklevel=2)
+    return total, skipped
 
 
 def _expected_updates(sac: Mapping[str, Any], learn_steps: 'int | None') -> 'int | None':
@@ -370,7 +376,8 @@ def update_counts(run: Any, transfer: 'Mapping[str, Any] | None' = None,
     schedule's step counter counts the stored, ``learn = 1`` steps); a run whose checkpoint
     cannot be read falls back to its transfer.json (``checkpoint_steps``, ``updates_run``, the
     protagonist only) and to the learn = 1 episode lengths of episodes.csv (complete episodes
-    only: marked '≈').
+    only: marked '≈'; ``learn_steps_rows_skipped`` counts its rows with an unreadable length,
+    which are left out and warned about).
     """
     sac = _sac(run)
     rows = []
@@ -383,8 +390,10 @@ def update_counts(run: Any, transfer: 'Mapping[str, Any] | None' = None,
         if counts is None:
             counts = {'env_steps': None, 'updates': None, 'learn_steps': None, 'source': 'none'}
         approx = False
+        counts['learn_steps_rows_skipped'] = 0
         if counts['learn_steps'] is None:
-            counts['learn_steps'] = _episodes_learn_steps(run.path, r)
+            counts['learn_steps'], counts['learn_steps_rows_skipped'] = \
+                _episodes_learn_steps(run.path, r)
             approx = counts['learn_steps'] is not None
         rows.append({'run': run.name, 'env': run.env, 'algo': run.algo, 'seed': run.seed,
                      'role': r, **counts, 'learn_steps_approx': approx,

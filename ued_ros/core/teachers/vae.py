@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 import os
 import tempfile
@@ -206,7 +207,10 @@ def _load_cached(path: Path, key: dict[str, Any], input_dim: int, latent_dim: in
             return None
         vae = LevelVAE(input_dim, latent_dim, config.vae_hidden_sizes)
         vae.load_state_dict(blob['model'])
-    except Exception:  # noqa: BLE001 - any unreadable cache file is simply retrained
+    except Exception as exc:  # noqa: BLE001 - any unreadable cache file is retrained, and said
+        logging.getLogger(__name__).warning(
+            'VAE cache %s is unreadable (%s: %s); pretraining the VAE again and rewriting it',
+            path, type(exc).__name__, exc)
         return None
     vae.eval()
     return vae, {k: float(v) for k, v in blob.get('metrics', {}).items()}
