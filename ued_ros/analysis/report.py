@@ -416,9 +416,11 @@ def _report_markdown(title: str, tables: ScoreTables, used: Sequence[RunRecord],
               '(`ued_ros.analysis.stats.stratified_bootstrap_ci`), not the `rliable` package: '
               'rliable 1.2.0 pulls arch, statsmodels, pandas, seaborn, formulaic, patsy and '
               'absl-py (~170 MB the project does not otherwise need) and, as pip resolves it '
-              'today (pandas 3), fails on import (arch 7.2 vs pandas 3); with pandas < 3 it '
-              'gives the same IQM, probability of improvement and CIs as this code (checked '
-              'once, outside the tests). The mean\'s CI resamples seeds with their '
+              'today (pandas 3), fails on import (arch 7.2 vs pandas 3); where it imports '
+              '(pandas < 3) `test/unit/test_rliable_agreement.py` checks that it gives the '
+              'same IQM and probability of improvement as this code, and the same CIs to '
+              'Monte Carlo error (skipped, saying why, where rliable is absent). The mean\'s '
+              'CI resamples seeds with their '
               'rollouts (cluster bootstrap). With one seed the IQM and its CI are over that '
               'seed\'s rollouts (†) and say nothing about seed variation.', '',
               '## Score tables', '', tables_markdown(tables, paper=True), '',

@@ -9,7 +9,8 @@ through :func:`ued_ros.analysis.stats.stratified_bootstrap_ci`; the ``rliable`` 
 is not a dependency: rliable 1.2.0 pulls arch, statsmodels, pandas, seaborn, formulaic, patsy
 and absl-py, about 170 MB the project does not otherwise need, and as pip resolves it today
 (pandas 3) its import fails in arch 7.2; with pandas < 3 it gives the same IQM, probability of
-improvement and CIs as this code, to Monte Carlo error):
+improvement and CIs as this code, to Monte Carlo error: ``test/unit/test_rliable_agreement.py``,
+skipped where rliable does not import):
 
 - A **run's score** in a cell is the mean of its normalised rollouts; a cell's runs are its
   seeds (:func:`ued_ros.analysis.stats.run_scores`).
