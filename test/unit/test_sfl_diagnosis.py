@@ -1,0 +1,135 @@
+"""SFL's diagnosis: regret estimate, level scores and rank correlations by hand; a tiny run."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ued_ros.analysis.sfl_diagnosis import (LevelRow, diagnose, level_summary, regret_estimate,
+                                            sample_levels, score_level, scoring_cost,
+                                            scoring_plan, spearman_table, write_outputs)
+from ued_ros.core.envs import LevelEnv
+from ued_ros.core.levels import level_space
+from ued_ros.core.teachers.sfl import ScoringEpisode
+
+HOPPER = level_space('Hopper-v5')
+
+
+def test_regret_is_the_best_policy_minus_this_one():
+    returns = {'a': [10.0, 50.0, 30.0], 'b': [20.0, 40.0, 30.0], 'c': [5.0, 60.0, 0.0]}
+    regret, best, who = regret_estimate(returns, 'a')
+    assert regret.tolist() == [10.0, 10.0, 0.0]
+    assert best.tolist() == [20.0, 60.0, 30.0] and who == ['b', 'c', 'a']
+    with pytest.raises(ValueError, match='zzz'):
+        regret_estimate(returns, 'zzz')
+
+
+def test_score_level_by_hand():
+    eps = [ScoringEpisode(100.0, True, 50), ScoringEpisode(300.0, False, 200)]
+    vals = [{'positive_value_loss': 1.0, 'mean_value': 40.0},
+            {'positive_value_loss': 3.0, 'mean_value': 80.0}]
+    s = score_level(eps, vals, 'survival')
+    # PVL: mean(1, 3) = 2; MaxMC: max return 300 - mean(40, 80) = 240; p = 1/2 -> 1/4
+    assert s == {'positive_value_loss': 2.0, 'max_mc': 240.0, 'learnability': 0.25,
+                 'scoring_success': 0.5}
+    s = score_level(eps, vals, 'threshold', 250.0)
+    assert s['scoring_success'] == 0.5 and s['learnability'] == 0.25
+    assert all(math.isnan(v) for v in score_level([], [], 'survival').values())
+
+
+def _rows(**cols):
+    n = len(next(iter(cols.values())))
+    rows = [LevelRow(i, HOPPER.default_level()) for i in range(n)]
+    for k, vals in cols.items():
+        for r, v in zip(rows, vals):
+            setattr(r, k, v)
+    return rows
+
+
+def test_spearman_table_by_hand():
+    rows = _rows(positive_value_loss=[1, 2, 3, 4], max_mc=[4, 3, 2, 1],
+                 learnability=[0.0, 0.25, 0.25, 0.0], success_rate=[0.1, 0.2, 0.3, 0.4],
+                 regret=[5.0, 1.0, float('nan'), 0.0])
+    t = {(r['score'], r['target']): r for r in spearman_table(rows, 'Hopper-v5')}
+    assert t[('positive_value_loss', 'success_rate')]['spearman'] == pytest.approx(1.0)
+    assert t[('max_mc', 'success_rate')]['spearman'] == pytest.approx(-1.0)
+    # learnability ranks (1.5, 3.5, 3.5, 1.5) against (1, 2, 3, 4): rho = 0 by hand
+    assert t[('learnability', 'success_rate')]['spearman'] == pytest.approx(0.0)
+    # the NaN regret drops level 2: PVL (1, 2, 4) vs regret (5, 1, 0) is perfectly reversed
+    assert t[('positive_value_loss', 'regret')]['levels'] == 3
+    assert t[('positive_value_loss', 'regret')]['spearman'] == pytest.approx(-1.0)
+    summary = level_summary(rows)
+    assert (summary['success_0'], summary['success_between'], summary['success_1'],
+            summary['regret_positive'], summary['learnability_positive']) == (0, 4, 0, 2, 2)
+    flat = _rows(positive_value_loss=[1, 1, 1], max_mc=[1, 2, 3], learnability=[1, 2, 3],
+                 success_rate=[1, 2, 3], regret=[1, 2, 3])
+    assert math.isnan(spearman_table(flat)[0]['spearman'])   # a constant score: no rho
+
+
+def test_scoring_cost_counts_steps_by_kind(tmp_path):
+    path = tmp_path / 'episodes.csv'
+    rows = [('new', 1, 100), ('scoring', 0, 50), ('scoring', 0, 30), ('replay', 1, 20),
+            ('new', 0, 7)]
+    with open(path, 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['origin', 'learn', 'length'])
+        w.writerows(rows)
+    c = scoring_cost(path)
+    assert (c['scoring'], c['other_no_learn'], c['train'], c['total']) == (80, 7, 120, 207)
+    assert c['scoring_fraction'] == pytest.approx(80 / 207) and c['episodes_scoring'] == 2
+
+
+def test_scoring_plan_by_hand():
+    # 50k budget, T = 10k, rounds of 16 x 2 x 200 = 6.4k: 10k train, 6.4k score (16.4k), 10k
+    # (26.4k), 6.4k (32.8k), 10k (42.8k), 6.4k (49.2k), 0.8k train: 3 rounds, 19.2k scoring.
+    c = scoring_plan(50_000, 10_000, 16, 2, 200)
+    assert (c['rounds'], c['rounds_started'], c['scoring'], c['train']) == (3, 3, 19_200, 30_800)
+    assert c['scoring_fraction'] == pytest.approx(0.384) and c['rounds_if_free'] == 4
+    # + the default level: 17 x 2 x 200 = 6.8k a round; 10k, 6.8k, 10k, 6.8k (33.6k), 10k
+    # (43.6k), then 6.4k of a third round before the budget ends it: 2 full rounds, 20k scoring.
+    c = scoring_plan(50_000, 10_000, 16, 2, 200, reference_level=True)
+    assert (c['rounds'], c['rounds_started'], c['scoring'], c['train']) == (2, 3, 20_000, 30_000)
+    # the budget ends inside the first T: no round at all
+    c = scoring_plan(900, 1000, 4, 2, 50)
+    assert (c['rounds'], c['scoring'], c['train'], c['rounds_if_free']) == (0, 0, 900, 0)
+    with pytest.raises(ValueError, match='rebuild_every = 0'):
+        scoring_plan(100, 0, 4, 2, 50)
+
+
+def test_cost_plan_reads_the_run_parameters(capsys):
+    from ued_ros.cli.main import main
+
+    # study budget at the cpu scale: T = 10k, N = 16, K = 4, 2 episodes of <= 200 steps
+    assert main(['sfl-cost', '--plan', '--scale', 'cpu', '--steps', '50000', '--json']) == 0
+    p = json.loads(capsys.readouterr().out)
+    assert (p['rebuild_every'], p['num_levels'], p['buffer_size'], p['scoring_length'],
+            p['outcome'], p['scoring']) == (10_000, 16, 4, 200, 'survival', 19_200)
+    assert main(['sfl-cost', '--plan', '--scale', 'cpu', '--env', 'Swimmer-v5', '--set',
+                 'simulator.scoring_max_steps=0', '--json']) == 0
+    p = json.loads(capsys.readouterr().out)     # no cap: the time limit, and the default level
+    assert (p['scoring_length'], p['outcome'], p['reference_level']) == (1000, 'threshold', True)
+    assert main(['sfl-cost']) == 2 and 'no run directory' in capsys.readouterr().err
+
+
+def test_a_tiny_diagnosis_runs_and_writes_its_files(tmp_path):
+    from ued_ros.core.sac import SACAgent, SACConfig
+
+    space = level_space('InvertedPendulum-v5')
+    env = LevelEnv('InvertedPendulum-v5', space, 30)
+    cfg = SACConfig(hidden_sizes=(16, 16), buffer_size=10, batch_size=4, device='cpu')
+    agents = [SACAgent(env.observation_space.shape[0], env.action_space.low,
+                       env.action_space.high, cfg, num_slots=1) for _ in range(2)]
+    env.close()
+    levels = sample_levels(space, 4, seed=1)
+    assert all(space.in_training_box(lv) for lv in levels)
+    rows, info = diagnose(agents[0], lambda: LevelEnv('InvertedPendulum-v5', space, 30), space,
+                          levels, {'other': agents[1]}, episodes=2, eval_episodes=2, name='me')
+    assert info['rule'] == 'survival' and len(rows) == 4 and info['env_steps'] > 0
+    assert all(r.regret >= 0 and r.best_policy in ('me', 'other') for r in rows)
+    assert all(np.isfinite([r.positive_value_loss, r.max_mc, r.learnability, r.success_rate])
+               .all() for r in rows)
+    paths = write_outputs(tmp_path / 'out', rows, info)
+    assert all(p.is_file() and p.stat().st_size > 0 for p in paths.values())
+    assert '| learnability p(1-p) |' in paths['md'].read_text()
