@@ -395,7 +395,7 @@ def _supervise(task: dict[str, Any], argv: list[str], env: dict[str, str],
     import ray
 
     from ued_ros.cli.sweep import _last_step
-    from ued_ros.cli.train import _pdeathsig
+    from ued_ros.cli.processes import _pdeathsig
     from ued_ros.core.procs import stop_groups
 
     deadline = time.time() + task['run_timeout'] if task['run_timeout'] > 0 else float('inf')
