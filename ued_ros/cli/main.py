@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
-
-from ued_ros.core.errors import UedError
 
 __all__ = ['main', 'build_parser']
 
@@ -25,7 +22,7 @@ def _add_train(sub) -> None:
     p.add_argument('--num-envs', type=int, default=1, help='env slots per simulator')
     p.add_argument('--simulators', type=int, default=1,
                    help='simulator processes per student, --num-envs slots each (the policy '
-                        'learns from all of them; README "Scaling out")')
+                        'learns from all of them; docs/SCALING.md)')
     p.add_argument('--obs-mode', default='full', choices=('full', 'proprioceptive'),
                    help="observation: 'full' (Gymnasium default) or 'proprioceptive' (joint "
                         'positions and velocities only, no contact forces or body inertias: '
@@ -55,7 +52,7 @@ def _add_train(sub) -> None:
                         'keeps the run\'s); give the same one on every host of a run')
     p.add_argument('--only', default='all', choices=('all', 'simulators', 'learner'),
                    help='nodes started on this host: all (default), simulators, or learner '
-                        '(policies, teacher, curriculum, recorder); see README "Scaling out"')
+                        '(policies, teacher, curriculum, recorder); see docs/SCALING.md')
 
 
 def vary_overrides(env: str, vary: str, overrides: 'list[str]') -> 'list[str]':
@@ -91,38 +88,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: 'list[str] | None' = None) -> int:
     """Entry point; bad input prints one ``error:`` line and exits 2."""
-    from ued_ros.ros.common import configure_ros_environment
+    from ued_ros.cli.entry import command_argv, run_guarded
 
-    configure_ros_environment()
-    try:
-        import rclpy.utilities
+    args = build_parser().parse_args(command_argv(argv))
+    if args.command != 'train':
+        return run_guarded(lambda: args.func(args))
 
-        argv = rclpy.utilities.remove_ros_args(sys.argv if argv is None else ['ued-ros', *argv])
-        argv = argv[1:]
-    except ModuleNotFoundError as exc:
-        if exc.name != 'rclpy':
-            raise  # rclpy is there but broken: show that, not a half-working command
-        argv = sys.argv[1:] if argv is None else argv  # no ROS: evaluate / report still work
-    args = build_parser().parse_args(argv)
-    try:
-        if args.command == 'train':
-            from ued_ros.cli.train import RunSpec, train
+    def train_run() -> int:
+        from ued_ros.cli.train import RunSpec, train
 
-            spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
-                           num_envs=args.num_envs, simulators=args.simulators,
-                           obs_mode=args.obs_mode, scale=args.scale,
-                           run_dir=args.run_dir,
-                           params_files=args.params_files,
-                           overrides=vary_overrides(args.env, args.vary, args.overrides),
-                           record=args.record, composed=args.composed, resume=args.resume,
-                           max_restarts=args.max_restarts, run_id=args.run_id,
-                           only=args.only)
-            return train(spec)
-        return int(args.func(args) or 0)
-    except UedError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+        spec = RunSpec(env=args.env, algo=args.algo, steps=args.steps, seed=args.seed,
+                       num_envs=args.num_envs, simulators=args.simulators,
+                       obs_mode=args.obs_mode, scale=args.scale,
+                       run_dir=args.run_dir,
+                       params_files=args.params_files,
+                       overrides=vary_overrides(args.env, args.vary, args.overrides),
+                       record=args.record, composed=args.composed, resume=args.resume,
+                       max_restarts=args.max_restarts, run_id=args.run_id,
+                       only=args.only)
+        return train(spec)
 
+    return run_guarded(train_run)
 
 if __name__ == '__main__':
     raise SystemExit(main())
