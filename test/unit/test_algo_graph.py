@@ -102,7 +102,7 @@ class _Context:
 
 
 def _stub_launch_modules(monkeypatch, share):
-    made = []
+    made = _Made()
 
     def module(name, **attrs):
         mod = types.ModuleType(name)
@@ -114,7 +114,7 @@ def _stub_launch_modules(monkeypatch, share):
         pass
 
     class DeclareLaunchArgument:
-        def __init__(self, name, default_value=''):
+        def __init__(self, name, default_value=None, description=''):
             self.name, self.default_value = name, default_value
 
     class OpaqueFunction:
@@ -124,6 +124,25 @@ def _stub_launch_modules(monkeypatch, share):
     class SetEnvironmentVariable:
         def __init__(self, name, value):
             self.name, self.value = name, value
+
+    class Shutdown:
+        def __init__(self, reason=''):
+            self.reason = reason
+
+    class Logger:
+        def __init__(self):
+            self.lines = []
+
+        def info(self, text):
+            self.lines.append(('info', text))
+
+        def warning(self, text):
+            self.lines.append(('warning', text))
+
+        def error(self, text):
+            self.lines.append(('error', text))
+
+    logger = Logger()
 
     class LaunchConfiguration:
         def __init__(self, name):
@@ -138,31 +157,43 @@ def _stub_launch_modules(monkeypatch, share):
 
     module('launch', LaunchDescription=LaunchDescription)
     module('launch.actions', DeclareLaunchArgument=DeclareLaunchArgument,
-           OpaqueFunction=OpaqueFunction, SetEnvironmentVariable=SetEnvironmentVariable)
+           OpaqueFunction=OpaqueFunction, SetEnvironmentVariable=SetEnvironmentVariable,
+           Shutdown=Shutdown)
+    module('launch.logging', get_logger=lambda name='launch': logger)
     module('launch.substitutions', LaunchConfiguration=LaunchConfiguration)
     module('launch_ros')
     module('launch_ros.actions', Node=node)
     module('ament_index_python')
     module('ament_index_python.packages',
            get_package_share_directory=lambda pkg: str(share) if pkg == 'ued_ros' else None)
+    made.logger = logger
     return made
 
 
-def _run_launch_file(monkeypatch, **overrides):
+class _Made(list):
+    logger = None
+
+
+def _run_launch_file(monkeypatch, launch_file=LAUNCH_FILE, **overrides):
     # The source tree has the installed share/ued_ros layout (params/, launch/).
     made = _stub_launch_modules(monkeypatch, REPO)
-    desc = runpy.run_path(str(LAUNCH_FILE))['generate_launch_description']()
+    desc = runpy.run_path(str(launch_file))['generate_launch_description']()
     args = {a.name: a.default_value for a in desc if hasattr(a, 'default_value')}
     assert 'roles' not in args  # roles come from the algorithm, never from an argument
     args.update(overrides)
     (opaque,) = [a for a in desc if hasattr(a, 'function')]
     returned = opaque.function(_Context(args))
     assert returned == made
+    # Every node has an on_exit handler (respawn or shut down: never silently gone).
+    handlers = [n.pop('on_exit') for n in made]
+    assert all(callable(h) for h in handlers)
+    made.handlers = handlers
     return args, made
 
 
 @pytest.mark.parametrize('algo', sorted(ROLES))
-def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, algo):
+def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, tmp_path, algo):
+    monkeypatch.chdir(tmp_path)
     args, made = _run_launch_file(monkeypatch, algo=algo)
     roles = ROLES[algo]
     # No run_id given: a fresh one, so two launches never share a namespace.
@@ -171,17 +202,166 @@ def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, algo):
     assert _students(made) == sorted((f'/ued/{rid}/{r}', e) for r in roles
                                      for e in ('simulator', 'policy'))
     assert made == launch_nodes(algo, args['env'], str(REPO / 'params'),
-                                record=args['record'] == 'true', run_id=rid)
+                                record=args['record'] == 'true', run_id=rid,
+                                run_dir=str(tmp_path / 'runs' / rid))
 
 
-def test_launch_file_arguments(monkeypatch):
+def test_launch_file_arguments(monkeypatch, tmp_path):
+    run = tmp_path / 'r2'
     args, made = _run_launch_file(monkeypatch, algo='paired', env='Ant-v5', record='false',
-                                  params_file='/tmp/mine.yaml', run_id='r2')
+                                  params_file='/tmp/mine.yaml', run_id='r2', run_dir=str(run),
+                                  respawns='1')
     assert made == launch_nodes('paired', 'Ant-v5', str(REPO / 'params'),
-                                user_files=['/tmp/mine.yaml'], record=False, run_id='r2')
+                                user_files=['/tmp/mine.yaml'], record=False, run_id='r2',
+                                run_dir=str(run), respawns=1)
     assert {n['namespace'] for n in made} == {'/ued/r2', '/ued/r2/protagonist',
                                               '/ued/r2/antagonist'}
     assert args['algo'] == 'paired'
+
+
+class _Exit:
+    def __init__(self, returncode):
+        self.returncode = returncode
+
+
+class _ExitContext:
+    def __init__(self, is_shutdown=False):
+        self.is_shutdown = is_shutdown
+
+
+def _stops(handle, returncode):
+    """The error message of an exit that stops the launch with exit code 1.
+
+    The handler raises: launch shuts down on an exception (as on Shutdown) and ``ros2 launch``
+    then exits with 1 (launch/launch_service.py ``run_async``), where Shutdown gives 0.
+    """
+    with pytest.raises(RuntimeError, match=r'\(ros2 launch exits with 1\)$') as err:
+        handle(_Exit(returncode), _ExitContext())
+    return str(err.value).removesuffix(' (ros2 launch exits with 1)')
+
+
+def test_launch_supervision_respawns_or_shuts_down(monkeypatch, tmp_path):
+    """A node that dies is respawned or ends the launch with one error line: never silent."""
+    args, made = _run_launch_file(monkeypatch, algo='paired', run_id='s1',
+                                  run_dir=str(tmp_path / 'run'), respawns='2')
+    by = {(n['namespace'].rsplit('/', 1)[-1], n['executable']): (n, h)
+          for n, h in zip(made, made.handlers)}
+    assert {k: n['respawn'] for k, (n, _) in by.items()} == {
+        ('protagonist', 'simulator'): True, ('protagonist', 'policy'): True,
+        ('antagonist', 'simulator'): True, ('antagonist', 'policy'): True,
+        ('s1', 'teacher'): True, ('s1', 'curriculum'): True, ('s1', 'recorder'): False}
+    node, handle = by[('s1', 'curriculum')]
+    assert node['respawn_max_retries'] == 2 and node['respawn_delay'] > 0
+    assert {n['sigterm_timeout'] for n, _ in by.values()} == {'15'}  # launch's 5 s cut shutdowns
+    # Killed: respawned twice (a warning each), the third death ends the launch.
+    lines = made.logger.lines
+    assert handle(_Exit(-9), _ExitContext()) is None
+    assert lines[-1][0] == 'warning' and 'respawning in 2 s (1/2)' in lines[-1][1]
+    assert handle(_Exit(1), _ExitContext()) is None
+    stop = _stops(handle, -9)
+    assert 'curriculum in /ued/s1 died 3 times' in stop and lines[-1] == ('error', stop)
+    # Bad input: never respawned.
+    assert 'teacher in /ued/s1 rejected its input (exit 2' in _stops(by[('s1', 'teacher')][1], 2)
+    assert 'recorder in /ued/s1 exited with -15, not respawned' in _stops(
+        by[('s1', 'recorder')][1], -15)
+    # The protagonist's budget ends the run; the antagonist's policy has none.
+    (stop,) = by[('protagonist', 'policy')][1](_Exit(0), _ExitContext())
+    assert 'finished (total_steps reached)' in stop.reason
+    assert lines[-1] == ('info', stop.reason)  # a run that ends as asked is no error
+    assert by[('antagonist', 'policy')][1](_Exit(0), _ExitContext()) is None
+    # While the launch stops every node exits: nothing to do.
+    assert by[('protagonist', 'simulator')][1](_Exit(-2), _ExitContext(True)) is None
+    # Respawned policies and teacher resume from the run directory's checkpoints.
+    pol = by[('protagonist', 'policy')][0]['parameters'][-1]
+    assert pol['checkpoint_path'] == str(tmp_path / 'run' / 'checkpoints' /
+                                         'policy_protagonist.pt') and pol['resume'] is True
+    assert by[('s1', 'recorder')][0]['parameters'][-1]['bag_path'] == str(tmp_path / 'run' /
+                                                                            'bag')
+
+
+def test_finished_policy_hung_in_teardown_is_done_not_respawned(tmp_path):
+    """A finished policy that hangs in DDS teardown exits with 1 (common.exit_after).
+
+    Its checkpoint at the total_steps rcl gives it says it finished: the launch ends instead of
+    respawning it into a finished run (seen under ros2 launch: PAIRED, simulators:=2).
+    """
+    from ued_ros.core import checkpoint as ckpt
+    from ued_ros.core.algo_graph import launch_exit
+
+    user = tmp_path / 'mine.yaml'
+    # rcl: the last file setting it for a matching key wins; /other/... does not match.
+    user.write_text('/**/policy:\n  ros__parameters:\n    total_steps: 500\n'
+                    '/ued/r9/*/policy:\n  ros__parameters:\n    total_steps: 600\n'
+                    '/other/**/policy:\n  ros__parameters:\n    total_steps: 7\n')
+    nodes = launch_nodes('paired', 'Hopper-v5', PARAMS, user_files=[str(user)], run_id='r9',
+                         run_dir=str(tmp_path / 'run'))
+    policy = next(n for n in nodes if n['executable'] == 'policy'
+                  and n['namespace'] == '/ued/r9/protagonist')
+    path = policy['parameters'][-1]['checkpoint_path']
+    assert launch_exit(policy, 1, 1)[0] == 'respawn'  # no checkpoint: a crash
+    (tmp_path / 'run' / 'checkpoints').mkdir(parents=True)
+    ckpt.save(path, {'steps': 599})
+    assert launch_exit(policy, 1, 1)[0] == 'respawn'  # short of total_steps: a crash
+    ckpt.save(path, {'steps': 600})
+    action, message = launch_exit(policy, 1, 1)
+    assert action == 'done' and 'its checkpoint is at total_steps 600' in message
+    assert launch_exit(policy, 3, 1)[0] == 'stop'  # a numerical fault stays one
+    antagonist = next(n for n in nodes if n['namespace'] == '/ued/r9/antagonist'
+                      and n['executable'] == 'policy')
+    assert launch_exit(antagonist, 1, 1)[0] == 'respawn'  # total_steps 0: never finishes
+
+
+def test_launch_run_dir_is_new_unless_resumed(tmp_path):
+    from ued_ros.core.algo_graph import launch_run_dir
+    from ued_ros.core.errors import ConfigError
+
+    run = tmp_path / 'r'
+    assert launch_run_dir(str(run), 'x') == str(run)
+    (run / 'logs').mkdir(parents=True)
+    with pytest.raises(ConfigError, match='already holds a run; allowed: a new directory'):
+        launch_run_dir(str(run), 'x')
+    assert launch_run_dir(str(run), 'x', resume=True) == str(run)
+    (run / 'bag').mkdir()
+    nodes = launch_nodes('dr', 'Hopper-v5', PARAMS, run_id='x', run_dir=str(run))
+    assert nodes[-1]['parameters'][-1]['bag_path'] == str(run / 'bag_1')
+    with pytest.raises(ConfigError, match='respawns:=-1 is not allowed'):
+        launch_nodes('dr', 'Hopper-v5', PARAMS, respawns=-1)
+
+
+DEPLOY_FILE = REPO / 'launch' / 'deploy.launch.py'
+
+
+def test_deploy_launch_file(monkeypatch, tmp_path):
+    from ued_test_helpers import write_policy_checkpoint
+
+    ckpt = str(write_policy_checkpoint(tmp_path / 'policy_protagonist.pt'))
+    args, made = _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt)
+    assert args['autostart'] == 'true' and args['robot'] == 'false'
+    (deploy,) = made
+    assert deploy['executable'] == 'deploy' and deploy['remappings'] == []
+    assert deploy['parameters'] == [{'checkpoint': ckpt, 'env': '', 'obs_mode': '',
+                                     'autostart': True}]
+    assert 'deploy node /deploy exited with -9' in _stops(made.handlers[0], -9)  # no respawn
+    # The stand-in robot, paused, both remapped, in a namespace; autostart passes through.
+    args, made = _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, robot='true',
+                                  robot_paused='true', autostart='false', namespace='/hop1',
+                                  joint_states='/hw/joint_states', respawn='true')
+    deploy, robot = made
+    remaps = [('joint_states', '/hw/joint_states')]
+    assert deploy['remappings'] == remaps and robot['remappings'] == remaps
+    assert deploy['namespace'] == robot['namespace'] == '/hop1'
+    assert deploy['parameters'][-1]['autostart'] is False
+    assert robot['parameters'] == [{'env': 'Hopper-v5', 'obs_mode': 'full', 'level': 'default',
+                                    'paused': True}]  # the checkpoint's env
+    assert made.handlers[0](_Exit(-9), _ExitContext()) is None  # respawn:=true
+    assert 'rejected its input' in _stops(made.handlers[0], 2)
+    assert 'stand-in robot /hop1/robot exited with 0' in _stops(made.handlers[1], 0)
+    from ued_ros.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match='robot_paused:=true is not allowed without robot'):
+        _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, robot_paused='true')
+    with pytest.raises(ConfigError, match="respawn:='maybe' is not allowed; allowed: true"):
+        _run_launch_file(monkeypatch, DEPLOY_FILE, checkpoint=ckpt, respawn='maybe')
 
 
 def test_launch_file_derives_nothing_itself():
@@ -189,7 +369,7 @@ def test_launch_file_derives_nothing_itself():
     tree = ast.parse(LAUNCH_FILE.read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
                 for a in n.names if n.module == 'ued_ros.core.algo_graph'}
-    assert imported == {'launch_nodes'}
+    assert imported == {'launch_nodes', 'launch_exit', 'launch_run_dir', 'make_run_id'}
     names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     attrs = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     assert not {'REGISTRY', 'roles', 'needs_value_scores'} & (names | attrs)

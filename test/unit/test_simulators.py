@@ -99,6 +99,7 @@ def test_one_simulator_keeps_the_plain_names(monkeypatch, tmp_path):
 
 def test_a_killed_simulator_restarts_with_its_own_command_line(monkeypatch, tmp_path):
     from ued_ros.cli import train
+    from ued_ros.cli.supervise import _restart_dead
 
     class Dead:
         """A node process that died (SIGKILL) once and is then running again."""
@@ -122,9 +123,9 @@ def test_a_killed_simulator_restarts_with_its_own_command_line(monkeypatch, tmp_
     procs['protagonist/simulator_0'].rc = None  # only simulator 1 died
     out = []
     spec = train.RunSpec(simulators=2)
-    assert train._restart_dead(procs, 'protagonist/policy', spec, tmp_path,
-                               type('O', (), {'write': lambda s, x: out.append(x),
-                                              'flush': lambda s: None})()) is None
+    assert _restart_dead(procs, 'protagonist/policy', spec, tmp_path,
+                         type('O', (), {'write': lambda s, x: out.append(x),
+                                        'flush': lambda s: None})()) is None
     assert procs['protagonist/simulator_1'].starts == [['argv 1']]
     assert procs['protagonist/simulator_0'].starts == []
     assert 'protagonist/simulator_1 exited with -9; restarting (1/3): starts new episodes' \
@@ -156,15 +157,16 @@ def test_bad_simulators_and_resume_checks(tmp_path):
 
 
 
-def test_launch_file_starts_k_simulators_per_role(monkeypatch):
+def test_launch_file_starts_k_simulators_per_role(monkeypatch, tmp_path):
     from test_algo_graph import REPO, _run_launch_file
 
     from ued_ros.core.algo_graph import launch_nodes
 
+    monkeypatch.chdir(tmp_path)  # the launch's default run_dir: runs/<run_id>
     args, made = _run_launch_file(monkeypatch, algo='paired', run_id='r3', simulators='2',
                                   num_envs='3')
     assert made == launch_nodes('paired', 'Hopper-v5', str(REPO / 'params'), run_id='r3',
-                                simulators=2, num_envs=3)
+                                simulators=2, num_envs=3, run_dir=str(tmp_path / 'runs' / 'r3'))
     sims = [n for n in made if n['executable'] == 'simulator']
     assert [(n['namespace'], n['parameters'][-1]['simulator_index']) for n in sims] == [
         ('/ued/r3/protagonist', 0), ('/ued/r3/protagonist/sim_1', 1),

@@ -30,6 +30,7 @@ __all__ = [
     'configure_ros_environment',
     'LOCKSTEP_QOS',
     'EVENT_QOS',
+    'CONTROL_QOS',
     'declare_config',
     'declare_param',
     'declare_empty_array',
@@ -56,6 +57,12 @@ LOCKSTEP_QOS = QoSProfile(depth=16, reliability=QoSReliabilityPolicy.RELIABLE,
 EVENT_QOS = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST,
                        durability=QoSDurabilityPolicy.VOLATILE)
+# Robot I/O (joint_states, odom, effort_controller/commands) of the deploy and robot nodes: the
+# ROS default (reliable, depth 10), as ros2_control's joint state broadcaster and forward
+# command controller use; a best-effort subscriber matches it.
+CONTROL_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+                         history=QoSHistoryPolicy.KEEP_LAST,
+                         durability=QoSDurabilityPolicy.VOLATILE)
 
 DISCOVERY_SETTLE_S = 0.3
 """Seconds between one side of a topic seeing the other and counting the link as up.
@@ -539,9 +546,7 @@ def init_ros(argv: Sequence[str], **kwargs) -> 'str | None':
     rcl rejects a malformed params file with a traceback-worthy RCLError; our own reader names
     the file, the line and the key first. Any other init failure comes back as one line.
     """
-    import yaml
-
-    from ued_ros.core.params_files import load_params_file
+    from ued_ros.core.params_files import load_params_file, parse_value
 
     try:
         for i, a in enumerate(argv[:-1]):
@@ -552,8 +557,8 @@ def init_ros(argv: Sequence[str], **kwargs) -> 'str | None':
                 try:
                     if not sep or not name:
                         raise ValueError('expected NAME:=VALUE')
-                    yaml.safe_load(value)
-                except (ValueError, yaml.YAMLError) as exc:
+                    parse_value(value)  # rcl's rules, as the params files
+                except ValueError as exc:
                     return (f'{a} {argv[i + 1]!r}: not a valid parameter override '
                             f'({str(exc).splitlines()[0]}); allowed: NAME:=VALUE with a YAML '
                             'value, e.g. -p num_envs:=2 -p varied:="[gravity]"')
