@@ -25,3 +25,7 @@ float64 mean_value
 string run_id
 # Index of the simulator process of the role that produced it (0 .. simulators - 1).
 uint32 simulator
+# Restart generation of the simulator process that ran the episode: its start time in ms since
+# the Unix epoch (a restarted simulator has a larger one). With slot and episode_index it is the
+# episode's key, unique within a run across restarts (ued_ros.core.episodes.episode_key).
+uint64 generation

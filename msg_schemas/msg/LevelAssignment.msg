@@ -15,3 +15,6 @@ float64 score
 Level level
 # Run this message belongs to (run.json run_id); receivers count and drop another run's.
 string run_id
+# Restart generation of the requesting simulator (EpisodeResult.generation); the level is for
+# the episode (slot, generation, episode_index) and the teacher's records use that key.
+uint64 generation

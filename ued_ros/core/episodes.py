@@ -15,11 +15,20 @@ or only ``slots`` when several simulator processes serve disjoint slot ranges):
 new episode, and an interrupted episode is never scored or reported. The other simulators'
 episodes and halves are kept. Episodes begun mid-way (this node joined after their start, or after
 lost states) are ``partial``: reported with the simulator's return but unscored.
+
+Episode keys. An episode of a run is named by :func:`episode_key` ``(slot, generation,
+episode_index)``: ``episode_index`` counts a slot's episodes from 0 in each simulator process
+(or robot numbering), ``generation`` is that process's restart generation
+(:func:`new_generation`: its start time in ms, larger after every restart), so a key never
+repeats within a run however often a simulator (one of K, or the robot stand-in) restarts.
+``EpisodeResult`` and ``LevelAssignment`` carry it; ``episodes.csv`` and
+``teacher_levels.csv`` have the columns :data:`KEY_COLUMNS`, and every join uses them.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Callable, Hashable, Iterable, NamedTuple
@@ -28,10 +37,42 @@ import numpy as np
 
 from ued_ros.core.scores import TD_FORMS, episode_scores, gae
 
-__all__ = ['SCORE_KEYS', 'Episode', 'EpisodeBook', 'Paired', 'score_episode', 'td_errors']
+__all__ = ['KEY_COLUMNS', 'SCORE_KEYS', 'Episode', 'EpisodeBook', 'Paired', 'episode_key',
+           'new_generation', 'score_episode', 'td_errors']
+
+KEY_COLUMNS = ('slot', 'generation', 'episode_index')
+"""CSV columns of an episode's key (per role), in :func:`episode_key` order."""
 
 SCORE_KEYS = ('l1_value_loss', 'positive_value_loss', 'mean_value')
 """Keys of the dict :func:`score_episode` returns."""
+
+
+def new_generation(previous: int = 0, now_ns: 'int | None' = None) -> int:
+    """A restart generation: ms since the Unix epoch (``now_ns``: default now), > ``previous``.
+
+    Simulators take one at start-up, the robot stand-in at every ``reset``; a process restarted
+    by a supervisor takes well over a millisecond to start, so generations of one slot increase.
+    """
+    ms = (time.time_ns() if now_ns is None else int(now_ns)) // 1_000_000
+    return max(ms, int(previous) + 1)
+
+
+def episode_key(slot, generation, episode_index) -> tuple[int, int, int]:
+    """The key of an episode within a role of a run (from a message or a CSV row's strings).
+
+    Raises:
+        ValueError: a part is not a whole number >= 0.
+    """
+    parts = []
+    for name, v in zip(KEY_COLUMNS, (slot, generation, episode_index)):
+        try:
+            n = int(v)
+        except (TypeError, ValueError):
+            n = -1
+        if n < 0 or (isinstance(v, float) and v != n):
+            raise ValueError(f'episode key {name} = {v!r}; allowed: a whole number >= 0')
+        parts.append(n)
+    return tuple(parts)  # type: ignore[return-value]
 
 
 @dataclass

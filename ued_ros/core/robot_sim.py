@@ -55,6 +55,7 @@ from typing import Sequence
 import numpy as np
 
 from ued_ros.core.envs import LevelEnv
+from ued_ros.core.episodes import new_generation
 from ued_ros.core.errors import ConfigError, UedError
 from ued_ros.core.levels import Level, LevelSpace, level_space
 from ued_ros.core.obs_mapping import RobotInterface, RobotState, robot_interface, robot_state
@@ -132,6 +133,9 @@ class RobotEpisode:
     """Commands that came through the delay line during the episode."""
     commands_dropped: int = 0
     """Commands lost by dropout during the episode."""
+    generation: int = 0
+    """Numbering it belongs to (``core.episodes.new_generation`` at start-up and every reset):
+    with ``episode_index`` its key, unique although every reset numbers from 0 again."""
 
 
 class RealTimeRobot:
@@ -164,6 +168,7 @@ class RealTimeRobot:
         self.level = self.pending_level
         self.settings = self.pending_settings
         self.episode_index = 0
+        self.generation = new_generation()
         self.episode_return = 0.0
         self.episode_length = 0
         self.total_steps = 0
@@ -270,7 +275,8 @@ class RealTimeRobot:
             episode_index=self.episode_index, episode_return=float(self.episode_return),
             length=self.episode_length, fell=bool(terminated), truncated=bool(truncated),
             fault=bool(fault), level=self.space.make(self.model_level), settings=self.settings,
-            commands_applied=self._ep_applied, commands_dropped=self._ep_dropped)
+            commands_applied=self._ep_applied, commands_dropped=self._ep_dropped,
+            generation=self.generation)
         self.episode_index += 1
         self._start_episode()
         return result
@@ -278,6 +284,7 @@ class RealTimeRobot:
     def reset(self) -> None:
         """Interrupt the episode (unreported) and restart the run at episode 0.
 
+        A new ``generation`` starts, so the new episode 0 has a key of its own.
         Applies the pending level and settings, seeds episode 0 with ``seed`` and restarts the
         noise and dropout streams.
         """
@@ -285,6 +292,7 @@ class RealTimeRobot:
         self._noise_rng = np.random.Generator(np.random.PCG64(noise_seq))
         self._drop_rng = np.random.Generator(np.random.PCG64(drop_seq))
         self.episode_index = 0
+        self.generation = new_generation(self.generation)
         self._start_episode()
 
     def _start_episode(self) -> None:

@@ -20,7 +20,8 @@ Topics (relative, remappable; only ``/diagnostics`` is absolute):
                                 joint of ``joints``, joint units
   robot_episode                 ued_ros_msgs/EpisodeResult   published at every episode end
   /diagnostics                  diagnostic_msgs/DiagnosticArray   every second
-Service ``reset`` (std_srvs/Trigger): interrupt the episode and restart at episode 0.
+Service ``reset`` (std_srvs/Trigger): interrupt the episode and restart at episode 0 (of a
+new ``EpisodeResult.generation``: episode keys never repeat).
 
 Level, latency, noise and dropout set at run time are applied at the next reset (episode end
 or ``reset``), so an episode never mixes settings.
@@ -285,6 +286,7 @@ class RobotNode(Node):
         nan = math.nan
         self.episode_pub.publish(self._EpisodeResult(
             stamp=now_msg(self), role='robot', slot=0, episode_index=result.episode_index,
+            generation=result.generation,
             end_seq=self.robot.total_steps, level=level_to_msg(result.level, 0, False, 'robot'),
             episode_return=result.episode_return, length=result.length,
             terminated=result.fell, truncated=result.truncated, fault=result.fault,

@@ -43,6 +43,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ued_ros.core.envs import EnvSlots, SlotLevel, StepResult, split_slots
+from ued_ros.core.episodes import new_generation
 from ued_ros.core.errors import UedError
 from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_ORIGINS,
                                  level_space)
@@ -114,6 +115,9 @@ class SimulatorNode(Node):
                               max_steps or None, self.obs_mode)
         declare_level_slots(self, self.space, self.num_envs)
         self.instance = random.getrandbits(31)
+        # Restart generation (start time in ms): with slot and episode_index the episode key,
+        # unique within a run across restarts of this simulator (core.episodes.episode_key).
+        self.generation = new_generation()
         # Manual level ids: unique per simulator instance (2**61 + instance * 2**24 + n).
         self._manual_ids = itertools.count(MANUAL_LEVEL_ID_BASE + (self.instance << 24) + 1)
         self.add_pre_set_parameters_callback(self._pre_set)
@@ -234,7 +238,7 @@ class SimulatorNode(Node):
         cur = self.slots.current[slot]
         msg = self._LevelAssignment(
             stamp=now_msg(self), role=self.role, slot=self.slot_offset + slot,
-            episode_index=episode_index,
+            episode_index=episode_index, generation=self.generation,
             instance=self.instance, score=float('nan'),
             level=level_to_msg(cur.level, cur.level_id, cur.learn, cur.origin))
         self.request_pub.publish(msg)
@@ -291,7 +295,7 @@ class SimulatorNode(Node):
             self._publish_state(self.slots.result_of(slots), g)
         self.get_logger().info(
             f'started stepping (simulator {self.index}: global slots {self.slot_offset}..'
-            f'{self.slot_offset + self.num_envs - 1})')
+            f'{self.slot_offset + self.num_envs - 1}, generation {self.generation})')
 
     def _on_action(self, msg) -> None:
         if not self.started:
@@ -352,6 +356,7 @@ class SimulatorNode(Node):
         msg = self._EpisodeResult(
             stamp=now_msg(self), role=self.role, slot=self.slot_offset + end.slot,
             simulator=self.index, episode_index=end.episode_index, end_seq=end_seq,
+            generation=self.generation,
             level=level_to_msg(ran, lv.level_id, lv.learn, lv.origin),
             episode_return=end.episode_return, length=end.length, terminated=end.terminated,
             truncated=end.truncated, fault=end.fault, scored=False,
