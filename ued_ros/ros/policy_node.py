@@ -43,10 +43,11 @@ from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.envs import LevelEnv
-from ued_ros.core.episodes import EpisodeBook, Paired, score_episode
+from ued_ros.core.episodes import Paired, score_episode
 from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.evaluation import evaluate
 from ued_ros.core.levels import level_space
+from ued_ros.core.lockstep import Arrival, PolicyStreams, Stream
 from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
 from ued_ros.core.simulators import (check_simulators, simulator_namespace, simulator_topic,
@@ -61,22 +62,6 @@ EXIT_STREAM_LOST = 5
 """Exit code after ``give_up_after_s`` without a state (a checkpoint was saved)."""
 STREAM_LOST_MARK = 'simulator stream lost'
 """Start of the error line of that exit."""
-
-
-class _Stream:
-    """Lockstep state of one slot group of one simulator (all its slots unless it pipelines)."""
-
-    __slots__ = ('first', 'sim', 'last_seq', 'last_action', 'prev_obs', 'prev_act',
-                 'prev_learn')
-
-    def __init__(self, first: int, sim: int = 0) -> None:
-        self.first = first
-        self.sim = sim
-        self.last_seq = -1
-        self.last_action = None
-        self.prev_obs: 'np.ndarray | None' = None
-        self.prev_act: 'np.ndarray | None' = None
-        self.prev_learn: 'np.ndarray | None' = None
 
 
 class PolicyNode(Node):
@@ -182,12 +167,13 @@ class PolicyNode(Node):
         for k in range(1, self.simulators):
             self.action_pubs[k] = self.run.publisher(self.create_publisher(
                 ActionBatch, simulator_topic(k, 'action'), LOCKSTEP_QOS))
-        self.streams: dict[int, _Stream] = {}  # by StateBatch.first_slot (global slots)
         self.sim_steps = [0] * self.simulators  # env steps per simulator (not checkpointed)
-        # Episodes in flight and the pairing of their scores with sim_episode results.
-        self.book = EpisodeBook(self.num_envs)
         self._soft_td = self.score_episodes and self.sac_config.value_score_td == 'soft'
         self.counters = dict(lost=0, repeats=0, restarts=0, episodes=0)
+        # Streams by StateBatch.first_slot (global slots), their seq checks and restarts, the
+        # episodes in flight and the pairing of their scores with sim_episode results.
+        self.lockstep = PolicyStreams(self.num_envs, self.simulators, counters=self.counters)
+        self.streams, self.book = self.lockstep.streams, self.lockstep.book
         self.recent_returns: collections.deque = collections.deque(maxlen=20)
         self.last_metrics: dict[str, float] = {}
         self.done = False
@@ -293,8 +279,8 @@ class PolicyNode(Node):
             return
         f, n, d = int(msg.first_slot), int(msg.num_envs), int(msg.obs_dim)
         sim = int(msg.simulator)
-        mine = slot_range(sim, self.slots_per_sim)
-        if n < 1 or f < mine.start or f + n > mine.stop or d != self.obs_dim:
+        if not self.lockstep.fits(sim, f, n) or d != self.obs_dim:
+            mine = slot_range(min(sim, self.simulators - 1), self.slots_per_sim)
             self.get_logger().error(
                 f'state batch of simulator {sim} has slots {f}..{f + n - 1} x obs {d}; this '
                 f'policy expects simulators 0..{self.simulators - 1} with {self.slots_per_sim} '
@@ -304,34 +290,26 @@ class PolicyNode(Node):
         if sim in self._silent:
             self._silent.discard(sim)
             self.get_logger().info(f'simulator{self._sim_name(sim)} is back (state seq {seq})')
-        st = self.streams.get(f)
-        if st is None:
-            st = self.streams[f] = _Stream(f, sim)
-        if seq == st.last_seq and st.last_action is not None:
-            self.counters['repeats'] += 1
+        arrival = self.lockstep.arrive(sim, f, seq)
+        st = arrival.stream
+        if arrival.kind == 'repeat':
             self.action_pubs[sim].publish(st.last_action)
             return
         obs = as_array(msg.obs, np.float32, (n, d))
-        contiguous = st.last_seq >= 0 and seq == st.last_seq + 1
-        if st.last_seq >= 0 and not contiguous:
-            if seq < st.last_seq:
-                self._simulator_restarted(st, seq)
-            else:
-                self.counters['lost'] += seq - st.last_seq - 1
-                self.get_logger().error(
-                    f'lost states {st.last_seq + 1}..{seq - 1} (slots from {f})')
-                st.prev_obs = None
-                self._break_chains(range(f, f + n))
+        if arrival.restarted is not None:
+            self._simulator_restarted(arrival, seq)
+        elif arrival.lost is not None:
+            self.get_logger().error(
+                f'lost states {arrival.lost[0]}..{arrival.lost[1]} (slots from {f})')
+            self._break_chains(range(f, f + n))
         due = 0
-        if contiguous:
+        if arrival.kind == 'next':
             due = self._transitions(msg, st, obs, n, d)
             if self.done:
                 return
         else:
             # A first state or one after a gap: episodes that did not start here are partial.
-            start = np.asarray(msg.episode_start, bool)
-            for k in range(n):
-                self.book.begin(f + k, obs[k], partial=not bool(start[k]))
+            self.lockstep.begin(st, obs, msg.episode_start)
         if self._soft_td:
             actions, log_probs = self.agent.act_with_log_prob(obs, random=self.agent.in_warmup)
             self.book.record_log_probs(f, log_probs)
@@ -347,9 +325,7 @@ class PolicyNode(Node):
         self.action_pubs[sim].publish(out)
         self._last_action_t = sent = time.monotonic()
         self._sim_action_t[sim] = sent
-        st.last_seq, st.last_action = seq, out
-        st.prev_obs, st.prev_act = obs, actions
-        st.prev_learn = np.asarray(msg.learn, bool)
+        self.lockstep.answered(st, seq, out, obs, actions, msg.learn)
         # Gradient updates run after the action is out: the simulator steps the env while the
         # learner updates (the next action uses the updated weights; this one used the weights
         # of the previous update, i.e. one update behind, as any pipelined learner).
@@ -366,27 +342,19 @@ class PolicyNode(Node):
         """'' with one simulator, else ' <k> (<its namespace>)' for log lines."""
         return '' if self.simulators == 1 else f' {k} ({simulator_namespace(k) or "role ns"})'
 
-    def _simulator_restarted(self, st: _Stream, seq: int) -> None:
-        """Simulator ``st.sim`` restarted (its seq went back): discard its episodes in flight.
+    def _simulator_restarted(self, arrival: Arrival, seq: int) -> None:
+        """Simulator ``st.sim`` restarted (its seq went back): its episodes in flight are gone.
 
-        Only that simulator's slots: the other simulators' streams and episodes go on.
+        ``PolicyStreams.arrive`` discarded them (that simulator's slots only: the others go on);
+        here its slots' replay chains end and their reward-normaliser accumulators restart.
         """
-        k = st.sim
-        slots = slot_range(k, self.slots_per_sim)
-        self.counters['restarts'] += 1
-        # Results of the dead simulator that never matched are stale: (slot, end_seq) keys
-        # repeat after a restart and must not pair with new episodes.
-        dropped = self.book.restart(slots)
+        k, slots, dropped = arrival.stream.sim, arrival.restarted, arrival.dropped
         self.agent.reward_norm.reset(np.arange(slots.start, slots.stop))
-        # Every group of the new simulator starts again: each one's next state is a first
-        # state (its episodes in flight are partial), not another restart.
-        for other in self.streams.values():
-            if other.sim == k:
-                other.last_seq, other.prev_obs = -1, None
         self._break_chains(slots)
         self.get_logger().warning(
-            f'state seq went back from {st.last_seq} to {seq}: simulator{self._sim_name(k)} '
-            f'restarted; interrupted episodes discarded ({dropped} in flight on slots '
+            f'state seq went back from {arrival.prev_seq} to {seq}: simulator'
+            f'{self._sim_name(k)} restarted; interrupted episodes discarded ({dropped} in '
+            f'flight on slots '
             f'{slots.start}..{slots.stop - 1}'
             + ('' if self.simulators == 1 else '; the other simulators go on') + ')')
 
@@ -395,29 +363,24 @@ class PolicyNode(Node):
         for i in slots:
             self.agent.replay.close(i)
 
-    def _transitions(self, msg, st: _Stream, obs, n, d) -> int:
+    def _transitions(self, msg, st: Stream, obs, n, d) -> int:
         """Store the transitions that ``msg`` completes; return the gradient updates due."""
-        f = st.first
-        reward = np.asarray(msg.reward, np.float64)
-        term = np.asarray(msg.terminated, bool)
-        trunc = np.asarray(msg.truncated, bool)
-        fault = np.asarray(msg.fault, bool)
-        start = np.asarray(msg.episode_start, bool)
         final = as_array(msg.final_obs, np.float32, (n, d))
-        learn = st.prev_learn & ~fault
-        due = self.agent.observe(st.prev_obs, st.prev_act, reward, final, term, trunc | fault,
-                                 learn=learn, slots=np.arange(f, f + n))
+        tr = self.lockstep.transitions(st, msg.reward, msg.terminated, msg.truncated, msg.fault,
+                                       final)
+        due = self.agent.observe(tr.obs, tr.act, tr.reward, tr.next_obs, tr.terminated,
+                                 tr.done, learn=tr.learn, slots=tr.slots)
         self.steps += n
         self.sim_steps[st.sim] += n
-        for k in range(n):
-            ep = self.book.step(f + k, float(reward[k]), obs[k], ended=bool(start[k]))
-            if ep is not None:
-                # A fault episode is reported (flagged, unscored) like any other, at its end;
-                # one joined mid-way gets the simulator's return but no (wrong) value scores.
-                scores = None
-                if not (ep.partial or fault[k] or not self.score_episodes):
-                    scores = self._value_scores(ep, final[k], bool(term[k]))
-                self._deliver(self.book.add_scores((f + k, int(msg.seq)), scores, self.steps))
+        for end in self.lockstep.step_episodes(st, int(msg.seq), tr.reward, obs,
+                                               msg.episode_start, final, tr.terminated,
+                                               msg.fault):
+            # A fault episode is reported (flagged, unscored) like any other, at its end; one
+            # joined mid-way gets the simulator's return but no (wrong) value scores.
+            scores = None
+            if not (end.episode.partial or end.fault or not self.score_episodes):
+                scores = self._value_scores(end.episode, end.final_obs, end.terminated)
+            self._deliver(self.book.add_scores(end.key, scores, self.steps))
         return due
 
     def _run_updates(self, due: int) -> None:
@@ -468,7 +431,7 @@ class PolicyNode(Node):
             self.recent_returns.append(float(raw.episode_return))
         self._log_row('episodes', {
             'step': step, 'time': time.time(), 'slot': raw.slot, 'simulator': raw.simulator,
-            'episode_index': raw.episode_index, 'level_id': raw.level.level_id,
+            'generation': raw.generation, 'episode_index': raw.episode_index, 'level_id': raw.level.level_id,
             'origin': raw.level.origin, 'learn': int(raw.level.learn),
             **{f'level.{n}': v for n, v in zip(raw.level.names, raw.level.values)},
             'return': raw.episode_return, 'length': raw.length,
