@@ -509,20 +509,25 @@ def read_level_trace(run: 'str | pathlib.Path', params: Sequence[str],
                      role: str = PROTAGONIST) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Env step and parameters of every training level (learn = 1) of ``role``.
 
-    Values come from ``logs/teacher_levels.csv`` and steps from ``logs/<role>/episodes.csv``
-    (joined on slot and episode index; proposals not yet played are dropped). Without
+    Values come from ``logs/teacher_levels.csv`` (its ``ran`` rows) and steps from
+    ``logs/<role>/episodes.csv`` (joined on the episode key: slot, generation, episode index;
+    proposals not yet played are dropped). Without
     teacher_levels.csv the ``level.<param>`` columns of episodes.csv are used.
     """
     run = pathlib.Path(run)
     episodes = _read_csv(run / 'logs' / role / 'episodes.csv')
-    step_of = {(r.get('slot'), r.get('episode_index')): _float(r.get('step')) for r in episodes}
+    # Episode key: slot, generation (restart generation; '' in logs of older runs), index.
+    key = lambda r: (r.get('slot'), r.get('generation', ''), r.get('episode_index'))  # noqa
+    step_of = {key(r): _float(r.get('step')) for r in episodes}
     proposals = _read_csv(run / 'logs' / 'teacher_levels.csv')
     if proposals and 'role' in proposals[0]:
         mine = [r for r in proposals if r.get('role') == role]
         proposals = mine or proposals
+    if proposals and 'status' in proposals[0]:  # the level each episode ran (core.level_log)
+        proposals = [r for r in proposals if r.get('status') == 'ran']
     rows: list[tuple[float, dict[str, str]]] = []
     for r in proposals:
-        step = step_of.get((r.get('slot'), r.get('episode_index')), math.nan)
+        step = step_of.get(key(r), math.nan)
         if math.isfinite(step) and str(r.get('learn', '1')).strip() in ('1', 'True', 'true'):
             rows.append((step, {p: r.get(p, '') for p in params}))
     if not rows:

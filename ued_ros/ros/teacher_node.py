@@ -18,6 +18,12 @@ Resume. With ``resume`` the teacher state (level buffer, generator, VAE, RNG: th
 or a malformed one, is rejected with exit code 2. Level ids continue after the largest id in
 ``teacher_levels.csv`` (ids handed out after the checkpoint are never reused for other
 levels), and ``teacher_events.csv`` is cut back to the checkpoint, whose state it describes.
+
+Records. Every event published on ``teacher_events`` is written to ``teacher_events.csv`` by
+the same call (``_publish_event``: proposals, manual_ignored, fault_ignored, dropped and the
+algorithm's own events). ``teacher_levels.csv`` has, per episode key (role, slot, generation,
+episode_index), the level assigned, the level that ran (from the episode's result) and any
+assignment that did not run, with the reason (``core.level_log``).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
 from ued_ros.core.errors import CheckpointError, UedError
+from ued_ros.core.level_log import LevelLog, handed_out_ids
 from ued_ros.core.levels import MANUAL_ORIGIN, level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
 from ued_ros.ros.common import (EVENT_QOS, Connected, declare_config, declare_param, declare_run_id,
@@ -96,9 +103,13 @@ class TeacherNode(Node):
             self.get_logger().info(
                 f'resumed teacher from {self.checkpoint_path} '
                 f'({self.teacher.episodes_observed} episodes observed)')
+        # teacher_levels.csv: per episode key the level assigned, the one that ran, and any
+        # assignment that did not run, with the reason (core.level_log).
+        self.level_log = LevelLog()
         if resume and 'levels' in self.logs:
-            ids = [int(r['level_id']) for r in read_rows(self.logs['levels'].path)
-                   if str(r.get('level_id', '')).isdigit()]
+            rows = read_rows(self.logs['levels'].path)
+            self.level_log.restore(rows)
+            ids = handed_out_ids(rows)
             if ids and self.teacher.skip_level_ids(max(ids)):
                 self.get_logger().info(
                     f'level ids continue at {max(ids) + 1} (ids up to {max(ids)} were handed '
@@ -165,14 +176,27 @@ class TeacherNode(Node):
                                    proposal.origin))
             self._answers[key] = answer
             self._answers.pop((msg.role, msg.instance, msg.slot, msg.episode_index - 3), None)
+            answer.generation = msg.generation
             self._publish_event(proposal.origin, proposal.level_id, proposal.score,
-                                f'{msg.role} slot {msg.slot} episode {msg.episode_index}')
-            self._log('levels', {
-                'time': time.time(), 'role': msg.role, 'slot': msg.slot,
-                'episode_index': msg.episode_index, 'level_id': proposal.level_id,
-                'origin': proposal.origin, 'learn': int(proposal.learn),
-                'score': proposal.score, **proposal.level.as_dict()})
+                                f'{msg.role} slot {msg.slot} generation {msg.generation} '
+                                f'episode {msg.episode_index}')
+            for row in self.level_log.assigned(
+                    msg.role, msg.slot, msg.generation, msg.episode_index, proposal.level_id,
+                    proposal.origin, proposal.learn, proposal.score, proposal.level.as_dict()):
+                self._log('levels', row)
         self.assign_pub.publish(answer)
+
+    def _log_ran(self, msg, reason: str = '') -> None:
+        """teacher_levels.csv: the level episode ``msg`` ran, and an assignment it displaced."""
+        lv = msg.level
+        for row in self.level_log.ran(
+                msg.role, msg.slot, msg.generation, msg.episode_index, lv.level_id, lv.origin,
+                lv.learn, dict(zip(lv.names, lv.values)), msg.episode_return, reason):
+            self._log('levels', row)
+            if row['status'] == 'dropped':
+                self._publish_event('dropped', int(row['level_id']), float('nan'),
+                                    f'{msg.role} slot {msg.slot} generation {row["generation"]} '
+                                    f'episode {row["episode_index"]}: {row["reason"]}')
 
     def _on_episode(self, msg) -> None:
         self.counters['results'] += 1
@@ -181,12 +205,14 @@ class TeacherNode(Node):
             # Set on the simulator from outside the curriculum: not a teacher's level, and its
             # return says nothing about one (README, "Levels").
             self.counters['ignored_manual'] += 1
+            self._log_ran(msg, 'manual level (set from outside the curriculum): not scored')
             self._publish_event('manual_ignored', msg.level.level_id, msg.episode_return,
                                 f'{msg.role} slot {msg.slot}: manual level (set from outside '
                                 'the curriculum), not scored')
             return
         if msg.fault:
             self.counters['ignored_faults'] += 1
+            self._log_ran(msg, 'numerical fault: not a real return, not scored')
             self._publish_event('fault_ignored', msg.level.level_id, msg.episode_return,
                                 f'{msg.role} slot {msg.slot}: numerical fault, not a real return')
             return
@@ -194,7 +220,9 @@ class TeacherNode(Node):
             level = msg_to_level(self.space, msg.level)
         except UedError as exc:
             self.get_logger().error(f'episode result with invalid level ignored: {exc}')
+            self._log_ran(msg, f'invalid level, not scored: {exc}')
             return
+        self._log_ran(msg)
         outcome = EpisodeOutcome(
             level_id=int(msg.level.level_id), level=level, role=msg.role, slot=int(msg.slot),
             episode_return=float(msg.episode_return), length=int(msg.length),
@@ -204,9 +232,6 @@ class TeacherNode(Node):
             mean_value=float(msg.mean_value))
         for event in self.teacher.observe(outcome):
             self._publish_event(event.kind, event.level_id, event.value, event.detail)
-            self._log('events', {'time': time.time(), 'episodes': self.teacher.episodes_observed,
-                                 'kind': event.kind, 'level_id': event.level_id,
-                                 'value': event.value, 'detail': event.detail})
         self._episodes_since_ckpt += 1
         if self.checkpoint_path and self._episodes_since_ckpt >= self.checkpoint_every:
             self.save_checkpoint()
@@ -217,9 +242,14 @@ class TeacherNode(Node):
             log.write(row)
 
     def _publish_event(self, kind: str, level_id: int, value: float, detail: str) -> None:
+        """The one writer of teacher events: the ``teacher_events`` topic and its CSV."""
+        value = float(value) if value is not None else math.nan
         self.event_pub.publish(self._Event(
             stamp=now_msg(self), algo=self.algo, kind=kind, level_id=int(level_id),
-            value=float(value) if value is not None else math.nan, detail=detail))
+            value=value, detail=detail))
+        self._log('events', {'time': time.time(), 'episodes': self.teacher.episodes_observed,
+                             'kind': kind, 'level_id': int(level_id), 'value': value,
+                             'detail': detail})
 
     def _publish_state(self) -> None:
         stats = {k: float(v) for k, v in self.teacher.stats().items()}

@@ -1,0 +1,74 @@
+"""LevelLog (teacher_levels.csv rows), episode keys and generations (pure)."""
+
+import pytest
+
+from ued_ros.core.episodes import episode_key, new_generation
+from ued_ros.core.level_log import LevelLog, handed_out_ids
+from ued_ros.core.levels import MANUAL_LEVEL_ID_BASE
+
+G = 1_700_000_000_000
+V = {'gravity': 9.81}
+
+
+def _log():
+    return LevelLog(clock=lambda: 0.0)
+
+
+def test_ran_as_assigned_gives_assigned_then_ran():
+    log = _log()
+    [a] = log.assigned('protagonist', 0, G, 2, 70, 'new', True, 1.5, V)
+    assert (a['status'], a['level_id'], a['episode_index'], a['generation']) == \
+        ('assigned', 70, 2, G)
+    rows = log.ran('protagonist', 0, G, 2, 70, 'new', True, {'gravity': 9.8}, 12.0)
+    assert [(r['status'], r['level_id'], r['return']) for r in rows] == [('ran', 70, 12.0)]
+    assert log.waiting == 0
+
+
+def test_manual_level_displaces_the_assignment():
+    log = _log()
+    log.assigned('protagonist', 1, G, 5, 70, 'new', True, 0.0, V)
+    manual = MANUAL_LEVEL_ID_BASE + 7
+    rows = log.ran('protagonist', 1, G, 5, manual, 'manual', True, {'gravity': 11.0}, 3.0,
+                   reason='manual level: not scored')
+    assert [(r['status'], r['level_id']) for r in rows] == [('dropped', 70), ('ran', manual)]
+    assert rows[0]['reason'] == f'displaced by manual level {manual} (set from outside the ' \
+        'curriculum)'
+    assert rows[0]['gravity'] == 9.81 and rows[1]['gravity'] == 11.0
+    assert rows[1]['origin'] == 'manual' and rows[1]['reason'] == 'manual level: not scored'
+
+
+def test_late_assignment_and_restart_are_dropped_with_reasons():
+    log = _log()
+    log.assigned('protagonist', 0, G, 3, 10, 'new', True, 0.0, V)
+    rows = log.ran('protagonist', 0, G, 3, 9, 'replay', True, V, 1.0)  # the slot repeated 9
+    assert rows[0]['status'] == 'dropped' and 'ran level 9 (replay)' in rows[0]['reason']
+    log.assigned('protagonist', 0, G, 4, 11, 'new', True, 0.0, V)
+    log.assigned('protagonist', 1, G, 4, 12, 'new', True, 0.0, V)  # another slot: kept
+    rows = log.ran('protagonist', 0, G + 5000, 0, 13, 'new', True, V, 1.0)
+    assert [(r['status'], r['level_id']) for r in rows] == [('dropped', 11), ('ran', 13)]
+    assert f'generation {G} ended, now {G + 5000}' in rows[0]['reason']
+    assert log.waiting == 1
+
+
+def test_restore_rebuilds_the_waiting_assignments():
+    log = _log()
+    rows = log.assigned('protagonist', 0, G, 1, 5, 'new', True, 0.0, V)
+    rows += log.assigned('protagonist', 0, G, 2, 6, 'new', True, 0.0, V)
+    rows += log.ran('protagonist', 0, G, 1, 5, 'new', True, V, 1.0)
+    as_csv = [{k: str(v) for k, v in r.items()} for r in rows]
+    again = _log()
+    assert again.restore(as_csv + [{'level_id': '3'}]) == 1  # an old-format row is skipped
+    out = again.ran('protagonist', 0, G, 2, MANUAL_LEVEL_ID_BASE + 1, 'manual', True, V, 0.0)
+    assert [r['status'] for r in out] == ['dropped', 'ran'] and out[0]['level_id'] == '6'
+    assert handed_out_ids(as_csv + out) == [5, 6, 5, 6]  # not the manual id
+
+
+def test_generations_increase_and_keys_are_checked():
+    assert new_generation(now_ns=5_000_000) == 5
+    assert new_generation(previous=5, now_ns=5_000_000) == 6  # never equal to the previous
+    assert new_generation() > G
+    assert episode_key('3', '17', '0') == (3, 17, 0)
+    with pytest.raises(ValueError, match="generation = 'x'"):
+        episode_key(1, 'x', 2)
+    with pytest.raises(ValueError, match='episode_index = -1'):
+        episode_key(1, 2, -1)
