@@ -82,9 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     # No try/except: a subcommand module that fails to import is a bug to show as it is (its
     # real ImportError), not a subcommand that silently goes missing.
-    from ued_ros.cli import bench, deploy_eval, evaluate, report, robustness, sweep
+    from ued_ros.cli import bench, check, deploy_eval, evaluate, report, robustness, sweep
 
-    for module in (evaluate, deploy_eval, robustness, report, sweep, bench):
+    for module in (evaluate, deploy_eval, robustness, report, sweep, bench, check):
         module.add_parser(sub)
     return parser
 

@@ -434,6 +434,10 @@ class _Sweep:
                                             self.scale.robustness_points,
                                             self.scale.robustness_episodes).result()
                 text += '; ' + more
+            from ued_ros.cli.check import check_quiet  # the run's records agree (ued-ros check)
+
+            checked, more = check_quiet(str(plan.run_dir))
+            ok, text = ok and checked, text + '; ' + more
             plan.status = 'done' if ok else 'failed'
             plan.note = (plan.note + '; ' if plan.note else '') + text
         with self.lock:

@@ -1,0 +1,1 @@
+"""Analysis of finished runs: checks and reports over their records (pure: no rclpy)."""
