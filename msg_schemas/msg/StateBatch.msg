@@ -27,3 +27,6 @@ bool[] learn
 string run_id
 # Index of the simulator process of the role that produced it (0 .. simulators - 1).
 uint32 simulator
+# Restart generation of the simulator process (EpisodeResult.generation): a batch of another
+# generation than the stream's last one starts the stream again (the simulator restarted).
+uint64 generation

@@ -48,7 +48,7 @@ def test_transitions_use_the_answered_batch_and_end_chains_on_faults():
     ended = ps.step_episodes(st, 1, tr.reward, _obs(2, 1), [False, True], final,
                              tr.terminated, [True, False])
     assert [(e.slot, e.key, e.terminated, e.fault, e.episode.rewards) for e in ended] == \
-        [(1, (1, 1), True, False, [2.0])]
+        [(1, (1, 0, 1), True, False, [2.0])]
     assert ps.book.episodes[0].rewards == [1.0]  # slot 0 goes on
 
 
@@ -63,8 +63,8 @@ def test_restart_of_one_of_two_simulators_keeps_the_other():
             if seq:
                 assert ps.arrive(sim, first, seq).kind == 'next'
             _answer(ps, st, seq, 2)
-    ps.book.add_result((2, 7), 'stale result of the dead simulator 1')
-    ps.book.add_result((0, 7), 'result of simulator 0')
+    ps.book.add_result((2, 0, 7), 'stale result of the dead simulator 1')
+    ps.book.add_result((0, 0, 7), 'result of simulator 0')
     r = ps.arrive(1, 2, 0)  # simulator 1's seq went back: it restarted
     assert r.kind == 'first' and r.restarted == range(2, 4) and r.dropped == 2
     assert r.prev_seq == 2 and ps.counters['restarts'] == 1
@@ -85,6 +85,31 @@ def test_a_restart_resets_every_group_of_that_simulator():
     assert ps.arrive(0, 0, 0).restarted == range(0, 4)
     second = ps.arrive(0, 2, 0)  # the other group's first state: not another restart
     assert second.kind == 'first' and second.restarted is None
+    assert ps.counters['restarts'] == 1
+
+
+def test_a_new_generation_is_a_restart_even_if_the_seq_goes_on():
+    ps = PolicyStreams(2)
+    st = ps.arrive(0, 0, 0, generation=100).stream
+    ps.begin(st, _obs(2, 0), [True, True])
+    for seq in range(4):
+        if seq:
+            assert ps.arrive(0, 0, seq, generation=100).kind == 'next'
+        _answer(ps, st, seq, 2)
+    ps.book.add_result((0, 100, 9), 'half of generation 100')
+    # generation 200 (a restarted process) whose first batch seen here is seq 4
+    r = ps.arrive(0, 0, 4, generation=200)
+    assert r.kind == 'first' and r.restarted == range(0, 2) and r.dropped == 2
+    assert (r.prev_generation, r.stream.generation) == (100, 200)
+    assert ps.book.waiting == (0, 0)
+    ps.begin(r.stream, _obs(2, 4), [True, True])
+    _answer(ps, r.stream, 4, 2)
+    assert ps.arrive(0, 0, 5, generation=200).kind == 'next'
+    tr = ps.transitions(r.stream, [1.0, 1.0], [True, False], [False, False], [False, False],
+                        _obs(2, 5))
+    ended = ps.step_episodes(r.stream, 5, tr.reward, _obs(2, 5), [True, False], _obs(2, 5),
+                             tr.terminated, [False, False])
+    assert [e.key for e in ended] == [(0, 200, 5)]  # the EpisodeResult's slot, generation, seq
     assert ps.counters['restarts'] == 1
 
 

@@ -12,13 +12,16 @@ is (:meth:`PolicyStreams.arrive`):
   :meth:`~PolicyStreams.step_episodes` adds them to the episode records and returns the
   episodes that ended);
 * ``'first'``: a stream's first batch, or one after a gap (``lost`` seqs) or after its
-  simulator restarted (``restarted``: its seq went back). No transition leads into it;
+  simulator restarted (``restarted``: the batch is of another restart generation than the
+  stream's, ``StateBatch.generation``, or its seq went back). No transition leads into it;
   :meth:`~PolicyStreams.begin` starts the slots' episode records (partial where the episode
   did not start here).
 
 A restart of simulator k resets every stream of k (each one's next batch is a first batch, not
 another restart) and calls ``EpisodeBook.restart`` on k's slots only: its episodes in flight
-and unpaired halves are discarded; the other simulators go on. What the node does besides
+and unpaired halves are discarded; the other simulators go on. Episode ends are keyed
+``(slot, generation, end_seq)``, the same triple as the simulator's ``EpisodeResult`` of
+them, so halves of two generations can never pair. What the node does besides
 (replay chains, reward-normaliser accumulators, log lines) it does from the :class:`Arrival`.
 No rclpy, no torch: ``test/unit/test_lockstep.py`` drives it with plain numbers.
 """
@@ -38,14 +41,16 @@ __all__ = ['Arrival', 'Ended', 'PolicyStreams', 'Stream', 'Transitions']
 class Stream:
     """Lockstep state of one slot group of one simulator (all its slots unless it pipelines)."""
 
-    __slots__ = ('first', 'sim', 'last_seq', 'last_action', 'prev_obs', 'prev_act',
-                 'prev_learn')
+    __slots__ = ('first', 'sim', 'generation', 'last_seq', 'last_action', 'prev_obs',
+                 'prev_act', 'prev_learn')
 
     def __init__(self, first: int, sim: int = 0) -> None:
         self.first = first
         """Global slot of the group's first row."""
         self.sim = sim
         """Index of the simulator that sends it."""
+        self.generation: 'int | None' = None
+        """Restart generation of its simulator process (None: no batch yet)."""
         self.last_seq = -1
         """Seq of the batch answered last (-1: none since the start or a restart)."""
         self.last_action = None
@@ -69,6 +74,8 @@ class Arrival(NamedTuple):
     """Episodes in flight discarded by that restart."""
     lost: 'tuple[int, int] | None' = None
     """First and last seq missing before this batch (a gap), else None."""
+    prev_generation: 'int | None' = None
+    """The stream's generation before this batch (None: its first batch)."""
 
 
 class Transitions(NamedTuple):
@@ -90,8 +97,8 @@ class Ended(NamedTuple):
     """An episode that ended with a batch: its record and what scoring it needs."""
 
     slot: int
-    key: tuple[int, int]
-    """(slot, end_seq): how the simulator's ``EpisodeResult`` of it is paired."""
+    key: tuple[int, int, int]
+    """(slot, generation, end_seq): how the simulator's ``EpisodeResult`` of it is paired."""
     episode: Episode
     final_obs: np.ndarray
     terminated: bool
@@ -127,31 +134,38 @@ class PolicyStreams:
         mine = slot_range(sim, self.slots_per_sim)
         return n >= 1 and first >= mine.start and first + n <= mine.stop
 
-    def arrive(self, sim: int, first: int, seq: int) -> Arrival:
-        """Classify batch ``seq`` of the stream at ``first`` (a restart is applied here)."""
+    def arrive(self, sim: int, first: int, seq: int, generation: int = 0) -> Arrival:
+        """Classify batch ``seq`` of ``generation`` of the stream at ``first``.
+
+        A restart (another generation, or the seq went back) is applied here.
+        """
         st = self.streams.get(first)
         if st is None:
             st = self.streams[first] = Stream(first, sim)
-        prev = st.last_seq
-        if seq == prev and st.last_action is not None:
-            self.counters['repeats'] += 1
-            return Arrival(st, 'repeat', prev)
-        if prev >= 0 and seq == prev + 1:
-            return Arrival(st, 'next', prev)
-        if prev < 0:
-            return Arrival(st, 'first', prev)
-        if seq < prev:
+        prev, prev_gen = st.last_seq, st.generation
+        if prev_gen is None:
+            st.generation = prev_gen = int(generation)
+        if int(generation) != prev_gen or (prev >= 0 and seq < prev):
             slots = slot_range(st.sim, self.slots_per_sim)
             self.counters['restarts'] += 1
-            # (slot, end_seq) keys repeat in the new process: its stale halves must not pair.
+            # Its episodes in flight were interrupted and its unpaired halves never pair.
             dropped = self.book.restart(slots)
             for other in self.streams.values():
-                if other.sim == st.sim:
+                if other.sim == st.sim:  # each group's next batch is a first one, no restart
                     other.last_seq, other.prev_obs = -1, None
-            return Arrival(st, 'first', prev, restarted=slots, dropped=dropped)
+                    other.last_action, other.generation = None, int(generation)
+            return Arrival(st, 'first', prev, restarted=slots, dropped=dropped,
+                           prev_generation=prev_gen)
+        if seq == prev and st.last_action is not None:
+            self.counters['repeats'] += 1
+            return Arrival(st, 'repeat', prev, prev_generation=prev_gen)
+        if prev >= 0 and seq == prev + 1:
+            return Arrival(st, 'next', prev, prev_generation=prev_gen)
+        if prev < 0:
+            return Arrival(st, 'first', prev, prev_generation=prev_gen)
         self.counters['lost'] += seq - prev - 1
         st.prev_obs = None
-        return Arrival(st, 'first', prev, lost=(prev + 1, seq - 1))
+        return Arrival(st, 'first', prev, lost=(prev + 1, seq - 1), prev_generation=prev_gen)
 
     def begin(self, st: Stream, obs: np.ndarray, episode_start) -> None:
         """A first batch: start the records of its slots (partial where no episode starts)."""
@@ -174,7 +188,8 @@ class PolicyStreams:
         """Add a 'next' batch's step to its slots' records; return the episodes that ended.
 
         ``obs`` are the batch's observations to act on (reset observations where an episode
-        ended); the ended episode's key is ``(slot, seq)``, the ``end_seq`` of its result.
+        ended); the ended episode's key is ``(slot, generation, seq)``: the slot, generation and
+        ``end_seq`` of its ``EpisodeResult``.
         """
         out = []
         start = np.asarray(episode_start, bool)
@@ -182,7 +197,8 @@ class PolicyStreams:
             slot = st.first + k
             ep = self.book.step(slot, float(reward[k]), obs[k], ended=bool(start[k]))
             if ep is not None:
-                out.append(Ended(slot, (slot, int(seq)), ep, final_obs[k], bool(terminated[k]),
+                key = (slot, int(st.generation or 0), int(seq))
+                out.append(Ended(slot, key, ep, final_obs[k], bool(terminated[k]),
                                  bool(fault[k])))
         return out
 

@@ -290,7 +290,7 @@ class PolicyNode(Node):
         if sim in self._silent:
             self._silent.discard(sim)
             self.get_logger().info(f'simulator{self._sim_name(sim)} is back (state seq {seq})')
-        arrival = self.lockstep.arrive(sim, f, seq)
+        arrival = self.lockstep.arrive(sim, f, seq, int(msg.generation))
         st = arrival.stream
         if arrival.kind == 'repeat':
             self.action_pubs[sim].publish(st.last_action)
@@ -343,7 +343,7 @@ class PolicyNode(Node):
         return '' if self.simulators == 1 else f' {k} ({simulator_namespace(k) or "role ns"})'
 
     def _simulator_restarted(self, arrival: Arrival, seq: int) -> None:
-        """Simulator ``st.sim`` restarted (its seq went back): its episodes in flight are gone.
+        """Simulator ``st.sim`` restarted (new generation or seq back): its episodes are gone.
 
         ``PolicyStreams.arrive`` discarded them (that simulator's slots only: the others go on);
         here its slots' replay chains end and their reward-normaliser accumulators restart.
@@ -351,11 +351,12 @@ class PolicyNode(Node):
         k, slots, dropped = arrival.stream.sim, arrival.restarted, arrival.dropped
         self.agent.reward_norm.reset(np.arange(slots.start, slots.stop))
         self._break_chains(slots)
+        why = (f'state seq went back from {arrival.prev_seq} to {seq}' if seq < arrival.prev_seq
+               else f'state generation {arrival.prev_generation} -> {arrival.stream.generation} '
+               f'at seq {seq}')
         self.get_logger().warning(
-            f'state seq went back from {arrival.prev_seq} to {seq}: simulator'
-            f'{self._sim_name(k)} restarted; interrupted episodes discarded ({dropped} in '
-            f'flight on slots '
-            f'{slots.start}..{slots.stop - 1}'
+            f'{why}: simulator{self._sim_name(k)} restarted; interrupted episodes discarded '
+            f'({dropped} in flight on slots {slots.start}..{slots.stop - 1}'
             + ('' if self.simulators == 1 else '; the other simulators go on') + ')')
 
     def _break_chains(self, slots: range) -> None:
@@ -411,7 +412,9 @@ class PolicyNode(Node):
     def _on_sim_episode(self, msg) -> None:
         if self.done:
             return
-        self._deliver(self.book.add_result((int(msg.slot), int(msg.end_seq)), msg))
+        # The key of PolicyStreams' episode ends: (slot, generation, end_seq).
+        self._deliver(self.book.add_result(
+            (int(msg.slot), int(msg.generation), int(msg.end_seq)), msg))
 
     def _deliver(self, paired: 'Paired | None') -> None:
         """Publish a result whose two halves (scores, simulator result) are both in."""
@@ -431,8 +434,8 @@ class PolicyNode(Node):
             self.recent_returns.append(float(raw.episode_return))
         self._log_row('episodes', {
             'step': step, 'time': time.time(), 'slot': raw.slot, 'simulator': raw.simulator,
-            'generation': raw.generation, 'episode_index': raw.episode_index, 'level_id': raw.level.level_id,
-            'origin': raw.level.origin, 'learn': int(raw.level.learn),
+            'generation': raw.generation, 'episode_index': raw.episode_index,
+            'level_id': raw.level.level_id, 'origin': raw.level.origin, 'learn': int(raw.level.learn),
             **{f'level.{n}': v for n, v in zip(raw.level.names, raw.level.values)},
             'return': raw.episode_return, 'length': raw.length,
             'terminated': int(raw.terminated), 'fault': int(raw.fault),

@@ -369,6 +369,7 @@ class SimulatorNode(Node):
         msg.seq = self.seqs[group]
         msg.first_slot = self.slot_offset + self.groups[group].start
         msg.simulator = self.index
+        msg.generation = self.generation
         msg.num_envs = len(self.groups[group])
         msg.obs_dim = self.slots.obs_dim
         # array.array skips the generated setter's per-element checks of a list (16 Humanoid

@@ -132,7 +132,7 @@ class TeacherNode(Node):
             sub = self.create_subscription(EpisodeResult, topic,
                                            self.run.checked(self._on_episode, topic), EVENT_QOS)
             self._results_link[role] = Connected(sub.get_publisher_count)
-        # (role, simulator instance, slot, episode_index) -> assignment message (idempotent
+        # Episode key (role, slot, generation, episode_index) -> assignment message (idempotent
         # answers to repeated requests, one propose() call per episode).
         self._answers: dict[tuple, object] = {}
         self._roles_ready: dict[int, set[str]] = {}
@@ -163,20 +163,19 @@ class TeacherNode(Node):
             links_up = [link.up() for link in self._results_link.values()]  # each wait runs
             if not (ready >= set(self.teacher.roles) and all(links_up)):
                 return
-        key = (msg.role, msg.instance, msg.slot, msg.episode_index)
+        key = (msg.role, int(msg.slot), int(msg.generation), int(msg.episode_index))
         answer = self._answers.get(key)
         if answer is None:
             proposal = self.teacher.propose(msg.role, int(msg.slot))
             self.counters['proposals'] += 1
             answer = self._LevelAssignment(
                 stamp=now_msg(self), role=msg.role, slot=msg.slot,
-                episode_index=msg.episode_index, instance=msg.instance,
-                score=float(proposal.score),
+                episode_index=msg.episode_index, generation=msg.generation,
+                instance=msg.instance, score=float(proposal.score),
                 level=level_to_msg(proposal.level, proposal.level_id, proposal.learn,
                                    proposal.origin))
             self._answers[key] = answer
-            self._answers.pop((msg.role, msg.instance, msg.slot, msg.episode_index - 3), None)
-            answer.generation = msg.generation
+            self._answers.pop(key[:3] + (key[3] - 3,), None)
             self._publish_event(proposal.origin, proposal.level_id, proposal.score,
                                 f'{msg.role} slot {msg.slot} generation {msg.generation} '
                                 f'episode {msg.episode_index}')
