@@ -39,7 +39,9 @@ def test_algorithm_runs_in_the_graph(ros_env, tmp_path, algo):
 
     events = collections.Counter(
         m.msg.kind for m in read_bag(run / 'bag', [f'{run_ns(run)}/teacher_events']))
-    proposals = _rows(run / 'logs' / 'teacher_levels.csv')
+    # The teacher's proposals (its record of what ran and what was dropped: test_records.py)
+    proposals = [r for r in _rows(run / 'logs' / 'teacher_levels.csv')
+                 if r['status'] == 'assigned']
     origins = collections.Counter(r['origin'] for r in proposals)
     episodes = _rows(run / 'logs' / 'protagonist' / 'episodes.csv')
     ran = [e for e in episodes if e['level_id'] != '0']

@@ -43,7 +43,8 @@ def test_algorithm_runs_with_vary_sim2real(ros_env, tmp_path, algo):
     params = yaml.safe_load((run / 'params.yaml').read_text())
     [teacher] = [v['ros__parameters'] for k, v in params.items() if k.endswith('teacher')]
     assert tuple(teacher['varied']) == VARIED      # the preset, expanded by --vary
-    proposals = _rows(run / 'logs' / 'teacher_levels.csv')
+    proposals = [r for r in _rows(run / 'logs' / 'teacher_levels.csv')
+                 if r['status'] == 'assigned']
     assert proposals and set(VARIED) <= set(proposals[0])
     episodes = _rows(run / 'logs' / 'protagonist' / 'episodes.csv')
     ran = [e for e in episodes if e['level_id'] != '0']

@@ -22,7 +22,8 @@ RUNS = (('Hopper-v5', 0), ('Hopper-v5', 1), ('Walker2d-v5', 0))
 def _levels(path):
     with open(path) as f:
         return {(int(r['level_id']), round(float(r['gravity']), 6),
-                 round(float(r['gear_scale']), 6)) for r in csv.DictReader(f)}
+                 round(float(r['gear_scale']), 6)) for r in csv.DictReader(f)
+                if r['status'] == 'assigned'}
 
 
 @pytest.mark.slow

@@ -115,7 +115,8 @@ def test_kills_faults_supervisor_death_and_resume(ros_env, tmp_path, procs, faul
     faults = [r for r in rows if r['fault'] == '1']
     assert faults, 'no fault episode although the simulator was blown up every 211 steps'
     assert all(r['l1_value_loss'] in ('nan', '') for r in faults)
-    levels = [int(r['level_id']) for r in read_csv(run / 'logs/teacher_levels.csv')]
+    levels = [int(r['level_id']) for r in read_csv(run / 'logs/teacher_levels.csv')
+              if r['status'] == 'assigned']
     assert len(levels) == len(set(levels)), 'a level id was handed out twice'
 
     from ued_ros.bag import bag_dirs, is_unfinished, read_bag
