@@ -63,6 +63,19 @@ def test_restore_rebuilds_the_waiting_assignments():
     assert handed_out_ids(as_csv + out) == [5, 6, 5, 6]  # not the manual id
 
 
+def test_restored_assignment_of_a_dead_generation_is_not_called_dropped():
+    log = _log()
+    rows = log.assigned('protagonist', 2, G, 16, 41, 'new', True, 0.0, V)
+    again = _log()  # the teacher restarted; the result of episode 16 came while it was down
+    assert again.restore([{k: str(v) for k, v in r.items()} for r in rows]) == 1
+    again.assigned('protagonist', 2, G, 17, 45, 'new', True, 0.0, V)  # after its restart
+    out = again.ran('protagonist', 2, G + 9000, 0, 50, 'new', True, V, 1.0)
+    # 17 was handed out by this teacher and never reported: dropped; 16 may have run: no row
+    assert [(r['status'], r['level_id']) for r in out] == [('dropped', 45), ('ran', 50)]
+    assert 'interrupted or never started' in out[0]['reason']
+    assert again.waiting == 0
+
+
 def test_generations_increase_and_keys_are_checked():
     assert new_generation(now_ns=5_000_000) == 5
     assert new_generation(previous=5, now_ns=5_000_000) == 6  # never equal to the previous

@@ -11,7 +11,10 @@ largest one in it). Every row names one episode by its key (role and
   scored);
 * ``dropped``: an assignment whose episode ran another level, with the ``reason``: displaced
   by a manual level set from outside the curriculum, not applied in time (the slot repeated its
-  level), or its simulator restarted before the episode was reported.
+  level), or its simulator restarted before the episode was reported (interrupted, or never
+  started). An assignment made before the teacher itself restarted whose result never came
+  stays ``assigned`` only: the result may have been published while the teacher was down, so
+  the teacher cannot say it did not run (``ued-ros check`` compares with episodes.csv).
 
 So for every episode the teacher heard of, ``ran`` is what ran, and no assigned level is left
 looking as if it ran when it did not. :class:`LevelLog` is the pure bookkeeping; the teacher
@@ -60,6 +63,8 @@ class LevelLog:
         self.clock = clock
         # (role, slot) -> {(generation, episode_index): assigned row}, oldest first
         self._pending: dict[tuple[str, int], OrderedDict] = {}
+        # keys (role, slot, generation, episode_index) of assignments restored from the log
+        self._restored: set[tuple] = set()
 
     def _row(self, status: str, role: str, slot: int, generation: int, episode_index: int,
              level_id: int, origin: str, learn: bool, values: Mapping[str, float],
@@ -96,9 +101,11 @@ class LevelLog:
         waiting = self._pending.get((role, slot), OrderedDict())
         for key in [k for k in waiting if k[0] < generation]:
             old = waiting.pop(key)
+            if (role, slot) + key in self._restored:
+                continue  # its result may have come while this teacher was down: unknown
             out.append(dict(old, time=self.clock(), status='dropped', reason=(
                 f'simulator restarted (generation {key[0]} ended, now {generation}) before '
-                'this episode was reported')))
+                'this episode was reported (interrupted or never started)')))
         mine = waiting.pop((generation, episode_index), None)
         if mine is not None and int(mine['level_id']) != int(level_id):
             if origin == MANUAL_ORIGIN:
@@ -132,6 +139,7 @@ class LevelLog:
             if key not in settled:
                 waiting = self._pending.setdefault(key[:2], OrderedDict())
                 waiting[key[2:]] = row
+                self._restored.add(key)
                 while len(waiting) > self.keep:
                     waiting.popitem(last=False)
         return sum(len(w) for w in self._pending.values())
