@@ -71,6 +71,11 @@ class TeacherNode(Node):
         self.log_dir = declare('log_dir', '',
                                'directory for teacher_levels.csv / teacher_events.csv ("": none)')
         self.stats_period = declare('stats_period_s', 1.0, 'period of teacher_state messages')
+        self.event_hold = declare(
+            'event_hold_s', 10.0, 'teacher_events published before any subscriber (the '
+            'recorder) matched are held up to this long after start-up and sent, in order, once '
+            'one has (a restarted teacher is discovered in 1-3 s; 0: never held)',
+            floats=(0.0, 120.0))
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
         threads = declare('torch_threads', 1, 'torch threads for generator/VAE updates (one per '
                           'process: two collapse when another process holds a core)')
@@ -123,6 +128,9 @@ class TeacherNode(Node):
         self._results_link: dict[str, Connected] = {}
         self.assign_pub = pub(LevelAssignment, 'level_assignment', EVENT_QOS)
         self.event_pub = pub(TeacherEvent, 'teacher_events', EVENT_QOS)
+        # Events held until the recorder (any subscriber) matched: _release_events.
+        self._held: 'list | None' = [] if self.event_hold > 0 else None
+        self._t_start = time.monotonic()
         self.state_pub = pub(Metrics, 'teacher_state', EVENT_QOS)
         for role in self.teacher.roles:
             topic = f'{role}/level_request'
@@ -177,13 +185,18 @@ class TeacherNode(Node):
             self._answers[key] = answer
             self._answers.pop(key[:3] + (key[3] - 3,), None)
             self._publish_event(proposal.origin, proposal.level_id, proposal.score,
-                                f'{msg.role} slot {msg.slot} generation {msg.generation} '
-                                f'episode {msg.episode_index}')
+                                self._episode_name(msg))
             for row in self.level_log.assigned(
                     msg.role, msg.slot, msg.generation, msg.episode_index, proposal.level_id,
                     proposal.origin, proposal.learn, proposal.score, proposal.level.as_dict()):
                 self._log('levels', row)
         self.assign_pub.publish(answer)
+
+    @staticmethod
+    def _episode_name(msg) -> str:
+        """An episode's key in event details: '<role> slot S generation G episode E'."""
+        return (f'{msg.role} slot {msg.slot} generation {msg.generation} episode '
+                f'{msg.episode_index}')
 
     def _log_ran(self, msg, reason: str = '') -> None:
         """teacher_levels.csv: the level episode ``msg`` ran, and an assignment it displaced."""
@@ -206,14 +219,14 @@ class TeacherNode(Node):
             self.counters['ignored_manual'] += 1
             self._log_ran(msg, 'manual level (set from outside the curriculum): not scored')
             self._publish_event('manual_ignored', msg.level.level_id, msg.episode_return,
-                                f'{msg.role} slot {msg.slot}: manual level (set from outside '
+                                f'{self._episode_name(msg)}: manual level (set from outside '
                                 'the curriculum), not scored')
             return
         if msg.fault:
             self.counters['ignored_faults'] += 1
             self._log_ran(msg, 'numerical fault: not a real return, not scored')
             self._publish_event('fault_ignored', msg.level.level_id, msg.episode_return,
-                                f'{msg.role} slot {msg.slot}: numerical fault, not a real return')
+                                f'{self._episode_name(msg)}: numerical fault, not a real return')
             return
         try:
             level = msg_to_level(self.space, msg.level)
@@ -241,16 +254,39 @@ class TeacherNode(Node):
             log.write(row)
 
     def _publish_event(self, kind: str, level_id: int, value: float, detail: str) -> None:
-        """The one writer of teacher events: the ``teacher_events`` topic and its CSV."""
+        """The one writer of teacher events: the ``teacher_events`` topic and its CSV.
+
+        Until a subscriber has matched (at most ``event_hold_s`` after start-up) events are
+        held and then sent in order, so the bag of a restarted teacher misses none of them.
+        """
         value = float(value) if value is not None else math.nan
-        self.event_pub.publish(self._Event(
-            stamp=now_msg(self), algo=self.algo, kind=kind, level_id=int(level_id),
-            value=value, detail=detail))
+        msg = self._Event(stamp=now_msg(self), algo=self.algo, kind=kind,
+                          level_id=int(level_id), value=value, detail=detail)
+        if self._held is not None:
+            self._held.append(msg)
+            self._release_events()
+        else:
+            self.event_pub.publish(msg)
         self._log('events', {'time': time.time(), 'episodes': self.teacher.episodes_observed,
                              'kind': kind, 'level_id': int(level_id), 'value': value,
                              'detail': detail})
 
+    def _release_events(self) -> None:
+        """Send the held events once a subscriber matched or ``event_hold_s`` passed."""
+        if self._held is None:
+            return
+        matched = self.event_pub.get_subscription_count() > 0
+        if matched or time.monotonic() - self._t_start >= self.event_hold:
+            held, self._held = self._held, None
+            for msg in held:
+                self.event_pub.publish(msg)
+            if held and not matched:
+                self.get_logger().info(
+                    f'{len(held)} teacher events sent after {self.event_hold:.0f} s without a '
+                    'subscriber (none records them)')
+
     def _publish_state(self) -> None:
+        self._release_events()
         stats = {k: float(v) for k, v in self.teacher.stats().items()}
         stats.update({k: float(v) for k, v in self.counters.items()})
         stats['foreign'] = float(self.run.foreign)
