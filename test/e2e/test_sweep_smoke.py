@@ -70,6 +70,14 @@ def test_smoke_sweep_trains_evaluates_reports_and_resumes(tmp_path):
     assert (report / 'configs' / f'{ENV}_dr_s0.params.yaml').is_file()
     sweep = json.loads((out / 'sweep.json').read_text())
     assert {r['status'] for r in sweep['runs']} == {'done'}
+    # The sweep checked every run's records (ued-ros check), and so does anyone afterwards.
+    assert all('check: records agree' in r['note'] for r in sweep['runs']), sweep['runs']
+    check = subprocess.run([sys.executable, '-m', 'ued_ros.cli.main', 'check',
+                            *map(str, runs.values())], capture_output=True, text=True,
+                           timeout=300)
+    print(check.stdout)
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert check.stdout.count(': records agree') == len(ALGOS), check.stdout
 
     # Resume: finished runs are skipped; an interrupted one is deleted and restarted.
     (runs['dr'] / 'status.json').write_text(json.dumps({'exit_code': 130}))

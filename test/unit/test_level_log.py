@@ -85,3 +85,22 @@ def test_generations_increase_and_keys_are_checked():
         episode_key(1, 'x', 2)
     with pytest.raises(ValueError, match='episode_index = -1'):
         episode_key(1, 2, -1)
+
+
+def test_robot_reset_numbers_from_0_in_a_new_generation():
+    from ued_ros.core.robot_sim import RealTimeRobot
+
+    r = RealTimeRobot('Hopper-v5', max_episode_steps=3)
+    try:
+        keys = []
+        for _ in range(2):  # two numberings: start-up, then a reset mid-episode
+            for k in range(7):  # episodes 0 and 1 end, episode 2 is interrupted
+                ep = r.step(k * 0.008)
+                if ep is not None:
+                    keys.append((ep.generation, ep.episode_index))
+            r.reset()
+        assert [i for _, i in keys] == [0, 1, 0, 1]  # each numbering seeds seed + 0, 1, ...
+        assert keys[0][0] == keys[1][0] < keys[2][0] == keys[3][0]
+        assert len(set(keys)) == 4  # the episode key never repeats
+    finally:
+        r.close()

@@ -131,6 +131,8 @@ def check_records(rec: RunRecords) -> CheckReport:
         out.notes.append('teacher_levels.csv has no status column (a run of an older version): '
                          'the levels that ran are not recorded there; only keys are checked')
     teacher_roles = rec.teacher_roles if rec.teacher_roles is not None else list(rec.episodes)
+    if rec.bag_episodes is None:
+        out.notes.append('no bag (a run with --no-record): the CSV logs only are checked')
 
     # 1. keys unique
     for role, rows in sorted(rec.episodes.items()):
