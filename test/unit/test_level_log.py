@@ -88,7 +88,7 @@ def test_generations_increase_and_keys_are_checked():
 
 
 def test_robot_reset_numbers_from_0_in_a_new_generation():
-    from ued_ros.core.robot_sim import RealTimeRobot
+    from ued_ros.robot.robot_sim import RealTimeRobot
 
     r = RealTimeRobot('Hopper-v5', max_episode_steps=3)
     try:

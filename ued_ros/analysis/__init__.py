@@ -1,1 +1,1 @@
-"""Analysis of finished runs: checks and reports over their records (pure: no rclpy)."""
+"""Analysis of finished runs: rollouts that write result files, statistics, tables, figures, report."""
