@@ -129,6 +129,12 @@ def test_kills_faults_supervisor_death_and_resume(ros_env, tmp_path, procs, faul
     ignored = [e for e in events if e.kind == 'fault_ignored']
     assert ignored, 'the teacher did not report ignoring fault episodes'
 
+    # ued-ros check: the records agree; what the kills explain is noted (issue 19).
+    check = subprocess.run(train_argv()[:3] + ['check', str(run)], capture_output=True,
+                           text=True, timeout=300)
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert 'explained: the teacher was restarted' in check.stdout, check.stdout
+
     logs = {p.stem: p.read_text() for p in (run / 'proc').glob('*.log')}
     assert 'simulator restarted; interrupted episodes discarded' in logs['protagonist_policy']
     assert 'resumed from' in logs['protagonist_policy']

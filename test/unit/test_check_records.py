@@ -99,3 +99,27 @@ def test_gaps_explained_by_a_teacher_restart_are_notes():
                for n in report.notes), report.notes
     rec.restarts = {}
     assert not check_records(rec).ok
+
+
+def test_restarts_seen_across_resumed_sessions(tmp_path):
+    from ued_ros.analysis.check import load_run
+
+    logs = tmp_path / 'logs' / 'protagonist'
+    logs.mkdir(parents=True)
+    rows = [_episode(0, 0, 1), _episode(0, 0, 1, gen='1700000009000'), _episode(2, 0, 1)]
+    rows[2]['simulator'] = '1'
+    for r in rows[:2]:
+        r['simulator'] = '0'
+    header = list(rows[0])
+    (logs / 'episodes.csv').write_text(','.join(header) + '\n' + ''.join(
+        ','.join(r[h] for h in header) + '\n' for r in rows))
+    (tmp_path / 'proc').mkdir()
+    (tmp_path / 'proc' / 'teacher.log').write_text('[INFO] resumed teacher from x\n' * 2)
+    (tmp_path / 'proc' / 'protagonist_policy.log').write_text('[INFO] resumed from y at step 4\n')
+    for d in ('bag', 'bag_1'):
+        (tmp_path / d).mkdir()
+    (tmp_path / 'status.json').write_text('{"restarts": {"teacher": 0, "recorder": 0}}')
+    rec = load_run(tmp_path, bag=False)
+    # status.json (the last session) says none; the directory shows them
+    assert rec.restarts == {'teacher': 2, 'recorder': 1, 'protagonist/policy': 1,
+                            'protagonist/simulator': 1}

@@ -17,9 +17,10 @@ teacher's ``logs/teacher_levels.csv`` and ``logs/teacher_events.csv``, and the b
    ``manual_ignored`` / ``fault_ignored`` events, ``dropped`` rows and ``dropped`` events.
 
 Gaps that a supervised restart explains are notes, not disagreements (``status.json``
-``restarts``): results the teacher missed while it was down, episodes.csv rows a resumed policy
-cut back, teacher_events.csv rows cut back to the teacher's checkpoint, messages a killed
-recorder never flushed. Anything else is a problem; ``ued-ros check`` exits 1 if there is one.
+``restarts``, and what the run directory shows across ``--resume`` sessions:
+:func:`restarts_seen`): results the teacher missed while it was down, episodes.csv rows a
+resumed policy cut back, teacher_events.csv rows cut back to the teacher's checkpoint,
+messages a killed recorder never flushed. Anything else is a problem; ``ued-ros check`` exits 1 if there is one.
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ class RunRecords:
     bag_events: 'list[dict] | None' = None
     """``teacher_events`` messages in the bag (kind, level_id, detail; None: no bag)."""
     restarts: dict[str, int] = field(default_factory=dict)
-    """``status.json`` restarts per supervised node (``teacher``, ``<role>/policy``, ...)."""
+    """Restarts per supervised node (``teacher``, ``<role>/policy``, ``recorder``, ...): the
+    larger of ``status.json``'s (the last session only) and what the run directory shows
+    across sessions (:func:`restarts_seen`)."""
     teacher_roles: 'list[str] | None' = None
     """Roles whose results the teacher receives (None: every role with an episodes.csv)."""
 
@@ -303,6 +306,8 @@ def load_run(run_dir: 'str | pathlib.Path', bag: bool = True) -> RunRecords:
             rec.restarts = {k: int(v) for k, v in (info.get('restarts') or {}).items()}
         elif info.get('roles'):
             rec.teacher_roles = [r for r in info['roles'] if r in rec.episodes]
+    for name, n in restarts_seen(run, rec.episodes).items():
+        rec.restarts[name] = max(n, rec.restarts.get(name, 0))
     if bag:
         from ued_ros.bag import bag_dirs, read_bag
 
@@ -319,6 +324,36 @@ def load_run(run_dir: 'str | pathlib.Path', bag: bool = True) -> RunRecords:
                 elif name[-1] == 'episode' and len(name) == 3:
                     rec.bag_episodes.setdefault(name[-2], []).append(_episode_dict(m.msg))
     return rec
+
+
+def restarts_seen(run: pathlib.Path, episodes: 'dict[str, list[dict]]') -> dict[str, int]:
+    """Restarts the run directory shows, over every session (``--resume`` included).
+
+    ``status.json`` counts the last supervisor's restarts only; the node logs in ``proc/`` are
+    appended across sessions: the teacher's ``resumed teacher from`` lines, a policy's
+    ``resumed from`` lines; every recorder start after the first writes a new ``bag_<n>``;
+    every simulator start has its own generation in episodes.csv.
+    """
+    seen: dict[str, int] = {}
+
+    def count(path: pathlib.Path, mark: str) -> int:
+        try:
+            return path.read_text(errors='replace').count(mark)
+        except OSError:
+            return 0
+
+    seen['teacher'] = count(run / 'proc' / 'teacher.log', 'resumed teacher from')
+    for role, rows in episodes.items():
+        seen[f'{role}/policy'] = count(run / 'proc' / f'{role}_policy.log', 'resumed from')
+        gens = collections.defaultdict(set)
+        for r in rows:
+            gens[r.get('simulator', '0')].add(r.get('generation', ''))
+        for sim, g in gens.items():
+            name = f'{role}/simulator' + (f'_{sim}' if sim not in ('0', '') else '')
+            seen[name] = max(0, len(g - {''}) - 1)
+    bags = [d for d in run.glob('bag*') if d.is_dir()]
+    seen['recorder'] = max(0, len(bags) - 1)
+    return {k: v for k, v in seen.items() if v}
 
 
 def check_run(run_dir: 'str | pathlib.Path', bag: bool = True) -> CheckReport:
