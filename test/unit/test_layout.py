@@ -20,7 +20,7 @@ ALLOWED = {
     'core': set(),
     'bag': {'core'},
     'robot': {'core'},
-    'analysis': {'core'},
+    'analysis': {'core', 'bag'},  # analysis.check reads a run's bag
     'ros': {'core', 'robot', 'bag'},
     'cli': {'core', 'robot', 'bag', 'analysis', 'ros'},
 }
