@@ -115,7 +115,8 @@ def test_kills_faults_supervisor_death_and_resume(ros_env, tmp_path, procs, faul
     faults = [r for r in rows if r['fault'] == '1']
     assert faults, 'no fault episode although the simulator was blown up every 211 steps'
     assert all(r['l1_value_loss'] in ('nan', '') for r in faults)
-    levels = [int(r['level_id']) for r in read_csv(run / 'logs/teacher_levels.csv')]
+    levels = [int(r['level_id']) for r in read_csv(run / 'logs/teacher_levels.csv')
+              if r['status'] == 'assigned']
     assert len(levels) == len(set(levels)), 'a level id was handed out twice'
 
     from ued_ros.bag import bag_dirs, is_unfinished, read_bag
@@ -127,6 +128,12 @@ def test_kills_faults_supervisor_death_and_resume(ros_env, tmp_path, procs, faul
     events = [m.msg for m in read_bag(bags, [f'{run_ns(run)}/teacher_events'])]
     ignored = [e for e in events if e.kind == 'fault_ignored']
     assert ignored, 'the teacher did not report ignoring fault episodes'
+
+    # ued-ros check: the records agree; what the kills explain is noted (issue 19).
+    check = subprocess.run(train_argv()[:3] + ['check', str(run)], capture_output=True,
+                           text=True, timeout=300)
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert 'explained: the teacher was restarted' in check.stdout, check.stdout
 
     logs = {p.stem: p.read_text() for p in (run / 'proc').glob('*.log')}
     assert 'simulator restarted; interrupted episodes discarded' in logs['protagonist_policy']
