@@ -86,12 +86,10 @@ def test_imports_run_one_way(graph):
     assert not wrong, 'imports against the layers of docs/ARCHITECTURE.md:\n' + '\n'.join(wrong)
 
 
-KNOWN_CIRCLES: tuple[tuple[str, str], ...] = (
-    ('ued_ros.cli.sweep', 'ued_ros.cli.sweep_backend'),
-)
-"""Circles known and not yet cut, each to be removed here when it is: cli.sweep <->
-cli.sweep_backend came with the Ray backend (issue 23; sweep_backend imports _Sweep and helpers
-from sweep, which imports sweep_backend); cut it by moving those into a module both import."""
+KNOWN_CIRCLES: tuple[tuple[str, str], ...] = ()
+"""Circles known and not yet cut, each to be removed here when it is (none: the last one,
+cli.sweep <-> cli.sweep_backend, was cut by moving the local runner and the run-directory
+helpers into sweep_backend, which sweep imports)."""
 
 
 def test_no_import_circles(graph):

@@ -45,21 +45,17 @@ ephemeral port range; up to 232 works with Fast DDS when those ports are free).
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
-import math
 import os
 import pathlib
-import shutil
 import signal
-import subprocess
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Sequence
 
-from ued_ros.core.procs import stop_groups
+from ued_ros.cli.sweep_backend import (MAX_DOMAIN_ID, _finished, _loadavg, _mismatch,
+                                       _raise_interrupt)
 
 __all__ = ['SCALES', 'Scale', 'RunPlan', 'add_parser', 'plan_runs', 'run', 'main']
 
@@ -116,8 +112,6 @@ SCALES: dict[str, Scale] = {
         description='Table 2: 5.76M steps, 16 env slots, level buffer 10,000, 5 seeds'),
 }
 PAPER_ALGOS = ('dr', 'plr', 'plr_robust', 'accel', 'paired', 'repaired', 'clutr')
-MAX_DOMAIN_ID = 232
-"""Largest ROS_DOMAIN_ID with valid DDS ports (0-101 avoid the Linux ephemeral port range)."""
 
 
 @dataclass
@@ -297,30 +291,6 @@ def train_argv(scale: Scale, env: str, algo: str, seed: int, run_dir: pathlib.Pa
     return argv
 
 
-def _finished(run_dir: pathlib.Path) -> bool:
-    from ued_ros.core.errors import ConfigError
-    from ued_ros.analysis.report import load_run
-
-    try:
-        return (run_dir / 'run.json').is_file() and load_run(run_dir).finished
-    except ConfigError:
-        return False
-
-
-def _mismatch(run_dir: pathlib.Path, scale: Scale, env: str, algo: str, seed: int,
-              argv: Sequence[str]) -> list[str]:
-    try:
-        info = json.loads((run_dir / 'run.json').read_text())
-    except (OSError, ValueError):
-        return ['run.json unreadable']
-    files = [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
-    want = {'env': env, 'algo': algo, 'seed': seed, 'steps': scale.steps,
-            'num_envs': scale.num_envs, 'scale': scale.preset,
-            'overrides': list(scale.overrides), 'params_files': files}
-    return [f'{k} is {info.get(k)!r}, requested {v!r}' for k, v in want.items()
-            if info.get(k) != v]
-
-
 def plan_runs(scale: Scale, algos: Sequence[str], out: pathlib.Path,
               params_files: Sequence[str] = ()) -> list[RunPlan]:
     """Every run of the sweep, marked 'skip' where a finished run of the same config exists.
@@ -349,200 +319,6 @@ def plan_runs(scale: Scale, algos: Sequence[str], out: pathlib.Path,
                           + ' | '.join(bad[:3]) + (' ...' if len(bad) > 3 else '')
                           + '); allowed: the same configuration (resume) or another --out')
     return plans
-
-
-def _child_env(domain: int, out: pathlib.Path) -> dict[str, str]:
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.setdefault('ROS_LOG_DIR', str(out / 'ros_logs'))
-    env['PYTHONUNBUFFERED'] = '1'
-    if sys.prefix != sys.base_prefix:
-        env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    return env
-
-
-def _last_step(run_dir: pathlib.Path) -> 'int | None':
-    path = run_dir / 'logs' / 'protagonist' / 'episodes.csv'
-    try:
-        with open(path, 'rb') as f:
-            f.seek(0, os.SEEK_END)
-            size = f.tell()
-            f.seek(max(0, size - 4096))
-            lines = f.read().decode(errors='replace').strip().splitlines()
-        return int(lines[-1].split(',', 1)[0]) if len(lines) > 1 else None
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-class _Sweep:
-    """Runs the plans: a thread per job slot, each owning one ROS domain."""
-
-    def __init__(self, plans: list[RunPlan], scale: Scale, out: pathlib.Path, jobs: int,
-                 domain_base: int, run_timeout: float, stream):
-        self.plans, self.scale, self.out = plans, scale, out
-        self.jobs, self.domain_base, self.run_timeout = jobs, domain_base, run_timeout
-        self.stream = stream
-        self.lock = threading.Lock()
-        self.stopping = threading.Event()
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.started = time.time()
-        self.load_samples = [_loadavg()]  # at the start, every summary and the end
-        self.total = sum(p.status == 'todo' for p in plans)
-        self.finished = 0
-
-    def say(self, text: str) -> None:
-        """Print one progress line (threads share the stream)."""
-        with self.lock:
-            print(text, file=self.stream, flush=True)
-
-    def _train(self, plan: RunPlan, slot: int) -> None:
-        plan.domain = self.domain_base + slot
-        plan.status = 'running'
-        if plan.run_dir.exists():
-            shutil.rmtree(plan.run_dir)
-            plan.note = 'restarted (left by an interrupted run)'
-        log_dir = self.out / 'logs'
-        log_dir.mkdir(parents=True, exist_ok=True)
-        t0 = time.time()
-        with open(log_dir / f'{plan.name}.train.log', 'w') as log:
-            proc = subprocess.Popen(plan.argv, env=_child_env(plan.domain, self.out),
-                                    stdout=log, stderr=subprocess.STDOUT, cwd=self.out,
-                                    start_new_session=True)
-            with self.lock:
-                self.procs[plan.name] = proc
-            try:
-                deadline = t0 + self.run_timeout if self.run_timeout > 0 else math.inf
-                while proc.poll() is None:
-                    if self.stopping.is_set() or time.time() > deadline:
-                        if time.time() > deadline:
-                            plan.note = f'timed out after {self.run_timeout:.0f} s'
-                        _stop(proc)
-                        break
-                    time.sleep(0.5)
-                plan.returncode = proc.wait()
-            finally:
-                with self.lock:
-                    self.procs.pop(plan.name, None)
-        plan.seconds = time.time() - t0
-
-    def _job(self, plan: RunPlan, slot: int, eval_pool) -> RunPlan:
-        from ued_ros.cli.report import evaluate_quiet
-
-        if self.stopping.is_set():
-            return plan
-        self._train(plan, slot)
-        if self.stopping.is_set():
-            plan.status = 'stopped'
-            plan.note = 'stopped by the user; restarts on resume'
-        elif plan.returncode != 0:
-            plan.status = 'failed'
-            tail = _tail(self.out / 'logs' / f'{plan.name}.train.log')
-            plan.note = (plan.note + '; ' if plan.note else '') + tail
-        else:
-            ok, text = eval_pool.submit(evaluate_quiet, str(plan.run_dir), 'protagonist',
-                                        self.scale.eval_episodes).result()
-            if ok and self.scale.robustness_points:
-                from ued_ros.cli.robustness import evaluate_quiet as robustness_quiet
-
-                ok, more = eval_pool.submit(robustness_quiet, str(plan.run_dir), 'protagonist',
-                                            self.scale.robustness_points,
-                                            self.scale.robustness_episodes).result()
-                text += '; ' + more
-            from ued_ros.cli.check import check_quiet  # the run's records agree (ued-ros check)
-
-            checked, more = check_quiet(str(plan.run_dir))
-            ok, text = ok and checked, text + '; ' + more
-            plan.status = 'done' if ok else 'failed'
-            plan.note = (plan.note + '; ' if plan.note else '') + text
-        with self.lock:
-            self.finished += 1
-            k = self.finished
-        mark = {'done': 'done  ', 'failed': 'FAILED', 'stopped': 'stop  '}.get(plan.status,
-                                                                             plan.status)
-        self.say(f'[{k:>3}/{self.total}] {mark} {plan.name:<34} {plan.seconds:6.0f} s  '
-                 f'domain {plan.domain}  {plan.note}')
-        return plan
-
-    def summary(self) -> str:
-        """One line: counts, the running runs with their step, an ETA."""
-        done = [p for p in self.plans if p.status in ('done', 'failed', 'stopped')]
-        running = [p for p in self.plans if p.status == 'running']
-        left = sum(p.status == 'todo' for p in self.plans) + len(running)
-        elapsed = time.time() - self.started
-        eta = ''
-        if done and left:
-            per = sum(p.seconds for p in done) / len(done)
-            eta = f', ETA ~{per * left / self.jobs / 60:.0f} min'
-        parts = []
-        for p in running:
-            step = _last_step(p.run_dir)
-            parts.append(f'{p.name} {step if step is not None else "-"}/{self.scale.steps}')
-        failed = sum(p.status == 'failed' for p in self.plans)
-        return (f'[{elapsed:6.0f} s] {len(done)}/{self.total} finished ({failed} failed), '
-                f'{len(running)} running{eta}' + (': ' + ', '.join(parts) if parts else ''))
-
-    def execute(self, summary_period: float) -> None:
-        """Run every 'todo' plan, ``jobs`` at a time; a summary line every period."""
-        import multiprocessing
-
-        todo = [p for p in self.plans if p.status == 'todo']
-        slots = list(range(self.jobs))
-        free = threading.Condition()
-
-        def job(plan: RunPlan) -> RunPlan:
-            """Take a free job slot (its ROS domain), run the plan, give the slot back."""
-            with free:
-                while not slots:
-                    free.wait()
-                slot = slots.pop(0)
-            try:
-                return self._job(plan, slot, eval_pool)
-            finally:
-                with free:
-                    slots.append(slot)
-                    free.notify()
-
-        ctx = multiprocessing.get_context('spawn')
-        with concurrent.futures.ProcessPoolExecutor(max(1, self.jobs), mp_context=ctx) \
-                as eval_pool, concurrent.futures.ThreadPoolExecutor(self.jobs) as pool:
-            futures = [pool.submit(job, p) for p in todo]
-            pending = set(futures)
-            last = time.time()
-            try:
-                while pending:
-                    _, pending = concurrent.futures.wait(pending, timeout=1.0)
-                    if pending and time.time() - last >= summary_period:
-                        last = time.time()
-                        self.say(self.summary())
-                        self.load_samples.append(_loadavg())
-            except KeyboardInterrupt:
-                self.stopping.set()
-                self.say('interrupted: stopping the running runs (they restart on resume) ...')
-                with self.lock:
-                    procs = list(self.procs.values())
-                for proc in procs:
-                    _stop(proc)
-                for f in futures:
-                    f.cancel()
-                concurrent.futures.wait(futures, timeout=60)
-                raise
-        for f in futures:
-            if f.done() and not f.cancelled() and f.exception() is not None:
-                raise f.exception()
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """SIGINT to the run's process group (train shuts its nodes down), then SIGKILL."""
-    stop_groups([proc], signal.SIGINT, timeout_s=30.0, kill_timeout_s=5.0)
-
-
-def _tail(path: pathlib.Path) -> str:
-    try:
-        lines = [ln for ln in path.read_text(errors='replace').splitlines() if ln.strip()]
-    except OSError:
-        return ''
-    return lines[-1][:200] if lines else ''
 
 
 def run(args: argparse.Namespace, out=None) -> int:
@@ -639,13 +415,6 @@ def run(args: argparse.Namespace, out=None) -> int:
     return 1 if failed else 0
 
 
-def _loadavg() -> 'list[float] | None':
-    try:
-        return list(os.getloadavg())
-    except OSError:
-        return None
-
-
 def _load_summary(samples: Sequence['list[float] | None'],
                   period: float) -> 'dict[str, Any] | None':
     """Machine load of one invocation: the 1/5/15-min load average at its start and end and
@@ -657,10 +426,6 @@ def _load_summary(samples: Sequence['list[float] | None'],
     return {'start': ok[0], 'end': ok[-1], 'samples': len(ones), 'period_s': period,
             'min': min(ones), 'mean': sum(ones) / len(ones), 'max': max(ones),
             'cpus': os.cpu_count()}
-
-
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
 
 
 def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],

@@ -2,14 +2,15 @@
 
 The boundary is one call, :func:`make_runner`, which returns a runner for a list of
 :class:`~ued_ros.cli.sweep.RunPlan` (each: name, ``ued-ros train`` argv, run directory). The
-runner's :meth:`execute` trains and evaluates every 'todo' plan and sets its ``status``
-('done', 'failed', 'stopped'), ``seconds``, ``returncode``, ``domain`` and ``note``; the sweep
-then writes sweep.json and the report the same way for every backend. A runner has
+runner's :meth:`execute` trains and evaluates every 'todo' plan (the local one also checks
+it, ``ued-ros check``) and sets its ``status`` ('done', 'failed', 'stopped'), ``seconds``,
+``returncode``, ``domain`` and ``note``; the sweep then writes sweep.json and the report the same way for every backend.
+``sweep.py`` imports this module, never the other way round. A runner has
 ``started``, ``load_samples``, :meth:`summary` (one progress line) and :meth:`describe` (what
 sweep.json records under ``backend``). A Slurm backend would be one more class here.
 
-- ``local`` (default): the embedded pool of :class:`ued_ros.cli.sweep._Sweep`, ``--jobs`` runs at
-  a time on ROS domains ``--domain-base + slot``.
+- ``local`` (default): :class:`LocalRunner`, a pool on this machine, ``--jobs`` runs at a time
+  on ROS domains ``--domain-base + slot``.
 - ``ray``: each run is one Ray task (``--address auto|HOST:PORT`` of a running cluster) that
   requests the CPUs the run starts (:func:`cpus_per_run`) and runs the same ``ued-ros train``
   command on whichever node Ray picks, then its transfer (and robustness) evaluation there.
@@ -37,9 +38,12 @@ gets SIGINT, then SIGKILL). A rerun skips finished runs, as with the local backe
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import hashlib
 import io
+import json
+import math
 import os
 import pathlib
 import shutil
@@ -47,8 +51,11 @@ import signal
 import subprocess
 import sys
 import tarfile
+import threading
 import time
 from typing import Any, Sequence
+
+from ued_ros.core.procs import stop_groups
 
 __all__ = ['BACKENDS', 'STORAGE', 'Options', 'make_runner', 'options_from_args', 'cpus_per_run',
            'lock_domain', 'resume_argv', 'pack_run', 'unpack_run', 'require_ray']
@@ -57,6 +64,8 @@ BACKENDS = ('local', 'ray')
 """Allowed ``--backend`` values."""
 STORAGE = ('shared', 'none')
 """Allowed ``--storage`` values: run dirs written in place under --out, or sent back."""
+MAX_DOMAIN_ID = 232
+"""Largest ROS_DOMAIN_ID with valid DDS ports (0-101 avoid the Linux ephemeral port range)."""
 DOMAIN_SPAN = 64
 """ROS domains a Ray task may take on its node: ``--domain-base`` .. base + 63 (capped)."""
 RAY_PIN = 'ray==2.60.0'
@@ -130,12 +139,246 @@ def make_runner(opts: Options, plans: list, scale: Any, out: pathlib.Path, jobs:
                 domain_base: int, run_timeout: float, stream) -> Any:
     """The runner of ``opts.backend`` for ``plans`` (see the module docstring)."""
     if opts.backend == 'local':
-        from ued_ros.cli.sweep import _Sweep
-
-        runner = _Sweep(plans, scale, out, jobs, domain_base, run_timeout, stream)
-        runner.describe = lambda: {'name': 'local', 'storage': 'shared', 'jobs': jobs}
-        return runner
+        return LocalRunner(plans, scale, out, jobs, domain_base, run_timeout, stream)
     return RayRunner(opts, plans, scale, out, domain_base, run_timeout, stream)
+
+
+# --- run-directory helpers of sweep.py and both runners ----------------------------------
+
+
+def _finished(run_dir: pathlib.Path) -> bool:
+    from ued_ros.core.errors import ConfigError
+    from ued_ros.analysis.report import load_run
+
+    try:
+        return (run_dir / 'run.json').is_file() and load_run(run_dir).finished
+    except ConfigError:
+        return False
+
+
+def _mismatch(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
+              argv: Sequence[str]) -> list[str]:
+    try:
+        info = json.loads((run_dir / 'run.json').read_text())
+    except (OSError, ValueError):
+        return ['run.json unreadable']
+    files = [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
+    want = {'env': env, 'algo': algo, 'seed': seed, 'steps': scale.steps,
+            'num_envs': scale.num_envs, 'scale': scale.preset,
+            'overrides': list(scale.overrides), 'params_files': files}
+    return [f'{k} is {info.get(k)!r}, requested {v!r}' for k, v in want.items()
+            if info.get(k) != v]
+
+
+def _child_env(domain: int, out: pathlib.Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_LOG_DIR', str(out / 'ros_logs'))
+    env['PYTHONUNBUFFERED'] = '1'
+    if sys.prefix != sys.base_prefix:
+        env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    return env
+
+
+def _last_step(run_dir: pathlib.Path) -> 'int | None':
+    path = run_dir / 'logs' / 'protagonist' / 'episodes.csv'
+    try:
+        with open(path, 'rb') as f:
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+            f.seek(max(0, size - 4096))
+            lines = f.read().decode(errors='replace').strip().splitlines()
+        return int(lines[-1].split(',', 1)[0]) if len(lines) > 1 else None
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _loadavg() -> 'list[float] | None':
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _with_check(run_dir: pathlib.Path, ok: bool, text: str) -> tuple[bool, str]:
+    """``(ok, text)`` of a trained and evaluated run with ``ued-ros check`` of its records
+    added (:func:`ued_ros.cli.check.check_quiet`): not ok if they disagree, its line appended.
+    Both runners call it on the run directory the sweep ends with, once it is complete."""
+    from ued_ros.cli.check import check_quiet
+
+    checked, more = check_quiet(str(run_dir))
+    return ok and checked, '; '.join(t for t in (text, more) if t)
+
+
+# --- the local runner -----------------------------------------------------------------------
+
+
+class LocalRunner:
+    """Runs the plans on this machine: a thread per job slot, each owning one ROS domain."""
+
+    def __init__(self, plans: list, scale: Any, out: pathlib.Path, jobs: int,
+                 domain_base: int, run_timeout: float, stream):
+        self.plans, self.scale, self.out = plans, scale, out
+        self.jobs, self.domain_base, self.run_timeout = jobs, domain_base, run_timeout
+        self.stream = stream
+        self.lock = threading.Lock()
+        self.stopping = threading.Event()
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.started = time.time()
+        self.load_samples = [_loadavg()]  # at the start, every summary and the end
+        self.total = sum(p.status == 'todo' for p in plans)
+        self.finished = 0
+
+    def describe(self) -> dict[str, Any]:
+        """What sweep.json records under ``backend``."""
+        return {'name': 'local', 'storage': 'shared', 'jobs': self.jobs}
+
+    def say(self, text: str) -> None:
+        """Print one progress line (threads share the stream)."""
+        with self.lock:
+            print(text, file=self.stream, flush=True)
+
+    def _train(self, plan: Any, slot: int) -> None:
+        plan.domain = self.domain_base + slot
+        plan.status = 'running'
+        if plan.run_dir.exists():
+            shutil.rmtree(plan.run_dir)
+            plan.note = 'restarted (left by an interrupted run)'
+        log_dir = self.out / 'logs'
+        log_dir.mkdir(parents=True, exist_ok=True)
+        t0 = time.time()
+        with open(log_dir / f'{plan.name}.train.log', 'w') as log:
+            proc = subprocess.Popen(plan.argv, env=_child_env(plan.domain, self.out),
+                                    stdout=log, stderr=subprocess.STDOUT, cwd=self.out,
+                                    start_new_session=True)
+            with self.lock:
+                self.procs[plan.name] = proc
+            try:
+                deadline = t0 + self.run_timeout if self.run_timeout > 0 else math.inf
+                while proc.poll() is None:
+                    if self.stopping.is_set() or time.time() > deadline:
+                        if time.time() > deadline:
+                            plan.note = f'timed out after {self.run_timeout:.0f} s'
+                        _stop(proc)
+                        break
+                    time.sleep(0.5)
+                plan.returncode = proc.wait()
+            finally:
+                with self.lock:
+                    self.procs.pop(plan.name, None)
+        plan.seconds = time.time() - t0
+
+    def _job(self, plan: Any, slot: int, eval_pool) -> Any:
+        from ued_ros.cli.report import evaluate_quiet
+
+        if self.stopping.is_set():
+            return plan
+        self._train(plan, slot)
+        if self.stopping.is_set():
+            plan.status = 'stopped'
+            plan.note = 'stopped by the user; restarts on resume'
+        elif plan.returncode != 0:
+            plan.status = 'failed'
+            tail = _tail_lines(self.out / 'logs' / f'{plan.name}.train.log', 1)[:200]
+            plan.note = (plan.note + '; ' if plan.note else '') + tail
+        else:
+            ok, text = eval_pool.submit(evaluate_quiet, str(plan.run_dir), 'protagonist',
+                                        self.scale.eval_episodes).result()
+            if ok and self.scale.robustness_points:
+                from ued_ros.cli.robustness import evaluate_quiet as robustness_quiet
+
+                ok, more = eval_pool.submit(robustness_quiet, str(plan.run_dir), 'protagonist',
+                                            self.scale.robustness_points,
+                                            self.scale.robustness_episodes).result()
+                text += '; ' + more
+            ok, text = _with_check(plan.run_dir, ok, text)
+            plan.status = 'done' if ok else 'failed'
+            plan.note = (plan.note + '; ' if plan.note else '') + text
+        with self.lock:
+            self.finished += 1
+            k = self.finished
+        mark = {'done': 'done  ', 'failed': 'FAILED', 'stopped': 'stop  '}.get(plan.status,
+                                                                             plan.status)
+        self.say(f'[{k:>3}/{self.total}] {mark} {plan.name:<34} {plan.seconds:6.0f} s  '
+                 f'domain {plan.domain}  {plan.note}')
+        return plan
+
+    def summary(self) -> str:
+        """One line: counts, the running runs with their step, an ETA."""
+        done = [p for p in self.plans if p.status in ('done', 'failed', 'stopped')]
+        running = [p for p in self.plans if p.status == 'running']
+        left = sum(p.status == 'todo' for p in self.plans) + len(running)
+        elapsed = time.time() - self.started
+        eta = ''
+        if done and left:
+            per = sum(p.seconds for p in done) / len(done)
+            eta = f', ETA ~{per * left / self.jobs / 60:.0f} min'
+        parts = []
+        for p in running:
+            step = _last_step(p.run_dir)
+            parts.append(f'{p.name} {step if step is not None else "-"}/{self.scale.steps}')
+        failed = sum(p.status == 'failed' for p in self.plans)
+        return (f'[{elapsed:6.0f} s] {len(done)}/{self.total} finished ({failed} failed), '
+                f'{len(running)} running{eta}' + (': ' + ', '.join(parts) if parts else ''))
+
+    def execute(self, summary_period: float) -> None:
+        """Run every 'todo' plan, ``jobs`` at a time; a summary line every period."""
+        import multiprocessing
+
+        todo = [p for p in self.plans if p.status == 'todo']
+        slots = list(range(self.jobs))
+        free = threading.Condition()
+
+        def job(plan: Any) -> Any:
+            """Take a free job slot (its ROS domain), run the plan, give the slot back."""
+            with free:
+                while not slots:
+                    free.wait()
+                slot = slots.pop(0)
+            try:
+                return self._job(plan, slot, eval_pool)
+            finally:
+                with free:
+                    slots.append(slot)
+                    free.notify()
+
+        ctx = multiprocessing.get_context('spawn')
+        with concurrent.futures.ProcessPoolExecutor(max(1, self.jobs), mp_context=ctx) \
+                as eval_pool, concurrent.futures.ThreadPoolExecutor(self.jobs) as pool:
+            futures = [pool.submit(job, p) for p in todo]
+            pending = set(futures)
+            last = time.time()
+            try:
+                while pending:
+                    _, pending = concurrent.futures.wait(pending, timeout=1.0)
+                    if pending and time.time() - last >= summary_period:
+                        last = time.time()
+                        self.say(self.summary())
+                        self.load_samples.append(_loadavg())
+            except KeyboardInterrupt:
+                self.stopping.set()
+                self.say('interrupted: stopping the running runs (they restart on resume) ...')
+                with self.lock:
+                    procs = list(self.procs.values())
+                for proc in procs:
+                    _stop(proc)
+                for f in futures:
+                    f.cancel()
+                concurrent.futures.wait(futures, timeout=60)
+                raise
+        for f in futures:
+            if f.done() and not f.cancelled() and f.exception() is not None:
+                raise f.exception()
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGINT to the run's process group (train shuts its nodes down), then SIGKILL."""
+    stop_groups([proc], signal.SIGINT, timeout_s=30.0, kill_timeout_s=5.0)
 
 
 # --- pieces shared by the task and the driver (pure, unit-tested) ----------------------------
@@ -150,8 +393,6 @@ def lock_domain(base: int, span: int = DOMAIN_SPAN, start: int = 0,
     rotates where the search begins. Raises RuntimeError when every domain is held.
     """
     import fcntl
-
-    from ued_ros.cli.sweep import MAX_DOMAIN_ID
 
     ids = [d for d in range(base, base + span) if 0 <= d <= MAX_DOMAIN_ID]
     for k in range(len(ids)):
@@ -295,8 +536,6 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
     """Train and evaluate one run on this Ray node; return its result (see RayRunner)."""
     import ray
 
-    from ued_ros.cli.sweep import _child_env, _finished, _mismatch
-
     name = task['name']
     node = _node_ip()
     begun = ray.get(ledger.begin.remote(name, node))
@@ -394,9 +633,7 @@ def _supervise(task: dict[str, Any], argv: list[str], env: dict[str, str],
     Return the exit code and whether the run was cancelled."""
     import ray
 
-    from ued_ros.cli.sweep import _last_step
     from ued_ros.cli.processes import _pdeathsig
-    from ued_ros.core.procs import stop_groups
 
     deadline = time.time() + task['run_timeout'] if task['run_timeout'] > 0 else float('inf')
     seen = -1.0
@@ -470,9 +707,9 @@ class _Ledger:
         r['attempts'].append({'node': node, 'started': time.time()})
         r['state'] = 'running'
         snap = self.snapshots.get(name)
-        return {'attempt': len(r['attempts']), 'stop': self.stopping, 'snapshot': snap[0] if snap else None,
-                'snapshot_path': snap[1] if snap else '', 'snapshot_step': snap[2] if snap
-                else None}
+        return {'attempt': len(r['attempts']), 'stop': self.stopping,
+                'snapshot': snap[0] if snap else None, 'snapshot_path': snap[1] if snap else '',
+                'snapshot_step': snap[2] if snap else None}
 
     def progress(self, name: str, step: 'int | None') -> bool:
         """Record the run's step; return whether the sweep is being cancelled."""
@@ -507,8 +744,6 @@ class RayRunner:
         self.opts, self.plans, self.scale, self.out = opts, plans, scale, out
         self.domain_base, self.run_timeout, self.stream = domain_base, run_timeout, stream
         self.started = time.time()
-        from ued_ros.cli.sweep import _loadavg
-
         self.load_samples = [_loadavg()]
         self.total = sum(p.status == 'todo' for p in plans)
         self.finished = 0
@@ -605,8 +840,6 @@ class RayRunner:
         pending = list(refs)
         last = time.time()
         # ray.init may have replaced the handlers that turn SIGINT/SIGTERM into Ctrl-C.
-        from ued_ros.cli.sweep import _raise_interrupt, _loadavg
-
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, _raise_interrupt)
         try:
