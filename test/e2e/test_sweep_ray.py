@@ -236,6 +236,8 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
         assert steps == sorted(set(steps)) and steps[-1] <= 1000, steps
         assert json.loads((out / 'runs' / n / 'run.json').read_text())['resumes'] == 1
     assert {r['status'] for r in sweep['runs']} == {'done'}
+    # The driver checked every run's records (ued-ros check), as a local sweep does.
+    assert all('check: records agree' in r['note'] for r in sweep['runs']), sweep['runs']
     print('two-node smoke: first invocation ran', json.dumps(ran), '; rerun placement',
           json.dumps(placed), f'; {time.monotonic() - t0:.0f} s in all')
     (tmp_path / 'figures.json').write_text(json.dumps({'first': ran, 'rerun': placed}))
@@ -305,6 +307,8 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
     assert lost['resumed_from'] >= 400, (placed, log[-5000:])
     assert other['attempts'] == [HEAD] and other['resumed_from'] is None, placed
     assert log.count(' done  ') == 2 and 'FAILED' not in log, log
+    # The driver checked each run's records on the copy it wrote (no bag: the CSV logs).
+    assert all('check: records agree' in r['note'] for r in sweep['runs']), sweep['runs']
     # Progress lines: counts, each running run with its node and step; after the loss the
     # lost run's second attempt on the head.
     progress = [ln for ln in log.splitlines() if re.search(r'\] \d/2 done, \d running, \d '

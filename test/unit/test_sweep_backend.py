@@ -127,3 +127,104 @@ def test_ray_pin_is_the_same_in_setup_py_and_requirements_ray():
             if ln.strip() and not ln.startswith('#')]
     assert pins == [sb.RAY_PIN]
     assert f"extras_require={{'ray': ['{sb.RAY_PIN}']}}" in (REPO / 'setup.py').read_text()
+
+
+# --- ued-ros check of Ray runs, on the driver's copy of the run directory --------------------
+
+
+def _node_run(path: pathlib.Path, repeat_episode: bool) -> pathlib.Path:
+    """A run directory as a task leaves it: one episode in episodes.csv and the teacher's
+    record of it (``repeat_episode``: the episode's key twice, a disagreement)."""
+    (path / 'logs' / 'protagonist').mkdir(parents=True)
+    episode = '0,1700000000000,0,7,new,1.5,0\n'
+    (path / 'logs' / 'protagonist' / 'episodes.csv').write_text(
+        'slot,generation,episode_index,level_id,origin,return,fault\n'
+        + episode * (2 if repeat_episode else 1))
+    (path / 'logs' / 'teacher_levels.csv').write_text(
+        'role,slot,generation,episode_index,status,level_id,origin\n'
+        'protagonist,0,1700000000000,0,assigned,7,new\n'
+        'protagonist,0,1700000000000,0,ran,7,new\n')
+    (path / 'logs' / 'teacher_events.csv').write_text('kind,level_id,detail\nnew,7,a\n')
+    (path / 'run.json').write_text(json.dumps({'roles': ['protagonist']}))
+    return path
+
+
+class _FakeRay:
+    """What RayRunner._collect uses of ray: get() of a finished task's result, exceptions."""
+
+    class exceptions:  # noqa: N801 - the attribute path of ray.exceptions
+        class RayError(Exception):
+            pass
+
+        class TaskCancelledError(RayError):
+            pass
+
+        class RayTaskError(RayError):
+            pass
+
+    def __init__(self, result):
+        self.result = result
+
+    def get(self, ref):
+        return self.result
+
+
+def _collect(tmp_path, storage, result):
+    import io
+    import shutil
+
+    from ued_ros.cli.sweep import SCALES, RunPlan
+
+    out = tmp_path / 'out'
+    plan = RunPlan('Hopper-v5', 'dr', 0, out / 'runs' / 'Hopper-v5_dr_s0', ['py'],
+                   status='queued')
+    if storage == 'shared' and 'node_dir' in result:
+        shutil.copytree(result.pop('node_dir'), plan.run_dir)
+    elif 'node_dir' in result:  # sent back: packed on the node, then the node's copy is gone
+        node = result.pop('node_dir')
+        result.update(files=sb.pack_run(node), files_path=str(node.resolve()), log=b'train\n')
+        shutil.rmtree(node)
+    stream = io.StringIO()
+    runner = sb.RayRunner(sb.Options(backend='ray', storage=storage), [plan], SCALES['smoke'],
+                          out, 141, 0.0, stream)
+    base = {'name': plan.name, 'node': '10.0.0.2', 'attempt': 1, 'domain': 141,
+            'resumed_from': None, 'trained': True, 'started': 0.0, 'seconds': 3.0,
+            'train_s': 2.0, 'eval_s': 0.5}
+    runner._collect(_FakeRay({**base, **result}), 'ref', plan)
+    return plan, stream.getvalue()
+
+
+@pytest.mark.parametrize('storage', ['shared', 'none'])
+def test_ray_runs_are_checked_on_the_driver_like_local_runs(tmp_path, storage):
+    """A trained and evaluated Ray run gets ``ued-ros check``'s line in its note; with
+    ``--storage none`` on the copy the driver wrote (the node's copy is gone by then)."""
+    evaluated = {'returncode': 0, 'status': 'done', 'note': 'transfer: 3 levels'}
+    plan, line = _collect(tmp_path / 'a', storage, {
+        **evaluated, 'node_dir': _node_run(tmp_path / 'node_a', repeat_episode=False)})
+    assert plan.status == 'done', plan.note
+    assert plan.note == 'transfer: 3 levels; check: records agree (1 notes)'  # 'no bag'
+    assert 'done' in line and 'check: records agree' in line
+
+    plan, line = _collect(tmp_path / 'b', storage, {
+        **evaluated, 'node_dir': _node_run(tmp_path / 'node_b', repeat_episode=True)})
+    assert plan.status == 'failed'
+    assert plan.note.startswith('transfer: 3 levels; check: 1 disagreement(s): protagonist '
+                                'episodes.csv: 1 episode keys (slot, generation, episode_index) '
+                                'repeat')
+    assert f'(ued-ros check {plan.run_dir})' in plan.note and 'FAILED' in line
+
+
+def test_ray_runs_not_trained_to_the_end_are_not_checked(tmp_path):
+    """A run whose train exited non-zero, or that was stopped, keeps its own note; a failed
+    evaluation stays failed whatever the check says."""
+    plan, _ = _collect(tmp_path / 'a', 'shared', {
+        'returncode': 1, 'status': 'failed', 'note': 'ued-ros train exited 1: bad value'})
+    assert (plan.status, plan.note) == ('failed', 'ued-ros train exited 1: bad value')
+    plan, _ = _collect(tmp_path / 'b', 'shared', {
+        'returncode': -2, 'status': 'stopped', 'note': 'cancelled by the user'})
+    assert (plan.status, plan.note) == ('stopped', 'cancelled by the user')
+    plan, _ = _collect(tmp_path / 'c', 'shared', {
+        'returncode': 0, 'status': 'failed', 'note': 'evaluation failed: x',
+        'node_dir': _node_run(tmp_path / 'node_c', repeat_episode=False)})
+    assert plan.status == 'failed'
+    assert plan.note == 'evaluation failed: x; check: records agree (1 notes)'  # 'no bag'

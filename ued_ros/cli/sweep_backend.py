@@ -2,9 +2,9 @@
 
 The boundary is one call, :func:`make_runner`, which returns a runner for a list of
 :class:`~ued_ros.cli.sweep.RunPlan` (each: name, ``ued-ros train`` argv, run directory). The
-runner's :meth:`execute` trains and evaluates every 'todo' plan (the local one also checks
-it, ``ued-ros check``) and sets its ``status`` ('done', 'failed', 'stopped'), ``seconds``,
-``returncode``, ``domain`` and ``note``; the sweep then writes sweep.json and the report the same way for every backend.
+runner's :meth:`execute` trains, evaluates and checks (``ued-ros check``) every 'todo' plan
+and sets its ``status`` ('done', 'failed', 'stopped'), ``seconds``, ``returncode``, ``domain``
+and ``note``; the sweep then writes sweep.json and the report the same way for every backend.
 ``sweep.py`` imports this module, never the other way round. A runner has
 ``started``, ``load_samples``, :meth:`summary` (one progress line) and :meth:`describe` (what
 sweep.json records under ``backend``). A Slurm backend would be one more class here.
@@ -16,7 +16,9 @@ sweep.json records under ``backend``). A Slurm backend would be one more class h
   command on whichever node Ray picks, then its transfer (and robustness) evaluation there.
   On its node the task holds a ROS domain no other task on that node uses (an ``flock`` on
   ``/tmp/ued_ros_domain_<id>.lock``, :func:`lock_domain`, the scheme the test suite uses) and
-  keeps discovery on localhost, so a run stays on one node.
+  keeps discovery on localhost, so a run stays on one node. The driver runs ``ued-ros check``
+  on each run directory under ``--out`` once it is complete there (``--storage none``: after
+  it wrote the files sent back, which hold no bag, so the check covers the CSV logs).
 
 Storage (``--storage``, recorded in sweep.json): ``shared`` (default): run directories are
 written in place under ``--out``, which every node must see at the same path (NFS and the like).
@@ -907,6 +909,9 @@ class RayRunner:
             return
         if self.opts.storage == 'none':
             self._write_back(plan, res)
+        if res['status'] != 'stopped' and res['returncode'] == 0:  # trained and evaluated
+            ok, res['note'] = _with_check(plan.run_dir, res['status'] == 'done', res['note'])
+            res['status'] = 'done' if ok else 'failed'
         plan.status = res['status']
         plan.returncode = res['returncode']
         plan.seconds = res['seconds']
