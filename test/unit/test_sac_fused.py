@@ -279,3 +279,37 @@ def test_updates_without_the_private_torch_calls_match_the_private_path(monkeypa
     assert f.trunk.relu_backward is fused_module._relu_backward_public
     assert_same_weights(private, public, atol=1e-5)
     assert public.alpha == pytest.approx(private.alpha, rel=1e-5)
+
+
+def test_a_missing_fused_adam_is_said_not_silent(monkeypatch, caplog):
+    monkeypatch.delattr(torch, '_fused_adam_')
+    with caplog.at_level('WARNING', logger='ued_ros.core.sac.fused'):
+        agent = _agent(fused_adam=True)
+    assert not agent.fused_adam_active
+    assert len(agent.fallbacks) == 1  # one line for the three optimisers
+    assert 'fused Adam requested (sac.fused_adam: true) but not used' in agent.fallbacks[0]
+    assert 'no torch._fused_adam_ kernel' in agent.fallbacks[0]
+    assert agent.fallbacks[0] in caplog.text
+    assert _agent(fused_adam=False).fallbacks == []  # not asked for: nothing to say
+
+
+def test_numpy_blas_threads_follow_torch_threads(monkeypatch):
+    threadpoolctl = pytest.importorskip('threadpoolctl')
+    agent = _agent(torch_threads=1)
+    blas = [p for p in threadpoolctl.threadpool_info() if p['user_api'] == 'blas']
+    assert blas and all(p['num_threads'] == 1 for p in blas)
+    assert agent.fallbacks == []
+    monkeypatch.setitem(__import__('sys').modules, 'threadpoolctl', None)  # not installed
+    agent = _agent()
+    assert any('threadpoolctl is not installed' in n for n in agent.fallbacks)
+
+
+def test_update_threads_apply_to_an_update_phase_only():
+    ref, more = pair(), pair(update_threads=2)
+    torch.set_num_threads(1)
+    ref[1].update(4)
+    more[1].update(4)
+    assert torch.get_num_threads() == 1  # restored after the phase
+    assert_same_weights(ref[1], more[1], atol=1e-5)
+    with pytest.raises(ConfigError, match=r'update_threads = -1 is not allowed'):
+        SACConfig(update_threads=-1).validate()

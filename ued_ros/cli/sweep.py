@@ -449,6 +449,10 @@ class _Sweep:
                                             self.scale.robustness_points,
                                             self.scale.robustness_episodes).result()
                 text += '; ' + more
+            from ued_ros.cli.check import check_quiet  # the run's records agree (ued-ros check)
+
+            checked, more = check_quiet(str(plan.run_dir))
+            ok, text = ok and checked, text + '; ' + more
             plan.status = 'done' if ok else 'failed'
             plan.note = (plan.note + '; ' if plan.note else '') + text
         with self.lock:
@@ -688,9 +692,9 @@ def _report(plans: Sequence[RunPlan], scale: Scale, algos: Sequence[str],
 
 def main(argv: 'list[str] | None' = None) -> int:
     """Run ``sweep`` without the umbrella command (``python -m ued_ros.cli.sweep``)."""
-    from ued_ros.cli.main import main as umbrella
+    from ued_ros.cli.entry import run_subcommand
 
-    return umbrella(['sweep', *(sys.argv[1:] if argv is None else argv)])
+    return run_subcommand('sweep', add_parser, argv)
 
 
 if __name__ == '__main__':
