@@ -186,17 +186,35 @@ def _launch_ros_file(tmp_path, params):
 
 
 def test_emulation_is_launch_ros(tmp_path):
-    """The emulated launch_ros file is byte for byte what the real launch_ros writes."""
-    pytest.importorskip('launch_ros', reason='launch_ros (ros2/launch_ros, jazzy) is not '
-                        'installed: no PyPI wheel; docs/LAUNCH.md says how to build it')
-    from ued_test_helpers import launch_ros_params_args
+    """The emulated launch_ros file is byte for byte what the real launch_ros writes.
 
+    launch_ros runs in a child process: importing launch installs its logger class for every
+    logger created afterwards (launch.logging), which hid later tests' records from caplog.
+    """
+    import importlib.util
+    import pickle
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec('launch_ros') is None:
+        pytest.skip('launch_ros (ros2/launch_ros, jazzy) is not installed: no PyPI wheel; '
+                    'docs/LAUNCH.md says how to build it')
+    child = ('import pickle, sys; sys.path.insert(0, sys.argv[1]); '
+             'from ued_test_helpers import launch_ros_params_args; '
+             'inline = pickle.load(open(sys.argv[2], "rb")); '
+             'argv, source = launch_ros_params_args([inline], sys.argv[3]); '
+             'print(source); print(argv[1])')
+    here = str(pathlib.Path(__file__).resolve().parents[1])
     for k, node in enumerate(_graph_nodes(tmp_path)):
         inline = node['parameters'][-1]
         (tmp_path / str(k)).mkdir()
-        argv, source = launch_ros_params_args([inline], tmp_path / str(k))
+        blob = tmp_path / f'{k}.pickle'
+        blob.write_bytes(pickle.dumps(inline))
+        out = subprocess.run([sys.executable, '-c', child, here, str(blob), str(tmp_path / str(k))],
+                             capture_output=True, text=True, timeout=120, check=True)
+        source, written = out.stdout.split()[-2:]
         assert source == 'launch_ros'
-        assert pathlib.Path(argv[1]).read_text() == _launch_ros_file(tmp_path, inline).read_text()
+        assert pathlib.Path(written).read_text() == _launch_ros_file(tmp_path, inline).read_text()
 
 
 def test_launch_ros_params_files_read(tmp_path):
