@@ -35,7 +35,12 @@ def _train(ros_env, run, env, steps, *extra):
     out = subprocess.run(
         [sys.executable, '-m', 'ued_ros.cli.main', 'train', '--env', env, '--algo', 'sfl',
          '--steps', str(steps), '--scale', 'smoke', '--composed', '--no-record',
-         '--run-dir', str(run), *extra],
+         '--run-dir', str(run),
+         # rho = 1: every training episode after the first rebuild replays a buffer level. At
+         # rho 0.5 a HalfCheetah run has room for one or two 200-step episodes after the rebuild,
+         # and drawing no replay among them (p = 1/4 to 1/2) failed the replay assertion below;
+         # the rho mix itself is tested over many draws in test/unit/test_teachers_sfl.py.
+         '--set', 'teacher.algo_config.buffer_prob=1.0', *extra],
         env=ros_env, capture_output=True, text=True, timeout=400)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     return out

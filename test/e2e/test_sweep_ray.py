@@ -187,11 +187,17 @@ def _wait(pred, timeout, proc, what, lines=None):
         ':\n' + ''.join(lines)[-4000:] if lines is not None else ''))
 
 
+SMOKE_STEPS = 3000
+"""Steps of each smoke-sweep run: the Ctrl-C must land after both runs' first checkpoint (step
+400) and before either finishes; at 1000 steps an unloaded machine finished a run (~34 s) before
+the slower node's first checkpoint, and the rerun found it done."""
+
+
 def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     lab, out = cluster['lab'], tmp_path / 'sweep'
     names = [f'{ENV}_dr_s0', f'{ENV}_dr_s1']
     t0 = time.monotonic()
-    driver = subprocess.Popen(_sweep_argv(cluster, out, 'dr', 1000, '--seeds', '0,1'),
+    driver = subprocess.Popen(_sweep_argv(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1'),
                               env=cluster['env'], stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     try:
@@ -221,7 +227,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     assert first['backend']['name'] == 'ray' and first['storage'] == 'shared'
 
     # The rerun resumes both runs from their checkpoints and finishes them.
-    proc = _sweep(cluster, out, 'dr', 1000, '--seeds', '0,1')
+    proc = _sweep(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1')
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
     assert '(0 already finished)' in log and log.count(' done  ') == 2, log
@@ -233,7 +239,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
         assert placed[n]['resumed_from'] >= 400, placed  # the smoke preset saves every 400
         assert placed[n]['trained'] and placed[n]['attempt'] == 1
         steps = _steps(out / 'runs' / n)
-        assert steps == sorted(set(steps)) and steps[-1] <= 1000, steps
+        assert steps == sorted(set(steps)) and steps[-1] <= SMOKE_STEPS, steps
         assert json.loads((out / 'runs' / n / 'run.json').read_text())['resumes'] == 1
     assert {r['status'] for r in sweep['runs']} == {'done'}
     # The driver checked every run's records (ued-ros check), as a local sweep does.
@@ -249,7 +255,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     assert 'transfer evaluation of' not in text  # evaluated on the nodes already
 
     # Nothing left to do: no task is submitted.
-    proc = _sweep(cluster, out, 'dr', 1000, '--seeds', '0,1', '--no-report')
+    proc = _sweep(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1', '--no-report')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '(2 already finished)' in proc.stdout and ' done  ' not in proc.stdout
 
