@@ -21,7 +21,9 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 CASES = {  # env, outcome (auto: survival for Hopper, threshold for HalfCheetah), steps
     'survival': ('Hopper-v5', 'auto', 1100),
-    'threshold': ('HalfCheetah-v5', 'auto', 1300),
+    # HalfCheetah never terminates: 200-step episodes. T = 600 leaves three training episodes
+    # after the round (the first may have been assigned before the buffer was built).
+    'threshold': ('HalfCheetah-v5', 'auto', 1700),
     'variance': ('InvertedPendulum-v5', 'variance', 1000),
 }
 
@@ -36,10 +38,10 @@ def _train(ros_env, run, env, steps, *extra):
         [sys.executable, '-m', 'ued_ros.cli.main', 'train', '--env', env, '--algo', 'sfl',
          '--steps', str(steps), '--scale', 'smoke', '--composed', '--no-record',
          '--run-dir', str(run),
-         # rho = 1: every training episode after the first rebuild replays a buffer level. At
-         # rho 0.5 a HalfCheetah run has room for one or two 200-step episodes after the rebuild,
-         # and drawing no replay among them (p = 1/4 to 1/2) failed the replay assertion below;
-         # the rho mix itself is tested over many draws in test/unit/test_teachers_sfl.py.
+         # rho = 1: every training episode assigned after a rebuild replays a buffer level, so
+         # the replay assertion below does not hang on a coin (at rho 0.5 a short HalfCheetah run
+         # drew no replay); the rho mix itself is tested over many draws in
+         # test/unit/test_teachers_sfl.py.
          '--set', 'teacher.algo_config.buffer_prob=1.0', *extra],
         env=ros_env, capture_output=True, text=True, timeout=400)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -76,6 +78,8 @@ def test_sfl_trains_with_each_outcome_rule(ros_env, tmp_path, rule):
     env, outcome, steps = CASES[rule]
     run = tmp_path / rule
     extra = [] if outcome == 'auto' else ['--set', f'teacher.algo_config.outcome={outcome}']
+    if rule == 'threshold':
+        extra += ['--set', 'teacher.algo_config.rebuild_every=600']
     _train(ros_env, run, env, steps, *extra)
     params = yaml.safe_load((run / 'params.yaml').read_text())
     [sim] = [v['ros__parameters'] for k, v in params.items() if k.endswith('simulator')]

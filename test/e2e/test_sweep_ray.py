@@ -146,7 +146,7 @@ def _sweep_argv(c, out, algos, steps, *extra):
     return [*c['lab'].exec_prefix(0), sys.executable, '-m', 'ued_ros.cli.sweep', '--scale',
             'smoke', '--algos', algos, '--envs', ENV, '--steps', str(steps), '--out', str(out),
             '--backend', 'ray', '--address', c['address'], '--domain-base', '141',
-            '--eval-episodes', '2', '--summary-period', '3', '--run-timeout', '400', *extra]
+            '--eval-episodes', '2', '--summary-period', '3', '--run-timeout', '900', *extra]
 
 
 def _sweep(c, out, algos, steps, *extra, timeout=600):
@@ -187,17 +187,18 @@ def _wait(pred, timeout, proc, what, lines=None):
         ':\n' + ''.join(lines)[-4000:] if lines is not None else ''))
 
 
-SMOKE_STEPS = 3000
-"""Steps of each smoke-sweep run: the Ctrl-C must land after both runs' first checkpoint (step
-400) and before either finishes; at 1000 steps an unloaded machine finished a run (~34 s) before
-the slower node's first checkpoint, and the rerun found it done."""
+RUN_STEPS = 10_000
+"""Steps of each run of the smoke and node-loss sweeps: the Ctrl-C (or the node loss) must land
+after a run's first checkpoint (step 400) and before it finishes. At 1000 and 3000 steps an
+unloaded machine finished a run (3000 steps in 22 s) before the other node's task had started
+(Ray's worker start-up is 12-20 s) or before the kill, and the rerun found the runs done."""
 
 
 def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     lab, out = cluster['lab'], tmp_path / 'sweep'
     names = [f'{ENV}_dr_s0', f'{ENV}_dr_s1']
     t0 = time.monotonic()
-    driver = subprocess.Popen(_sweep_argv(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1'),
+    driver = subprocess.Popen(_sweep_argv(cluster, out, 'dr', RUN_STEPS, '--seeds', '0,1'),
                               env=cluster['env'], stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     try:
@@ -227,7 +228,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     assert first['backend']['name'] == 'ray' and first['storage'] == 'shared'
 
     # The rerun resumes both runs from their checkpoints and finishes them.
-    proc = _sweep(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1')
+    proc = _sweep(cluster, out, 'dr', RUN_STEPS, '--seeds', '0,1')
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
     assert '(0 already finished)' in log and log.count(' done  ') == 2, log
@@ -239,7 +240,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
         assert placed[n]['resumed_from'] >= 400, placed  # the smoke preset saves every 400
         assert placed[n]['trained'] and placed[n]['attempt'] == 1
         steps = _steps(out / 'runs' / n)
-        assert steps == sorted(set(steps)) and steps[-1] <= SMOKE_STEPS, steps
+        assert steps == sorted(set(steps)) and steps[-1] <= RUN_STEPS, steps
         assert json.loads((out / 'runs' / n / 'run.json').read_text())['resumes'] == 1
     assert {r['status'] for r in sweep['runs']} == {'done'}
     # The driver checked every run's records (ued-ros check), as a local sweep does.
@@ -255,7 +256,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     assert 'transfer evaluation of' not in text  # evaluated on the nodes already
 
     # Nothing left to do: no task is submitted.
-    proc = _sweep(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1', '--no-report')
+    proc = _sweep(cluster, out, 'dr', RUN_STEPS, '--seeds', '0,1', '--no-report')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '(2 already finished)' in proc.stdout and ' done  ' not in proc.stdout
 
@@ -279,7 +280,7 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
     scratch = tmp_path / 'scratch'
     names = {f'{ENV}_dr_s0', f'{ENV}_plr_robust_s0'}
     driver = subprocess.Popen(
-        _sweep_argv(cluster, out, 'dr,plr_robust', 1000, '--storage', 'none', '--scratch',
+        _sweep_argv(cluster, out, 'dr,plr_robust', RUN_STEPS, '--storage', 'none', '--scratch',
                     str(scratch)), env=cluster['env'], stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     lines = []
@@ -325,10 +326,10 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
     for n in names:
         run = out / 'runs' / n
         steps = _steps(run)
-        assert steps == sorted(set(steps)) and steps[-1] <= 1000, (n, steps)
+        assert steps == sorted(set(steps)) and steps[-1] <= RUN_STEPS, (n, steps)
         assert json.loads((run / 'status.json').read_text())['exit_code'] == 0
         transfer = json.loads((run / 'transfer.json').read_text())
-        assert transfer['checkpoint_steps'] >= 1000
+        assert transfer['checkpoint_steps'] >= RUN_STEPS
         assert str(scratch) not in (run / 'params.yaml').read_text()  # paths rewritten
     assert json.loads((out / 'runs' / run_dir.name / 'run.json').read_text())['resumes'] == 1
     text, manifest, rows = _report(cluster, out)
