@@ -21,9 +21,10 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 CASES = {  # env, outcome (auto: survival for Hopper, threshold for HalfCheetah), steps
     'survival': ('Hopper-v5', 'auto', 1100),
-    # HalfCheetah never terminates: 200-step episodes. T = 600 leaves three training episodes
-    # after the round (the first may have been assigned before the buffer was built).
-    'threshold': ('HalfCheetah-v5', 'auto', 1700),
+    # HalfCheetah never terminates: 200-step episodes. The teacher assigns a slot's levels two
+    # episodes ahead, so the two episodes after a round were assigned before its buffer was
+    # built; with T = 600 the next two (steps 1900-2300) replay it before round 2 begins.
+    'threshold': ('HalfCheetah-v5', 'auto', 2300),
     'variance': ('InvertedPendulum-v5', 'variance', 1000),
 }
 
