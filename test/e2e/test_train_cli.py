@@ -169,7 +169,8 @@ def test_complete_bad_input_suite(ros_env, tmp_path):
         (['--run-dir', fresh, '--params-file', f'{f}/unknown_node.yaml'],
          "unknown_node.yaml': node key '/**/polcy' matches no ued_ros node"),
         (['--run-dir', fresh, '--params-file', f'{f}/no_ros_parameters.yaml'],
-         "no_ros_parameters.yaml', node '/**/teacher': expected exactly one key"),
+         # rcl's rule: a key under a node name that is not ros__parameters is a namespace level
+         "no_ros_parameters.yaml' (line 2): node '/**/teacher/algo': expected exactly one key"),
         (['--run-dir', fresh, '--params-file', f'{f}/missing.yaml'], "missing.yaml' does not"),
         (['--run-dir', fresh, '--num-envs', '0'], '--num-envs must be >= 1'),
         (['--run-dir', fresh, '--env', 'Hopper-v5', '--max-restarts', '-1'],
