@@ -170,7 +170,9 @@ def test_simulator_restart_keeps_episode_keys_unique(ros_env, tmp_path, procs, f
 def test_faulted_run_of_two_simulators_checks_clean(ros_env, tmp_path, procs, fault_rng):
     """One of K = 2 simulators and the teacher SIGKILLed, a manual level set: check agrees."""
     run = tmp_path / 'faulted'
-    args = ['--env', 'InvertedPendulum-v5', '--algo', 'plr', '--steps', '2400', '--scale',
+    # 6000 steps: on an unloaded machine a 2400-step run ended before the restarted simulator 1
+    # finished an episode of its new generation.
+    args = ['--env', 'InvertedPendulum-v5', '--algo', 'plr', '--steps', '6000', '--scale',
             'smoke', '--simulators', '2', '--num-envs', '2', '--run-dir', str(run),
             '--set', 'recorder.flush_every_s=0.5', '--set', 'policy.state_timeout_s=2.0',
             '--set', 'curriculum.heartbeat_timeout_s=3.0',
