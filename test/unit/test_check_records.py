@@ -123,3 +123,20 @@ def test_restarts_seen_across_resumed_sessions(tmp_path):
     # status.json (the last session) says none; the directory shows them
     assert rec.restarts == {'teacher': 2, 'recorder': 1, 'protagonist/policy': 1,
                             'protagonist/simulator': 1}
+
+
+def test_a_displaced_assignment_the_teacher_never_saw():
+    # Episode 2 ran the manual level while the teacher was down: no "ran" row, no "dropped" row.
+    rec = _good()
+    rec.teacher_levels = [r for r in rec.teacher_levels
+                          if not (r['episode_index'] == '2' and r['status'] != 'assigned')]
+    rec.teacher_events = [e for e in rec.teacher_events if e['kind'] not in ('dropped',
+                                                                             'manual_ignored')]
+    rec.bag_events = copy.deepcopy(rec.teacher_events)
+    rec.restarts = {'teacher': 1}
+    report = check_records(rec)
+    assert not any('not recorded as dropped' in p for p in report.problems), report.problems
+    assert any('unseen by the teacher' in n and 'assigned 3, ran ' + str(2**61 + 1) in n
+               and 'explained: the teacher was restarted' in n for n in report.notes), report.notes
+    rec.restarts = {}  # with no teacher restart the same records disagree
+    assert any('unseen by the teacher' in p for p in check_records(rec).problems)

@@ -165,7 +165,7 @@ def check_records(rec: RunRecords) -> CheckReport:
             rows = rec.episodes.get(role, [])
             ran = {k: v for (r, k), v in levels.items() if r == role}
             csv_keys = {_key(r): r for r in rows}
-            missing, wrong, undropped = [], [], []
+            missing, wrong, undropped, unseen = [], [], [], []
             for key, row in csv_keys.items():
                 got = [x for x in ran.get(key, []) if x.get('status') == 'ran']
                 if not got:
@@ -182,8 +182,11 @@ def check_records(rec: RunRecords) -> CheckReport:
                 if key in csv_keys and assigned:
                     ran_id = str(csv_keys[key].get('level_id'))
                     if str(assigned[0].get('level_id')) != ran_id and not dropped:
-                        undropped.append((key, f'assigned {assigned[0].get("level_id")}, ran '
-                                               f'{ran_id}'))
+                        # No "ran" row: the teacher never saw this episode's result (it was
+                        # down), so it could not record the assignment as dropped either.
+                        seen = any(x.get('status') == 'ran' for x in group)
+                        (undropped if seen else unseen).append(
+                            (key, f'assigned {assigned[0].get("level_id")}, ran {ran_id}'))
                     if str(assigned[0].get('level_id')) == ran_id and dropped:
                         wrong.append((key, f'level {ran_id} ran but is recorded as dropped'))
             extra = [k for k, g in ran.items() if k not in csv_keys
@@ -191,6 +194,10 @@ def check_records(rec: RunRecords) -> CheckReport:
             gap(f'{role}: episodes in episodes.csv without a "ran" row in teacher_levels.csv',
                 missing, teacher_down, 'the teacher was restarted (results published while '
                 'it was down never reached it)')
+            gap(f'{role}: assignments whose episode ran another level, unseen by the teacher '
+                '(no "ran" row), not recorded as dropped', unseen, teacher_down,
+                'the teacher was restarted (it never saw these episodes, so it could not '
+                'record their assignments as dropped)')
             gap(f'{role}: "ran" rows of teacher_levels.csv without their episode in '
                 'episodes.csv', extra, restarted(f'{role}/policy'),
                 'the policy was restarted (a resumed policy cuts its episodes.csv back)')
