@@ -314,11 +314,6 @@ def test_per_task_overhead_against_a_local_sweep_of_the_same_runs(cluster, tmp_p
     print('overhead:', json.dumps(figures))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'known defect, open: after the node loss with --storage none the retried run resumes from '
-    'its checkpoint, but teacher_levels.csv keeps "ran" rows of the lost attempt past that '
-    'checkpoint with no episode in episodes.csv, so ued-ros check (run by the sweep) marks the '
-    'run FAILED; the retry and resume themselves work (seen: resumed from step 400)'))
 def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tmp_path):
     lab, out = cluster['lab'], tmp_path / 'lost'
     scratch = tmp_path / 'scratch'
@@ -336,9 +331,11 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
                                                'a run on the worker node', lines))))
         assert not str(run_dir).startswith(str(out))  # --storage none: node-local scratch
         # The driver's progress line says the worker run's first checkpoint reached it.
-        saved = f'{run_dir.name} @{WORKER} '
-        _wait(lambda: any(saved in ln and 'at the driver]' in ln for ln in lines), 300,
-              driver, 'a checkpoint of the worker run at the driver', lines)
+        # A policy checkpoint (step >= 400; -1 is a teacher checkpoint only).
+        saved = re.compile(re.escape(f'{run_dir.name} @{WORKER} ') + r'\S+ \[checkpoint '
+                           r'([1-9]\d{2,}) at the driver\]')
+        _wait(lambda: any(saved.search(ln) for ln in lines), 300,
+              driver, 'a policy checkpoint of the worker run at the driver', lines)
         killed = _kill_all(lab, 1)
         lost_at = time.monotonic()
         driver.wait(timeout=600)
@@ -355,7 +352,7 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
     lost = placed[run_dir.name]
     other = placed[(names - {run_dir.name}).pop()]
     assert lost['attempts'] == [WORKER, HEAD] and lost['attempt'] == 2, placed
-    assert lost['resumed_from'] >= 400, (placed, log[-5000:])
+    assert (lost['resumed_from'] or 0) >= 400, (placed, sweep['runs'], log[-5000:])
     assert other['attempts'] == [HEAD] and other['resumed_from'] is None, placed
     assert log.count(' done  ') == 2 and 'FAILED' not in log, log
     # The driver checked each run's records on the copy it wrote (no bag: the CSV logs).

@@ -140,3 +140,17 @@ def test_a_displaced_assignment_the_teacher_never_saw():
                and 'explained: the teacher was restarted' in n for n in report.notes), report.notes
     rec.restarts = {}  # with no teacher restart the same records disagree
     assert any('unseen by the teacher' in p for p in check_records(rec).problems)
+
+
+def test_restarts_seen_in_a_composed_run(tmp_path):
+    """A composed run (one process, --composed) logs every node to proc/composed.log."""
+    from ued_ros.analysis.check import restarts_seen
+
+    (tmp_path / 'proc').mkdir()
+    (tmp_path / 'proc' / 'composed.log').write_text(
+        '[INFO] [1.0] [ued.run_1.protagonist.policy]: resumed from /r/p.pt at step 400\n'
+        '[INFO] [1.1] [ued.run_1.antagonist.policy]: SAC on Hopper-v5 (antagonist)\n'
+        '[INFO] [1.2] [ued.run_1.teacher]: resumed teacher from /r/t.pt (9 episodes observed)\n'
+        '[INFO] [2.0] [ued.run_1.protagonist.policy]: resumed from /r/p.pt at step 800\n')
+    seen = restarts_seen(tmp_path, {'protagonist': [], 'antagonist': []})
+    assert seen == {'teacher': 1, 'protagonist/policy': 2}

@@ -104,3 +104,27 @@ def test_robot_reset_numbers_from_0_in_a_new_generation():
         assert len(set(keys)) == 4  # the episode key never repeats
     finally:
         r.close()
+
+
+def test_a_request_read_after_its_episode_reported_is_stale():
+    """A slot runs in order: its episode (G, 5) reported makes (G, <=5) stale, (G, 6) not."""
+    log = _log()
+    assert not log.reported('protagonist', 0, G, 0)
+    log.ran('protagonist', 0, G, 5, 70, 'new', True, V, 1.0)
+    assert log.reported('protagonist', 0, G, 5) and log.reported('protagonist', 0, G, 3)
+    assert not log.reported('protagonist', 0, G, 6)
+    assert not log.reported('protagonist', 1, G, 5)  # another slot
+    assert not log.reported('antagonist', 0, G, 5)  # another role
+    assert not log.reported('protagonist', 0, G + 1, 0)  # the slot's simulator restarted
+    log.ran('protagonist', 0, G + 1, 0, 71, 'new', True, V, 1.0)
+    assert log.reported('protagonist', 0, G, 9)  # an older generation ended
+
+
+def test_restore_remembers_what_was_reported():
+    rows = [{'role': 'protagonist', 'slot': '2', 'generation': str(G), 'episode_index': '4',
+             'status': 'ran', 'level_id': '9'},
+            {'role': 'protagonist', 'slot': '2', 'generation': str(G), 'episode_index': '5',
+             'status': 'assigned', 'level_id': '10'}]
+    log = _log()
+    assert log.restore(rows) == 1
+    assert log.reported('protagonist', 2, G, 4) and not log.reported('protagonist', 2, G, 5)

@@ -30,6 +30,7 @@ import csv
 import json
 import math
 import pathlib
+import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
@@ -349,9 +350,17 @@ def restarts_seen(run: pathlib.Path, episodes: 'dict[str, list[dict]]') -> dict[
         except OSError:
             return 0
 
-    seen['teacher'] = count(run / 'proc' / 'teacher.log', 'resumed teacher from')
+    try:  # a composed run (--composed, the smoke scale): every node logs to one file
+        composed = (run / 'proc' / 'composed.log').read_text(errors='replace')
+    except OSError:
+        composed = ''
+    seen['teacher'] = (count(run / 'proc' / 'teacher.log', 'resumed teacher from')
+                       + composed.count('resumed teacher from'))
     for role, rows in episodes.items():
-        seen[f'{role}/policy'] = count(run / 'proc' / f'{role}_policy.log', 'resumed from')
+        # composed.log lines name their node: '[<namespace>.<role>.policy]: resumed from ...'
+        mark = re.compile(r'[.\[]' + re.escape(role) + r'\.policy\]: resumed from ')
+        seen[f'{role}/policy'] = (count(run / 'proc' / f'{role}_policy.log', 'resumed from')
+                                  + len(mark.findall(composed)))
         gens = collections.defaultdict(set)
         for r in rows:
             gens[r.get('simulator', '0')].add(r.get('generation', ''))

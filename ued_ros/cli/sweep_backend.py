@@ -573,11 +573,15 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
             result['note'] = 'trained by an earlier attempt'
             result['returncode'] = 0
         else:
-            if (run_dir / 'run.json').is_file() and (run_dir / 'params.yaml').is_file() and \
-                    not _mismatch(run_dir, scale, task['env'], task['algo'], task['seed'], argv):
+            why_not = ([] if (run_dir / 'params.yaml').is_file() else ['no params.yaml']) + \
+                _mismatch(run_dir, scale, task['env'], task['algo'], task['seed'], argv)
+            if run_dir.exists() and not why_not:
                 result['resumed_from'] = max(0, _checkpoint_step(run_dir))
                 argv = resume_argv(argv)
             elif run_dir.exists():
+                # Said in the result: a retry that trains again from step 0 is not silent.
+                result['note'] = (f'the earlier attempt\'s run directory was not resumed '
+                                  f'({"; ".join(why_not)}): trained from step 0')
                 shutil.rmtree(run_dir)
             result['trained'] = True
             t_train = time.time()

@@ -65,6 +65,8 @@ class LevelLog:
         self._pending: dict[tuple[str, int], OrderedDict] = {}
         # keys (role, slot, generation, episode_index) of assignments restored from the log
         self._restored: set[tuple] = set()
+        # (role, slot) -> the latest (generation, episode_index) whose result came
+        self._latest: dict[tuple[str, int], tuple[int, int]] = {}
 
     def _row(self, status: str, role: str, slot: int, generation: int, episode_index: int,
              level_id: int, origin: str, learn: bool, values: Mapping[str, float],
@@ -117,7 +119,23 @@ class LevelLog:
             out.append(dict(mine, time=self.clock(), status='dropped', reason=why))
         out.append(self._row('ran', role, slot, generation, episode_index, level_id, origin,
                              learn, values, ret=episode_return, reason=reason))
+        self._saw(role, slot, generation, episode_index)
         return out
+
+    def _saw(self, role: str, slot: int, generation: int, episode_index: int) -> None:
+        key = (int(generation), int(episode_index))
+        if key > self._latest.get((role, int(slot)), (-1, -1)):
+            self._latest[(role, int(slot))] = key
+
+    def reported(self, role: str, slot: int, generation: int, episode_index: int) -> bool:
+        """Whether the episode's result (or a later one of its slot) already came.
+
+        A slot runs its episodes in order, so a request for such an episode is stale: it was
+        published before the episode ran (a repeated request, or one the teacher read after
+        the result) and an assignment for it now could never run. The teacher ignores it.
+        """
+        return (int(generation), int(episode_index)) <= self._latest.get(
+            (role, int(slot)), (-1, -1))
 
     def restore(self, rows: Iterable[Mapping[str, str]]) -> int:
         """Rebuild the waiting assignments from an existing log (a resumed teacher).
@@ -135,6 +153,8 @@ class LevelLog:
                 assigned.append((key, dict(r)))
             elif r.get('status') in ('ran', 'dropped'):
                 settled.add(key)
+                if r.get('status') == 'ran':
+                    self._saw(*key)
         for key, row in assigned:
             if key not in settled:
                 waiting = self._pending.setdefault(key[:2], OrderedDict())

@@ -147,7 +147,7 @@ class TeacherNode(Node):
         self._episodes_since_ckpt = 0
         self._dirty = False  # nothing to save before the first request or result
         self.counters = {'requests': 0, 'proposals': 0, 'results': 0, 'ignored_faults': 0,
-                         'ignored_manual': 0}
+                         'ignored_manual': 0, 'stale_requests': 0}
         self.create_timer(self.stats_period, self._publish_state)
         self.get_logger().info(
             f'algo {self.algo} on {self.env_id} ({", ".join(self.space.varied)}); roles '
@@ -173,6 +173,11 @@ class TeacherNode(Node):
                 return
         key = (msg.role, int(msg.slot), int(msg.generation), int(msg.episode_index))
         answer = self._answers.get(key)
+        if answer is None and self.level_log.reported(*key):
+            # Stale: the episode already ran and reported (the request was repeated, or read
+            # after the result); an assignment now could never run (core.level_log).
+            self.counters['stale_requests'] += 1
+            return
         if answer is None:
             proposal = self.teacher.propose(msg.role, int(msg.slot))
             self.counters['proposals'] += 1
