@@ -22,11 +22,15 @@ __all__ = ['SlotLevel', 'EpisodeEnd', 'StepResult', 'LevelEnv', 'EnvSlots', 'mak
            'flag_faults', 'split_slots']
 
 
-def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None, obs_mode: str = 'full'):
+def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None, obs_mode: str = 'full',
+                 env_options: tuple = ()):
     """``gymnasium.make`` with an optional shorter time limit; errors name the env id.
 
     ``obs_mode`` 'proprioceptive' passes Gymnasium's options that leave out what a robot cannot
     measure (:func:`ued_ros.core.obs_rules.gym_kwargs`); 'full' is the env's default.
+    ``env_options`` (checked by :func:`ued_ros.core.env_options.parse_env_options`: the model's
+    ``xml_file``, reward and termination options) go to the env's constructor; a model the
+    env's code cannot run raises :class:`~ued_ros.core.errors.ConfigError` naming the file.
     """
     import gymnasium as gym
 
@@ -40,7 +44,18 @@ def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None, obs_mode: 
     kwargs: dict = dict(gym_kwargs(env_id, obs_mode))
     if max_episode_steps:
         kwargs['max_episode_steps'] = int(max_episode_steps)
-    return gym.make(env_id, **kwargs)
+    if not env_options:
+        return gym.make(env_id, **kwargs)
+    options = dict(env_options)
+    try:
+        return gym.make(env_id, **kwargs, **options)
+    except Exception as exc:  # noqa: BLE001 - MuJoCo's compiler and the env's code: any error
+        from ued_ros.core.errors import ConfigError
+
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f'{env_id} with env options {options} does not load '
+                          f'({type(exc).__name__}: {reason[:300]}); allowed: an MJCF model and '
+                          f'options that {env_id} runs') from None
 
 
 class LevelEnv:
@@ -48,16 +63,26 @@ class LevelEnv:
 
     def __init__(self, env_id: str, space: 'LevelSpace | None' = None,
                  max_episode_steps: 'int | None' = None, obs_mode: str = 'full',
-                 noise_seed: int = 0, obs_noise: bool = True):
+                 noise_seed: int = 0, obs_noise: bool = True,
+                 env_options: 'tuple | None' = None):
         """Create the env and capture the model's default physical parameters.
 
         ``noise_seed`` seeds the signal chain until a seeded :meth:`reset`; ``obs_noise``
         False leaves the returned observations unnoised (the robot stand-in noises its
-        sensor readings itself, with the same std).
+        sensor readings itself, with the same std). ``env_options`` None: the space's
+        (:attr:`LevelSpace.env_options`, the model the space was read from).
         """
-        self.space = space or level_space(env_id)
+        if env_options is None:
+            env_options = space.env_options if space is not None else ()
+        self.space = space or level_space(env_id, env_options=env_options)
+        if tuple(env_options) != self.space.env_options:
+            from ued_ros.core.errors import ConfigError
+
+            raise ConfigError(f'{env_id}: env options {list(env_options)} differ from the level '
+                              f'space\'s {list(self.space.env_options)}; allowed: the same')
+        self.env_options = tuple(env_options)
         self.obs_mode = obs_mode
-        self.env = make_gym_env(env_id, max_episode_steps, obs_mode)
+        self.env = make_gym_env(env_id, max_episode_steps, obs_mode, self.env_options)
         self.model = self.env.unwrapped.model
         self.data = self.env.unwrapped.data
         # A live view of the warning counters (the field lookup itself costs ~0.5 us a step).
@@ -283,12 +308,16 @@ class EnvSlots:
 
     def __init__(self, env_id: str, num_envs: int = 1, seed: int = 0,
                  space: 'LevelSpace | None' = None, max_episode_steps: 'int | None' = None,
-                 obs_mode: str = 'full'):
-        """Create the slots; every slot starts on the default level until one is set."""
+                 obs_mode: str = 'full', env_options: 'tuple | None' = None):
+        """Create the slots; every slot starts on the default level until one is set.
+
+        ``env_options`` None: the space's (:attr:`LevelSpace.env_options`)."""
         if num_envs < 1:
             raise ValueError(f'num_envs must be >= 1; got {num_envs}')
         self.env_id = env_id
-        self.space = space or level_space(env_id)
+        if env_options is None:
+            env_options = space.env_options if space is not None else ()
+        self.space = space or level_space(env_id, env_options=env_options)
         self.envs = [LevelEnv(env_id, self.space, max_episode_steps, obs_mode,
                               noise_seed=seed + i)
                      for i in range(num_envs)]

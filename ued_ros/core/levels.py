@@ -61,6 +61,7 @@ integer grid through :meth:`ParamSpec.from_unit`, the one place that rounds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence
@@ -360,6 +361,10 @@ class LevelSpace:
     env_id: str
     params: tuple[ParamSpec, ...]
     varied: tuple[str, ...]
+    env_options: tuple = ()
+    """The env options (:mod:`ued_ros.core.env_options`: the model ``xml_file``, reward and
+    termination options) of the model this space was read from; () = the env's defaults.
+    Every env built for this space (:class:`ued_ros.core.envs.LevelEnv`) is built with them."""
 
     def __post_init__(self) -> None:
         """Check that the varied names are exposed parameters."""
@@ -520,17 +525,22 @@ class LevelSpace:
         return dataclasses.replace(self, varied=tuple(varied))
 
 
-def _read_model_defaults(env_id: str) -> tuple[ParamSpec, ...]:
-    import gymnasium as gym
+def _read_model_defaults(env_id: str, env_options: tuple = (),
+                         gravity: bool = True) -> tuple[ParamSpec, ...]:
+    """Level parameters of the model ``env_id`` loads under ``env_options``: gravity (unless
+    ``gravity`` is False) and the fluid defaults read from ``model.opt``, friction where the
+    model has contacts, damping where a dof is damped."""
+    from ued_ros.core.envs import make_gym_env
 
-    env = gym.make(env_id)
+    env = make_gym_env(env_id, env_options=env_options)
     try:
         model = env.unwrapped.model
     except AttributeError:
         env.close()
         raise UnknownNameError('MuJoCo environment', env_id, sorted(KNOWN_ENVS)) from None
     g = float(np.linalg.norm(model.opt.gravity))
-    specs = [_gravity(g), _gear()]
+    specs = [_gravity(g)] if gravity and g > 0 else []
+    specs.append(_gear())
     if model.opt.viscosity > 0:
         specs.append(_viscosity(float(model.opt.viscosity)))
     if model.opt.density > 0:
@@ -540,6 +550,25 @@ def _read_model_defaults(env_id: str) -> tuple[ParamSpec, ...]:
     damped = bool((model.dof_damping > 0).any())
     env.close()
     return tuple(specs) + _sim2real(contacts, damped)
+
+
+@functools.lru_cache(maxsize=64)
+def _model_space(env_id: str, env_options: tuple) -> tuple[tuple[ParamSpec, ...],
+                                                            tuple[str, ...]]:
+    """Parameters and default varied names of ``env_id`` with ``env_options`` (read once).
+
+    A paper env keeps its parameter layout (Swimmer: no gravity) and its varied defaults, with
+    the defaults of the loaded model; a varied default the model lacks (a fluid parameter of a
+    model without a medium) falls back to gravity and gear_scale.
+    """
+    known = KNOWN_ENVS.get(env_id)
+    gravity = known is None or any(p.name == 'gravity' for p in known[0])
+    params = _read_model_defaults(env_id, env_options, gravity)
+    names = {p.name for p in params}
+    varied = known[1] if known else ('gravity', 'gear_scale')
+    if not all(n in names for n in varied):
+        varied = tuple(n for n in ('gravity', 'viscosity', 'gear_scale') if n in names)[:2]
+    return params, varied
 
 
 def resolve_varied(names: Iterable[str], params: Sequence[ParamSpec],
@@ -563,16 +592,30 @@ def resolve_varied(names: Iterable[str], params: Sequence[ParamSpec],
     return tuple(out)
 
 
-def level_space(env_id: str, varied: 'Iterable[str] | None' = None) -> LevelSpace:
-    """The level space of ``env_id``.
+def level_space(env_id: str, varied: 'Iterable[str] | None' = None,
+                env_options: 'tuple | None' = None) -> LevelSpace:
+    """The level space of ``env_id`` (with ``env_options``: of the model they load).
 
     The six environments of the paper are defined above. Any other Gymnasium MuJoCo
     environment (e.g. ``InvertedPendulum-v5``) gets gravity and gear_scale (plus viscosity and
     density where the model has a medium), with defaults read from its model, and the
     sim-to-real parameters (friction only where the model has contacts, damping only where a
     dof is damped). ``varied`` may name presets (:data:`VARY_PRESETS`, ``paper``).
+
+    ``env_options`` (:func:`ued_ros.core.env_options.parse_env_options`; e.g. the user's own
+    ``xml_file``): every default is read from the model they load (gravity from
+    ``model.opt.gravity``, Swimmer's viscosity and density, friction and damping present or
+    not); the scale factors are relative to that model's own gears, frictions, masses and
+    damping (:class:`ued_ros.core.envs.LevelEnv` captures them).
     """
-    if env_id in KNOWN_ENVS:
+    env_options = tuple(env_options or ())
+    if env_options:
+        import gymnasium as gym
+
+        if env_id not in gym.registry:
+            return level_space(env_id, varied)  # raises, listing the MuJoCo envs
+        params, default_varied = _model_space(env_id, env_options)
+    elif env_id in KNOWN_ENVS:
         params, default_varied = KNOWN_ENVS[env_id]
     else:
         import gymnasium as gym
@@ -584,7 +627,7 @@ def level_space(env_id: str, varied: 'Iterable[str] | None' = None) -> LevelSpac
         params = _read_model_defaults(env_id)
         default_varied = ('gravity', 'gear_scale')
     if varied is None:
-        return LevelSpace(env_id, params, default_varied)
+        return LevelSpace(env_id, params, default_varied, env_options)
     names = resolve_varied(varied, params, default_varied)
     have = {p.name for p in params}
     for name in names:
@@ -592,7 +635,7 @@ def level_space(env_id: str, varied: 'Iterable[str] | None' = None) -> LevelSpac
             raise UnknownNameError(
                 f'level parameter or preset of {env_id}', name,
                 [p.name for p in params] + ['paper', *VARY_PRESETS])
-    return LevelSpace(env_id, params, names)
+    return LevelSpace(env_id, params, names, env_options)
 
 
 def transfer_level(space: LevelSpace, k: int, swimmer_fluid: str = 'viscosity') -> Level:

@@ -114,6 +114,8 @@ class RobotInterface:
     dt: float
     """Control period (s): the env's ``dt`` (frame_skip x timestep)."""
     rule: ObsRule
+    env_options: tuple = ()
+    """The env options the interface was read under (the model ``xml_file``; () = default)."""
     actuated_qpos: 'np.ndarray | None' = None
     """qpos address of each actuator's joint (actuator order)."""
     actuated_low: 'np.ndarray | None' = None
@@ -180,17 +182,27 @@ class RobotInterface:
 
 
 @functools.lru_cache(maxsize=None)
-def robot_interface(env_id: str, obs_mode: str = 'full') -> RobotInterface:
+def robot_interface(env_id: str, obs_mode: str = 'full',
+                    env_options: tuple = ()) -> RobotInterface:
     """The :class:`RobotInterface` of ``env_id`` under ``obs_mode`` (built once, cached).
 
-    Raises :class:`DeployError` when the observation has terms a robot cannot measure (Ant and
-    Humanoid with ``obs_mode='full'``), naming them and the mode that leaves them out.
+    ``env_options`` (:func:`ued_ros.core.env_options.parse_env_options`): the model they load
+    (the user's ``xml_file``) gives the joints, addresses, gears, control and joint ranges and
+    ``dt`` (``frame_skip``); ``exclude_current_positions_from_observation=false`` keeps the
+    world position in the observation. Raises :class:`DeployError` when the observation has
+    terms a robot cannot measure (Ant and Humanoid with ``obs_mode='full'``), naming them and
+    the mode that leaves them out.
     """
+    import dataclasses
+
     import mujoco
 
     from ued_ros.core.envs import make_gym_env
 
     rule = _rule(env_id)
+    env_options = tuple(env_options)
+    if dict(env_options).get('exclude_current_positions_from_observation') is False:
+        rule = dataclasses.replace(rule, position_skip=0)
     kwargs = gym_kwargs(env_id, obs_mode)
     present = [term for option, term in rule.non_proprioceptive.items()
                if kwargs.get(option, True)]
@@ -199,7 +211,7 @@ def robot_interface(env_id: str, obs_mode: str = 'full') -> RobotInterface:
             f'{env_id} with obs_mode {obs_mode!r} observes {", ".join(present)}, which a robot '
             "does not measure; allowed: a policy trained with obs_mode 'proprioceptive' "
             "(ued-ros train --obs-mode proprioceptive)")
-    env = make_gym_env(env_id, obs_mode=obs_mode)
+    env = make_gym_env(env_id, obs_mode=obs_mode, env_options=env_options)
     try:
         m = env.unwrapped.model
         joints, qpos_adr, dof_adr = [], [], []
@@ -235,7 +247,7 @@ def robot_interface(env_id: str, obs_mode: str = 'full') -> RobotInterface:
             ctrl_low=m.actuator_ctrlrange[:, 0].astype(np.float64).copy(),
             ctrl_high=m.actuator_ctrlrange[:, 1].astype(np.float64).copy(),
             nq=int(m.nq), nv=int(m.nv), obs_dim=obs_dim, dt=float(env.unwrapped.dt), rule=rule,
-            actuated_qpos=np.array(act_qpos, np.int64),
+            env_options=env_options, actuated_qpos=np.array(act_qpos, np.int64),
             actuated_low=np.array(act_low, np.float64),
             actuated_high=np.array(act_high, np.float64))
     finally:
