@@ -272,7 +272,7 @@ def evaluate_grid(policy: Any, grid: Grid, episodes: int = DEFAULT_EPISODES,
     if policy.env_id != grid.env_id:
         raise CheckpointError(f'checkpoint {policy.checkpoint!r} is for {policy.env_id!r}; '
                               f'the grid is for {grid.env_id!r}')
-    space = level_space(grid.env_id)
+    space = level_space(grid.env_id, env_options=policy.env_options)
     levels = grid.levels(space)
     default = space.default_level()
     default_name = next((n for n, lv in levels.items() if lv == default), None)
@@ -403,13 +403,18 @@ def plan_job(target: 'str | os.PathLike[str]', role: str = PROTAGONIST,
     if not pathlib.Path(target).is_dir():
         m = re.fullmatch(r'policy_(.+)\.pt', ckpt.name)
         role = m.group(1) if m else role
-    env = None
+    env, options = None, []
     if run_dir is not None and pathlib.Path(target).is_dir():
         try:
-            env = json.loads((run_dir / 'run.json').read_text()).get('env')
+            info = json.loads((run_dir / 'run.json').read_text())
+            env, options = info.get('env'), info.get('env_options') or []
         except (OSError, ValueError):
             env = None
-    grid = plan_grid(level_space(str(env) if env else _checkpoint_env(ckpt)), params, points)
+    from ued_ros.core.env_options import parse_env_options
+
+    env = str(env) if env else _checkpoint_env(ckpt)
+    grid = plan_grid(level_space(env, env_options=parse_env_options(env, options)), params,
+                     points)
     if max_episode_steps is None and run_dir is not None:
         max_episode_steps = run_max_episode_steps(run_dir)
     if out is None:

@@ -33,7 +33,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ued_ros.core.errors import CheckpointError, LevelError, UnknownNameError
+from ued_ros.core.env_options import option_strings, parse_env_options
+from ued_ros.core.errors import CheckpointError, LevelError, UedError, UnknownNameError
 from ued_ros.core.evaluation import (DEFAULT_SEED, named_levels, parse_assignments,
                                      parse_level_spec, resolve_levels, sim2real_levels)
 from ued_ros.core.levels import Level, level_space
@@ -85,6 +86,10 @@ class LoadedPolicy:
     """Absolute path of the checkpoint file."""
     agent: Any
     """The rebuilt :class:`~ued_ros.core.sac.agent.SACAgent`."""
+    env_options: tuple = ()
+    """The env options it was trained with (its model ``xml_file``; () = the env's default)."""
+    model: 'dict[str, Any] | None' = None
+    """Record of the trained model as loaded now (name, sha256 of its files)."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic (mean) action for a raw observation."""
@@ -181,11 +186,14 @@ def load_policy(path: 'str | os.PathLike[str]') -> LoadedPolicy:
                      num_slots=num_slots)
     agent_state['replay'] = None
     agent.load_state_dict(agent_state)
+    from ued_ros.core.env_options import checkpoint_model
+
+    options, model = checkpoint_model(state, path, env_id, None, 'evaluated on')
     return LoadedPolicy(env_id=env_id, obs_mode=str(state.get('obs_mode', 'full')),
                         role=str(state.get('role', PROTAGONIST)),
                         steps=int(state.get('steps', 0)),
                         updates_run=int(state.get('updates_run', 0)), checkpoint=path,
-                        agent=agent)
+                        agent=agent, env_options=options, model=model)
 
 
 def _summary(returns: Sequence[float]) -> dict[str, float]:
@@ -203,7 +211,7 @@ def evaluate_policy(policy: LoadedPolicy, levels: Mapping[str, Level],
 
     if int(episodes) < 1:
         raise LevelError(f'episodes must be >= 1; got {episodes!r}')
-    space = level_space(policy.env_id)
+    space = level_space(policy.env_id, env_options=policy.env_options)
     env = LevelEnv(policy.env_id, space, max_episode_steps, policy.obs_mode)
     obs_dim = int(np.prod(env.observation_space.shape))
     if obs_dim != policy.agent.obs_dim:
@@ -232,6 +240,8 @@ def evaluate_policy(policy: LoadedPolicy, levels: Mapping[str, Level],
         'format': TRANSFER_FORMAT,
         'env': policy.env_id,
         'obs_mode': policy.obs_mode,
+        'env_options': option_strings(policy.env_options),
+        'model': policy.model,
         'role': policy.role,
         'checkpoint': policy.checkpoint,
         'checkpoint_steps': policy.steps,
@@ -297,8 +307,10 @@ def transfer_is_current(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONI
     if not computed_from(data, ckpt):
         return False
     try:
-        wanted = set(named_levels(level_space(str(data['env']))))
-    except (KeyError, LevelError):
+        env = str(data['env'])
+        wanted = set(named_levels(level_space(
+            env, env_options=parse_env_options(env, data.get('env_options') or ()))))
+    except (KeyError, UedError):
         return False
     return wanted <= set(data.get('levels', {}))
 
@@ -325,8 +337,8 @@ def evaluate_run(run_dir: 'str | os.PathLike[str]', role: str = PROTAGONIST,
     policy = load_policy(ckpt)
     if max_episode_steps is None:
         max_episode_steps = run_max_episode_steps(run)
-    result = evaluate_policy(policy, named_levels(level_space(policy.env_id)), episodes, seed,
-                             max_episode_steps)
+    result = evaluate_policy(policy, named_levels(level_space(
+        policy.env_id, env_options=policy.env_options)), episodes, seed, max_episode_steps)
     result.update(run_dir=str(run), algo=info.get('algo'), run_seed=info.get('seed'),
                   run_steps=info.get('steps'))
     if write:

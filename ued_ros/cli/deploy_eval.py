@@ -118,8 +118,9 @@ def run(args: argparse.Namespace, out=None) -> int:
     noises = parse_number_list(args.noise, '--noise', 0.0, 1e6)
     run_dir, ckpt = _resolve(args)
     policy = load_policy(ckpt)
-    iface = robot_interface(policy.env_id, policy.obs_mode)  # refuses non-deployable ones
-    space = level_space(policy.env_id)
+    # Refuses non-deployable ones; the model is the checkpoint's (load_policy checked its hash).
+    iface = robot_interface(policy.env_id, policy.obs_mode, policy.env_options)
+    space = level_space(policy.env_id, env_options=policy.env_options)
     assignments = parse_assignments(getattr(args, 'assignments', []), space)
     if args.levels:
         levels = {}
@@ -148,7 +149,10 @@ def run(args: argparse.Namespace, out=None) -> int:
         raise ConfigError(f'{str(ckpt)!r} is not inside a run directory: give --out FILE')
     cells = plan_cells(levels, latencies, noises)
     steps = limit or 1000
-    print(f'{policy.env_id} ({policy.obs_mode}) checkpoint at {policy.steps} steps: '
+    from ued_ros.core.env_options import describe_model, option_strings
+
+    print(f'{policy.env_id} ({policy.obs_mode}, model {describe_model(policy.model)}) '
+          f'checkpoint at {policy.steps} steps: '
           f'{len(cells)} cell(s) x {args.episodes} real-time episode(s) of up to {steps} steps '
           f'at {iface.rate_hz:g} Hz (<= {len(cells) * args.episodes * steps * iface.dt / 60:.1f}'
           ' min)', file=out, flush=True)
@@ -178,6 +182,7 @@ def run(args: argparse.Namespace, out=None) -> int:
         info = json.loads((run_dir / 'run.json').read_text())
     result = {
         'format': DEPLOY_EVAL_FORMAT, 'env': policy.env_id, 'obs_mode': policy.obs_mode,
+        'env_options': option_strings(policy.env_options), 'model': policy.model,
         'algo': info.get('algo'), 'run_seed': info.get('seed'), 'role': policy.role,
         'run_dir': str(run_dir) if run_dir else None, 'checkpoint': str(ckpt),
         'checkpoint_steps': policy.steps, 'episodes': args.episodes, 'eval_seed': args.seed,
@@ -224,8 +229,10 @@ class _DeployGraph:
         p, a = self.policy, self.args
         env_p = [f'env:={p.env_id}', f'obs_mode:={p.obs_mode}']
         rt = f'realtime_priority:={a.realtime_priority}'
+        # The robot is the checkpoint's model (checkpoint:=, its file hash checked there too).
         self._start('robot', 'robot_node', [*env_p, rt, f'seed:={a.seed}', 'paused:=true',
-                                            f'max_episode_steps:={self.limit or 0}'])
+                                            f'max_episode_steps:={self.limit or 0}',
+                                            f'checkpoint:={self.ckpt}'])
         # The deploy node starts unconfigured (a real robot's default); the evaluator drives
         # configure and activate itself (DeployEvalClient.open). The fall guard is off: the
         # stand-in ends and resets an episode by the env's own rule, and a noisy reading past
@@ -241,12 +248,13 @@ class _DeployGraph:
             topics = ['joint_states', 'effort_controller/commands', 'robot_episode']
             from ued_ros.robot.obs_mapping import robot_interface
 
-            if robot_interface(p.env_id, p.obs_mode).free_joint:
+            if robot_interface(p.env_id, p.obs_mode, p.env_options).free_joint:
                 topics.append('odom')
             self._start('recorder', 'recorder_node', [
                 f'bag_path:={self.bag_path}', 'topics:=[' + ','.join(topics) + ']'])
         self.client = DeployEvalClient(self.ns, p.env_id, p.obs_mode, self.limit, a.drop_prob,
-                                       bool(a.bag), self._check_alive, self._deploy_report)
+                                       bool(a.bag), self._check_alive, self._deploy_report,
+                                       p.env_options)
         self.client.open()
         return self
 

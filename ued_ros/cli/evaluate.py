@@ -69,8 +69,11 @@ def format_result(result: dict[str, Any]) -> str:
     try:  # columns: the parameters some level changes (the paper's two at least)
         from ued_ros.core.levels import level_space
 
-        defaults = dict(zip(level_space(result['env']).names,
-                            level_space(result['env']).defaults.tolist()))
+        from ued_ros.core.env_options import parse_env_options
+
+        space = level_space(result['env'], env_options=parse_env_options(
+            result['env'], result.get('env_options') or ()))
+        defaults = dict(zip(space.names, space.defaults.tolist()))
         changed = [n for n in names if any(r['params'].get(n) != defaults.get(n)
                                            for r in levels.values())]
         names = [n for n in names if n in changed or n in names[:2]]
@@ -106,7 +109,7 @@ def run(args: argparse.Namespace, out=None) -> int:
                               args.max_episode_steps, write=True)
     else:
         policy = load_policy(ckpt)
-        space = level_space(policy.env_id)
+        space = level_space(policy.env_id, env_options=policy.env_options)
         levels = resolve_levels(space, args.levels, parse_assignments(args.assignments, space))
         limit = args.max_episode_steps
         if limit is None and run_dir is not None:

@@ -27,6 +27,13 @@ def _add_train(sub) -> None:
                    help="observation: 'full' (Gymnasium default) or 'proprioceptive' (joint "
                         'positions and velocities only, no contact forces or body inertias: '
                         'needed to deploy Ant-v5 and Humanoid-v5 with the deploy node)')
+    p.add_argument('--env-option', action='append', default=[], dest='env_options',
+                   metavar='NAME=VALUE',
+                   help="an option of the env's constructor (repeatable): the robot model "
+                        'xml_file=robots/my_robot.xml (an MJCF file, relative to the current '
+                        'directory; copied into RUN_DIR/model/) or a reward / termination '
+                        'option, e.g. healthy_z_range=0.2,1.0, ctrl_cost_weight=0.1, '
+                        'frame_skip=4 (docs/DEPLOY.md, section 4)')
     p.add_argument('--scale', default='small',
                    help='preset params/scales/<scale>.yaml: small, smoke, cpu, paper')
     p.add_argument('--run-dir', default='', help='default runs/<env>_<algo>_s<seed>')
@@ -55,7 +62,8 @@ def _add_train(sub) -> None:
                         '(policies, teacher, curriculum, recorder); see docs/SCALING.md')
 
 
-def vary_overrides(env: str, vary: str, overrides: 'list[str]') -> 'list[str]':
+def vary_overrides(env: str, vary: str, overrides: 'list[str]',
+                   env_options: 'list[str] | None' = None) -> 'list[str]':
     """``--vary a,b`` as the override ``teacher.varied=[a, b]``, before the user's ``--set``.
 
     The names are checked against the env's level schema now (presets expanded), so a typo
@@ -63,12 +71,13 @@ def vary_overrides(env: str, vary: str, overrides: 'list[str]') -> 'list[str]':
     """
     import json
 
+    from ued_ros.core.env_options import parse_env_options
     from ued_ros.core.levels import level_space
 
     names = [n.strip() for n in str(vary).split(',') if n.strip()]
     if not names:
         return list(overrides)
-    varied = level_space(env, names).varied
+    varied = level_space(env, names, parse_env_options(env, env_options)).varied
     return [f'teacher.varied={json.dumps(list(varied))}', *overrides]
 
 
@@ -102,7 +111,9 @@ def main(argv: 'list[str] | None' = None) -> int:
                        obs_mode=args.obs_mode, scale=args.scale,
                        run_dir=args.run_dir,
                        params_files=args.params_files,
-                       overrides=vary_overrides(args.env, args.vary, args.overrides),
+                       overrides=vary_overrides(args.env, args.vary, args.overrides,
+                                                args.env_options),
+                       env_options=list(args.env_options),
                        record=args.record, composed=args.composed, resume=args.resume,
                        max_restarts=args.max_restarts, run_id=args.run_id,
                        only=args.only)

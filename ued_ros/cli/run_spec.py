@@ -49,6 +49,10 @@ class RunSpec:
     """Simulator processes per student (K): the policy learns from K x num_envs slots."""
     obs_mode: str = 'full'
     """Observation: 'full' (Gymnasium default) or 'proprioceptive' (deployable Ant/Humanoid)."""
+    env_options: list[str] = field(default_factory=list)
+    """Options of the env's constructor, ``NAME=VALUE`` each (``--env-option``: the model
+    ``xml_file``, reward and termination options); after :func:`build_params` the checked
+    texts (``xml_file`` absolute), after ``train`` those of the model's copy in RUN_DIR/model."""
     scale: str = 'small'
     """Preset of params/scales/<scale>.yaml applied before user files."""
     run_dir: str = ''

@@ -103,7 +103,7 @@ def diagnose_main(args: argparse.Namespace) -> int:
         raise ConfigError(f'--rule survival on {main.env_id}, which never terminates (every '
                           'episode would succeed); allowed: auto, threshold')
     varied = [v for v in args.vary.split(',') if v] or None
-    space = level_space(main.env_id, varied)
+    space = level_space(main.env_id, varied, main.env_options)
     steps = args.max_episode_steps or (run_max_episode_steps(run_dir) if run_dir else None)
     try:
         levels = sample_levels(space, args.levels, args.seed)

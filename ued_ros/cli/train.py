@@ -52,7 +52,7 @@ def _roles_of(algo: str) -> tuple[str, ...]:
 
 
 _RESUMED_FROM_RUN_JSON = ('env', 'algo', 'seed', 'num_envs', 'scale', 'steps',
-                          'obs_mode', 'simulators',
+                          'obs_mode', 'simulators', 'env_options',
                           'run_id', 'only')
 
 
@@ -112,7 +112,9 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
     # Every run has its own id and namespace (/ued/<run_id>): runs never consume each other's
     # messages, whatever the environment (docs/SCALING.md).
     spec.run_id = check_run_id(spec.run_id) or make_run_id(spec.env, spec.algo, spec.seed)
-    level_space(spec.env)
+    from ued_ros.core.env_options import parse_env_options
+
+    level_space(spec.env, env_options=parse_env_options(spec.env, spec.env_options))
     from ued_ros.core.obs_rules import gym_kwargs
 
     gym_kwargs(spec.env, spec.obs_mode)  # an unknown mode, or one the env has no rule for
@@ -131,6 +133,7 @@ def prepare(spec: RunSpec) -> tuple[pathlib.Path, NodeParams, tuple[str, ...]]:
     if spec.resume:
         params = load_params_file(run / 'params.yaml')
         params.setdefault(node_key('policy'), {})['total_steps'] = spec.steps
+        _check_run_model(spec, run)
     else:
         params = build_params(spec, roles)
     for name in NODES:
@@ -152,6 +155,7 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     # Every input has been checked: from here on the run directory changes.
     for sub in ('logs', 'checkpoints', 'proc', 'ros_logs'):
         (run / sub).mkdir(parents=True, exist_ok=True)
+    model = _record_model(spec, run, params)
     params_file = run / 'params.yaml'
     # Every node loads this file: on --resume it carries the new total_steps.
     tmp_params = run / 'params.yaml.tmp'
@@ -161,6 +165,7 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
         'env': spec.env, 'algo': spec.algo, 'seed': spec.seed, 'steps': spec.steps,
         'num_envs': spec.num_envs, 'simulators': spec.simulators, 'obs_mode': spec.obs_mode,
         'scale': spec.scale,
+        'env_options': list(spec.env_options), 'model': model,
         'roles': list(roles), 'run_id': spec.run_id, 'only': spec.only,
         'composed': spec.composed, 'params_files': spec.params_files,
         'overrides': spec.overrides, 'provenance': provenance.collect(), 'params': params}
@@ -184,6 +189,40 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     code = _supervise(spec, run, procs, roles, out)
     print(where, file=out, flush=True)
     return code
+
+
+def _record_model(spec: RunSpec, run: pathlib.Path, params) -> dict:
+    """Copy the user's model into RUN_DIR/model/ (its includes and assets too) and point every
+    node's ``env_options`` at the copy: the run, its checkpoints and everything deployed from
+    them use that copy. Returns the model record for run.json (the env's default model is
+    recorded too, not copied)."""
+    from ued_ros.cli.train_params import set_env_options
+    from ued_ros.core.env_options import (MODEL_DIR, copy_model, model_record, option_strings,
+                                          parse_env_options)
+
+    options = parse_env_options(spec.env, spec.env_options)
+    if not spec.resume:
+        source = model_record(spec.env, options)
+        options = copy_model(spec.env, options, run / MODEL_DIR)
+        set_env_options(params, options)
+        spec.env_options = option_strings(options)
+        record = model_record(spec.env, options)
+        if not record['gymnasium_default']:
+            record['source'] = source['path']
+        return record
+    return model_record(spec.env, options)
+
+
+def _check_run_model(spec: RunSpec, run: pathlib.Path) -> None:
+    """--resume: the model in RUN_DIR/model/ must still be the one run.json recorded."""
+    from ued_ros.core.env_options import check_same_model, model_record, parse_env_options
+
+    info = json.loads((run / 'run.json').read_text())
+    if 'model' not in info:
+        return  # a run from before models were recorded: Gymnasium's default model
+    here = model_record(spec.env, parse_env_options(spec.env, spec.env_options))
+    check_same_model(info['model'], here, f'run {str(run)!r} was trained on',
+                     '--resume would now load')
 
 
 def _where(run: pathlib.Path, roles: tuple[str, ...], env: dict[str, str],

@@ -11,7 +11,10 @@ from ued_ros.core.algo_graph import algo_graph
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.params_files import NodeParams, load_params_file, merge, parse_value
 
-__all__ = ['build_params']
+__all__ = ['build_params', 'ENV_NODES', 'run_env_options']
+
+ENV_NODES = ('simulator', 'policy', 'teacher')
+"""Nodes that build the env (or its level schema) and so take ``env_options``."""
 
 def _parse_override(text: str) -> tuple[str, str, Any]:
     if '=' not in text or '.' not in text.split('=', 1)[0]:
@@ -46,6 +49,7 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     layers.append(_only_algo_fields(load_params_file(scale_file), spec.algo))
     layers += [_user_file(spec, p) for p in spec.params_files]
     params = merge(*layers)
+    options = run_env_options(spec, params)
     run = pathlib.Path(spec.run_dir).resolve()
     common = {'env': spec.env, 'seed': spec.seed}
     flags: NodeParams = {
@@ -68,10 +72,52 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
         node, param, value = _parse_override(text)
         params.setdefault(node_key(node), {})[param] = value
         spec.sources[(node, param)] = f'--set {text!r}'
+    options = run_env_options(spec, params, options)
+    set_env_options(params, options)
     from ued_ros.core.levels import level_space
 
     return _floats_where_floats(params, merge(*layers[:len(NODES)]),
-                                level_space(spec.env).float_names)
+                                level_space(spec.env, env_options=options).float_names)
+
+
+def run_env_options(spec: RunSpec, params: NodeParams, flags: 'tuple | None' = None) -> tuple:
+    """The run's checked env options: ``--env-option`` (``spec.env_options``), else one value
+    the params files / ``--set`` give ``env_options`` of every node that builds the env.
+
+    Different values for different nodes (or besides ``--env-option``) are refused naming
+    them: every node of a run loads the same model. ``spec.env_options`` becomes the checked
+    texts (``xml_file`` absolute).
+    """
+    from ued_ros.core.env_options import option_strings, parse_env_options
+
+    given = {}
+    for key, values in params.items():
+        last = key.rstrip('/').rsplit('/', 1)[-1]
+        if 'env_options' in values and (last in ENV_NODES or last in ('*', '**')):
+            given[key] = parse_env_options(spec.env, [str(v) for v in values['env_options']])
+    if flags is None:
+        flags = parse_env_options(spec.env, spec.env_options)
+    chosen = flags if spec.env_options else next(iter(given.values()), ())
+    differ = [k for k, v in given.items() if v != chosen]
+    if differ:
+        where = '; '.join(f'{k}: {option_strings(v)}' for k, v in given.items())
+        first = f'--env-option {option_strings(flags)}; ' if spec.env_options else ''
+        raise ConfigError(f'env_options differ between nodes ({first}{where}); allowed: one '
+                          f'value for {", ".join(ENV_NODES)} (--env-option sets them all)')
+    spec.env_options = option_strings(chosen)
+    return chosen
+
+
+def set_env_options(params: NodeParams, options: tuple) -> None:
+    """Give every node that builds the env ``env_options`` (and no other node any): the texts
+    of ``options``; none at all for the env's defaults (rcl cannot type an empty list)."""
+    from ued_ros.core.env_options import option_strings
+
+    for key, values in params.items():
+        values.pop('env_options', None)
+    if options:
+        for name in ENV_NODES:
+            params.setdefault(node_key(name), {})['env_options'] = option_strings(options)
 
 
 def _floats_where_floats(params: NodeParams, defaults: NodeParams,

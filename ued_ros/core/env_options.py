@@ -38,7 +38,7 @@ from ued_ros.core.errors import ConfigError, UnknownNameError
 __all__ = ['EnvOptions', 'NOT_OPTIONS', 'OBS_MODE_OPTIONS', 'option_defaults',
            'parse_env_options', 'option_strings', 'options_kwargs', 'model_path',
            'model_files', 'model_record', 'copy_model', 'check_same_model', 'describe_model',
-           'record_of']
+           'record_of', 'checkpoint_model', 'MODEL_DIR']
 
 EnvOptions = tuple
 """A checked set of env options: ``((name, value), ...)`` sorted by name; ``()`` = defaults."""
@@ -372,3 +372,36 @@ def check_same_model(trained: 'Mapping[str, Any] | None', here: Mapping[str, Any
         raise ConfigError(f'{trained_what} model {describe_model(trained)}; {here_what} '
                           f'{describe_model(here)} ({here.get("path")}); allowed: the trained '
                           'model (same content)')
+
+
+def checkpoint_model(state: Mapping[str, Any], path: str, env_id: str,
+                     env_options: 'Sequence[str] | None' = None,
+                     who: str = 'this node was started with') -> tuple[EnvOptions, dict]:
+    """The env options and model record of checkpoint ``state``, checked.
+
+    The options the checkpoint recorded are used; ``env_options`` (texts, None or []: the
+    checkpoint's) must load the same model (by content) with the same other options. Either
+    way the model file as it is now must hold what the checkpoint recorded. A mismatch raises
+    :class:`ConfigError` naming both models by file name and sha256 (``checkpoint ... trained
+    on model cheetah.xml sha256 47e3...; this robot node was started with half_cheetah.xml
+    sha256 1179...``).
+    """
+    try:
+        options, recorded = record_of(state, env_id)
+    except ConfigError as exc:
+        raise ConfigError(f'checkpoint {path!r}: its recorded model does not load ({exc})') \
+            from None
+    given = parse_env_options(env_id, [o for o in (env_options or ()) if o])
+    if given:
+        check_same_model(recorded, model_record(env_id, given),
+                         f'checkpoint {path!r} trained on', who)
+        other = {k: v for k, v in given if k != 'xml_file'}
+        trained_rules = {k: v for k, v in options if k != 'xml_file'}
+        if other != trained_rules:
+            raise ConfigError(
+                f'checkpoint {path!r} trained with env options {trained_rules or "{}"}; {who} '
+                f'{other or "{}"}; allowed: the same options, or env_options [] (the '
+                "checkpoint's)")
+    now = model_record(env_id, options)
+    check_same_model(recorded, now, f'checkpoint {path!r} trained on', 'its model file now holds')
+    return options, now

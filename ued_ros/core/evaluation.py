@@ -47,12 +47,14 @@ def evaluation_levels(space: LevelSpace, swimmer_fluid: str = 'viscosity') -> di
 
 def evaluate(act: ActFn, env_id: str, level: 'Level | None' = None, episodes: int = 10,
              seed: int = 10_000, max_episode_steps: 'int | None' = None,
-             level_name: str = 'custom', env: 'LevelEnv | None' = None) -> EvalResult:
+             level_name: str = 'custom', env: 'LevelEnv | None' = None,
+             env_options: tuple = ()) -> EvalResult:
     """Run ``episodes`` rollouts of ``act`` (obs -> action, deterministic) on ``level``.
 
     Episode j is seeded ``seed + j`` so that every policy sees the same initial states.
+    Without ``env`` one is built for ``env_id`` with ``env_options`` (the model).
     """
-    space = env.space if env is not None else level_space(env_id)
+    space = env.space if env is not None else level_space(env_id, env_options=env_options)
     level = level if level is not None else space.default_level()
     own = env is None
     env = env or LevelEnv(env_id, space, max_episode_steps)

@@ -33,7 +33,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ued_ros.core.errors import CheckpointError, ConfigError, UnknownNameError
+from ued_ros.core.errors import CheckpointError, ConfigError, UedError, UnknownNameError
 from ued_ros.robot.obs_mapping import (OBS_MODES, DeployError, JointStateMapper, MissingJointError,
                                       RobotInterface, robot_interface)
 from ued_ros.robot.safety import (LATCHES, CommandLimiter, EnvHealthRule, SafetyConfig,
@@ -51,7 +51,9 @@ __all__ = [
     'DeployController',
     'DeployPolicy',
     'Health',
+    'checkpoint_env',
     'load_deploy_policy',
+    'trained_model',
 ]
 
 SAFE_COMMANDS = ('zero', 'hold')
@@ -100,6 +102,12 @@ class DeployPolicy:
     """:class:`~ued_ros.core.sac.networks.NumpyActor` with the checkpoint's actor weights."""
     obs_norm: Any
     """:class:`~ued_ros.core.sac.normalize.ObsNormalizer` with the checkpoint's statistics."""
+    env_options: tuple = ()
+    """The env options the checkpoint was trained with (its model ``xml_file``; () = the
+    env's default model)."""
+    model: 'dict[str, Any] | None' = None
+    """The record of the trained model (:func:`ued_ros.core.env_options.model_record`) as
+    loaded now; None only for a checkpoint from before models were recorded."""
 
     @property
     def obs_dim(self) -> int:
@@ -122,10 +130,15 @@ class DeployPolicy:
 
 
 def load_deploy_policy(path: 'str | os.PathLike[str]', env_id: 'str | None' = None,
-                       obs_mode: 'str | None' = None) -> DeployPolicy:
+                       obs_mode: 'str | None' = None,
+                       env_options: 'Sequence[str] | None' = None,
+                       who: str = 'this deploy node was started with') -> DeployPolicy:
     """Load the actor and observation normaliser of a ``checkpoints/policy_<role>.pt``.
 
-    ``env_id`` / ``obs_mode`` (None or '': the checkpoint's) must match the checkpoint. Raises
+    ``env_id`` / ``obs_mode`` (None or '': the checkpoint's) must match the checkpoint; so must
+    ``env_options`` (None or []: the checkpoint's), and the trained model file must still
+    have the content the checkpoint recorded (:func:`trained_model`: refused naming both
+    models, ``who`` saying where the other came from). Raises
     :class:`CheckpointError` for a missing, corrupt or non-policy file and :class:`DeployError`
     for another env or obs_mode than asked, an env a robot cannot run the observation of (Ant
     and Humanoid trained with obs_mode 'full'), or weights that do not fit the env.
@@ -166,12 +179,16 @@ def load_deploy_policy(path: 'str | os.PathLike[str]', env_id: 'str | None' = No
         raise DeployError(
             f'checkpoint {path!r} was trained with obs_mode {trained_mode!r}, not {obs_mode!r}; '
             f"allowed: obs_mode {trained_mode!r} or '' (the checkpoint's)")
-    iface = robot_interface(trained_env, trained_mode)
+    options, model = trained_model(state, path, trained_env, env_options, who)
+    iface = robot_interface(trained_env, trained_mode, options)
     nu = int(iface.gear.size)
     if obs_dim != iface.obs_dim or act_dim != nu:
+        from ued_ros.core.env_options import describe_model
+
         raise DeployError(
             f'checkpoint {path!r}: policy of obs_dim {obs_dim}, act_dim {act_dim} does not fit '
-            f'{trained_env} ({trained_mode}); allowed: obs_dim {iface.obs_dim}, act_dim {nu}')
+            f'{trained_env} ({trained_mode}) with model {describe_model(model)} ({nu} '
+            f'actuators); allowed: obs_dim {iface.obs_dim}, act_dim {nu}')
     if not (np.allclose(low, iface.ctrl_low) and np.allclose(high, iface.ctrl_high)):
         raise DeployError(
             f'checkpoint {path!r}: action range [{low.tolist()}, {high.tolist()}] differs from '
@@ -196,10 +213,50 @@ def load_deploy_policy(path: 'str | os.PathLike[str]', env_id: 'str | None' = No
     return DeployPolicy(env_id=trained_env, obs_mode=trained_mode,
                         role=str(state.get('role', 'protagonist')),
                         steps=int(state.get('steps', 0)), checkpoint=path, interface=iface,
-                        actor=numpy_actor, obs_norm=norm)
+                        actor=numpy_actor, obs_norm=norm, env_options=options, model=model)
 
 
-# -- the controller ----------------------------------------------------------------------------
+def checkpoint_env(path: 'str | os.PathLike[str]', env_id: 'str | None' = None,
+                   obs_mode: 'str | None' = None, env_options: 'Sequence[str] | None' = None,
+                   who: str = 'this robot node was started with'
+                   ) -> tuple[str, str, tuple, dict]:
+    """``(env_id, obs_mode, env_options, model record)`` a checkpoint was trained on.
+
+    ``env_id`` / ``obs_mode`` (None: the checkpoint's) must be the checkpoint's and
+    ``env_options`` (None or []: the checkpoint's) must load the same model with the same
+    options (:func:`trained_model`); otherwise :class:`DeployError` names both.
+    """
+    from ued_ros.core import checkpoint
+
+    path = os.path.abspath(os.fspath(path))
+    state = checkpoint.load(path)
+    if not isinstance(state, dict) or 'env' not in state:
+        raise CheckpointError(f'checkpoint {path!r} is not a policy checkpoint; allowed: a '
+                              "checkpoints/policy_<role>.pt file with 'env'")
+    trained_env, trained_mode = str(state['env']), str(state.get('obs_mode') or 'full')
+    if env_id and env_id != trained_env:
+        raise DeployError(f'checkpoint {path!r} was trained on {trained_env!r}; {who} env '
+                          f'{env_id!r}; allowed: env {trained_env!r} (or leave it out)')
+    if obs_mode and obs_mode != trained_mode:
+        raise DeployError(f'checkpoint {path!r} was trained with obs_mode {trained_mode!r}; '
+                          f'{who} obs_mode {obs_mode!r}; allowed: {trained_mode!r} (or leave it '
+                          'out)')
+    options, model = trained_model(state, path, trained_env, env_options, who)
+    return trained_env, trained_mode, options, model
+
+
+def trained_model(state: dict, path: str, env_id: str,
+                  env_options: 'Sequence[str] | None' = None,
+                  who: str = 'this node was started with') -> tuple[tuple, dict]:
+    """:func:`ued_ros.core.env_options.checkpoint_model` with its refusals as
+    :class:`DeployError` (the node's configure / start-up error)."""
+    from ued_ros.core.env_options import checkpoint_model
+
+    try:
+        return checkpoint_model(state, path, env_id, env_options, who)
+    except UedError as exc:
+        raise DeployError(str(exc)) from None
+
 
 @dataclass(frozen=True)
 class Command:
@@ -327,7 +384,8 @@ class DeployController:
                                           self.iface.actuated_high, limits)
             if self.safety.fall_guard:
                 self.health_rule = health_rule or EnvHealthRule(self.iface.env_id,
-                                                                self.iface.obs_mode)
+                                                                self.iface.obs_mode,
+                                                                self.iface.env_options)
         self._joint: '_Joint | None' = None
         self._odom: 'tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int] | None' \
             = None

@@ -144,16 +144,23 @@ class RealTimeRobot:
     def __init__(self, env_id: str, obs_mode: str = 'full',
                  joints: 'Sequence[str] | None' = None, level: 'Level | None' = None,
                  seed: int = DEFAULT_SEED, max_episode_steps: 'int | None' = None,
-                 settings: 'RobotSettings | None' = None, space: 'LevelSpace | None' = None):
+                 settings: 'RobotSettings | None' = None, space: 'LevelSpace | None' = None,
+                 env_options: 'tuple | None' = None):
         """Build the env and the interface, then start episode 0 (seed ``seed``) on ``level``.
 
+        ``env_options`` (None: the space's, else ()) are the model and rules of the robot
+        (:func:`ued_ros.core.env_options.parse_env_options`: the user's ``xml_file``): its
+        joints, gears, limits and physics come from that model.
         ``joints`` is the order of the values of a command (default: the actuated joints in
         actuator order); it must name every actuated joint once
         (:meth:`~ued_ros.robot.obs_mapping.RobotInterface.command_order` raises otherwise).
         """
-        self.iface: RobotInterface = robot_interface(env_id, obs_mode)
+        if env_options is None:
+            env_options = space.env_options if space is not None else ()
+        self.env_options = tuple(env_options)
+        self.iface: RobotInterface = robot_interface(env_id, obs_mode, self.env_options)
         self.env_id = env_id
-        self.space = space or level_space(env_id)
+        self.space = space or level_space(env_id, env_options=self.env_options)
         self.order = self.iface.command_order(joints)
         self.joints: tuple[str, ...] = tuple(joints) if joints else self.iface.actuated
         self.num_commands = len(self.order)

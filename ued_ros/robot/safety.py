@@ -231,12 +231,12 @@ class EnvHealthRule:
     """
 
     def __init__(self, env_id: str, obs_mode: str = 'full',
-                 env_options: 'dict[str, Any] | None' = None,
+                 env_options: tuple = (),
                  make: 'Callable[..., Any] | None' = None):
         if make is None:
             from ued_ros.core.envs import make_gym_env as make
         self.env_id = env_id
-        self.env = make(env_id, obs_mode=obs_mode, **(env_options or {}))
+        self.env = make(env_id, obs_mode=obs_mode, env_options=tuple(env_options or ()))
         self.unwrapped = self.env.unwrapped
         self.available = hasattr(type(self.unwrapped), 'is_healthy')
         self.options = {name[1:]: getattr(self.unwrapped, name) for name in

@@ -34,6 +34,7 @@ __all__ = [
     'declare_config',
     'declare_param',
     'declare_empty_array',
+    'declare_env_options',
     'declare_level_slots',
     'label_outside_level_sets',
     'validate_level_params',
@@ -197,6 +198,25 @@ def declare_empty_array(node: Node, name: str, kind: Parameter.Type, description
         node._parameters[name] = Parameter(name, kind, [])
         return []
     return list(value)
+
+
+ENV_OPTIONS_DOC = (
+    "options of the env's constructor, each NAME=VALUE: the robot model xml_file=PATH (an MJCF "
+    'file; relative paths resolve against the current directory) and reward / termination '
+    'options such as healthy_z_range=0.2,1.0 or ctrl_cost_weight=0.1 (ued-ros train '
+    "--env-option); [] = the env's default model and rules")
+"""Description of the ``env_options`` parameter of every node that builds an env."""
+
+
+def declare_env_options(node: Node, env_id: str, read_only: bool = True,
+                        doc: str = ENV_OPTIONS_DOC) -> tuple:
+    """Declare the string-array parameter ``env_options`` and return its checked value
+    (:func:`ued_ros.core.env_options.parse_env_options`: raises naming the bad option)."""
+    from ued_ros.core.env_options import parse_env_options
+
+    items = declare_empty_array(node, 'env_options', Parameter.Type.STRING_ARRAY, doc,
+                                read_only=read_only)
+    return parse_env_options(env_id, [i for i in items if i]) if env_id else ()
 
 
 def declare_config(node: Node, prefix: str, config: Any,

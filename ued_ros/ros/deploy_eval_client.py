@@ -28,8 +28,10 @@ class DeployEvalClient:
     def __init__(self, ns: str, env_id: str, obs_mode: str, limit: 'int | None',
                  drop_prob: float, recorder: bool,
                  check_alive: 'Callable[[], None]' = lambda: None,
-                 deploy_report: 'Callable[[], str]' = lambda: '') -> None:
+                 deploy_report: 'Callable[[], str]' = lambda: '',
+                 env_options: tuple = ()) -> None:
         self.ns, self.env_id, self.obs_mode, self.limit = ns, env_id, obs_mode, limit
+        self.env_options = tuple(env_options)
         self.drop_prob, self.recorder, self._check_alive = drop_prob, recorder, check_alive
         self._deploy_report = deploy_report
         self.node = None
@@ -217,4 +219,4 @@ class DeployEvalClient:
     def policy_dt(self) -> float:
         from ued_ros.robot.obs_mapping import robot_interface
 
-        return robot_interface(self.env_id, self.obs_mode).dt
+        return robot_interface(self.env_id, self.obs_mode, self.env_options).dt

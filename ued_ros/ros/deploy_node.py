@@ -82,7 +82,8 @@ _MAX_RATE_HZ = 10_000.0
 _LOG_THROTTLE_S = 2.0
 _WATCHDOG_FIELDS = ('hold_after_s', 'max_state_age_s', 'state_timeout_s', 'recover_states')
 _SAFETY_FIELDS = tuple(f for f in SafetyConfig.__dataclass_fields__)
-CONFIGURE_PARAMS = ('checkpoint', 'env', 'obs_mode', 'joints', 'safe_command', 'trigger',
+CONFIGURE_PARAMS = ('checkpoint', 'env', 'obs_mode', 'env_options', 'joints', 'safe_command',
+                    'trigger',
                     'rate_hz', *_WATCHDOG_FIELDS, *_SAFETY_FIELDS)
 """Parameters read at ``configure``: settable only while the node is unconfigured."""
 
@@ -99,6 +100,12 @@ class DeployNode(LifecycleNode):
                 "checkpoint's")
         declare('obs_mode', '', "observation mode (full, proprioceptive); '' = the "
                 "checkpoint's")
+        declare_empty_array(self, 'env_options', Parameter.Type.STRING_ARRAY, 'options of '
+                            "the env's constructor the checkpoint was trained with, NAME=VALUE "
+                            "each (the model xml_file=PATH, reward / termination options); [] = "
+                            "the checkpoint's (its recorded model); otherwise they must load "
+                            'the same model (compared by sha256) with the same options',
+                            read_only=False)
         declare_empty_array(self, 'joints', Parameter.Type.STRING_ARRAY, 'command order of '
                             "effort_controller/commands: each actuated joint once; [] = the "
                             "env's actuated joints in actuator order", read_only=False)
@@ -240,7 +247,9 @@ class DeployNode(LifecycleNode):
         if not (math.isfinite(rate) and rate >= 0.0):
             raise ConfigError(f'parameter rate_hz = {rate!r}; allowed: a finite value > 0, or 0 '
                               "(the env's control rate)")
-        policy = load_deploy_policy(checkpoint, env or None, obs_mode or None)
+        policy = load_deploy_policy(checkpoint, env or None, obs_mode or None,
+                                    list(self._value('env_options') or []),
+                                    'this deploy node was started with')
         iface = policy.interface
         safety, watchdog = self._configs()
         now = time.monotonic()

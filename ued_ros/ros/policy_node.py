@@ -42,6 +42,7 @@ import numpy as np
 from rclpy.node import Node
 
 from ued_ros.core import checkpoint as ckpt
+from ued_ros.core.env_options import check_same_model, model_record, option_strings, record_of
 from ued_ros.core.envs import LevelEnv
 from ued_ros.core.episodes import Paired, score_episode
 from ued_ros.core.errors import CheckpointError, UedError
@@ -52,8 +53,9 @@ from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
 from ued_ros.core.simulators import (check_simulators, simulator_namespace, simulator_topic,
                                      slot_range)
-from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config, declare_param,
-                                declare_run_id, now_msg, run_node)
+from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config,
+                                declare_env_options, declare_param, declare_run_id, now_msg,
+                                run_node)
 from ued_ros.ros.csvlog import CsvLog
 
 __all__ = ['PolicyNode', 'main']
@@ -127,7 +129,10 @@ class PolicyNode(Node):
                            'together, the same number each)')
         self.slots_per_sim = self.num_envs // self.simulators
 
-        self.space = level_space(self.env_id)
+        self.env_options = declare_env_options(self, self.env_id)
+        self.space = level_space(self.env_id, env_options=self.env_options)
+        # The model the student learns on (name, sha256 of its files), in every checkpoint.
+        self.model = model_record(self.env_id, self.env_options)
         probe = LevelEnv(self.env_id, self.space, self.max_episode_steps or None,
                          self.obs_mode)
         self.obs_dim = int(np.prod(probe.observation_space.shape))
@@ -229,6 +234,11 @@ class PolicyNode(Node):
             raise CheckpointError(
                 f'checkpoint {path!r} is for env {state.get("env")!r} role '
                 f'{state.get("role")!r}; this node runs {self.env_id!r} role {role!r}')
+        try:
+            check_same_model(record_of(state, self.env_id)[1], self.model,
+                             f'checkpoint {path!r} was trained on', 'this policy node runs')
+        except UedError as exc:
+            raise CheckpointError(str(exc)) from None
         if agent is None:
             agent = SACAgent(self.obs_dim, self.agent.action_low, self.agent.action_high,
                              self.sac_config, num_slots=self.num_envs)
@@ -265,6 +275,7 @@ class PolicyNode(Node):
             return
         ckpt.save(self.checkpoint_path, {
             'env': self.env_id, 'obs_mode': self.obs_mode, 'role': self.role,
+            'env_options': option_strings(self.env_options), 'model': self.model,
             'steps': self.steps, 'updates_run': self.updates_run, 'next_eval': self.next_eval,
             'last_eval_step': self.last_eval_step,
             'logs': {name: log.offset() for name, log in self.logs.items()},

@@ -44,14 +44,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from ued_ros.core.env_options import describe_model, model_record, parse_env_options
 from ued_ros.core.errors import UedError
 from ued_ros.core.evaluation import DEFAULT_SEED, parse_level_spec
 from ued_ros.core.levels import level_space
 from ued_ros.core.procs import set_realtime_priority
+from ued_ros.robot.deploy import checkpoint_env
 from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
-from ued_ros.ros.common import (CONTROL_QOS, EVENT_QOS, declare_empty_array, declare_param,
-                                level_to_msg, now_msg, run_node)
+from ued_ros.ros.common import (CONTROL_QOS, ENV_OPTIONS_DOC, EVENT_QOS, declare_empty_array,
+                                declare_param, level_to_msg, now_msg, run_node)
 
 __all__ = ['RobotNode', 'main']
 
@@ -78,6 +80,24 @@ class RobotNode(Node):
         obs_mode = declare(
             'obs_mode', 'full', f'observation mode of the env ({", ".join(OBS_MODES)}); '
             'Ant-v5 and Humanoid-v5 need proprioceptive (only joints and odometry)')
+        option_texts = declare_empty_array(
+            self, 'env_options', Parameter.Type.STRING_ARRAY, ENV_OPTIONS_DOC + ' (with '
+            "checkpoint: [] = the checkpoint's; otherwise the same model and options)")
+        checkpoint = declare(
+            'checkpoint', '', "a policy checkpoint (checkpoints/policy_<role>.pt): the robot is "
+            'the model it was trained on (its env, obs_mode and env_options, the model file '
+            'checked against the sha256 it recorded); env / obs_mode / env_options given '
+            "besides must be the checkpoint's (refused naming both models); '' = none")
+        if checkpoint:
+            given = self._parameter_overrides
+            self.env_id, obs_mode, options, model = checkpoint_env(
+                checkpoint, self.env_id if 'env' in given else None,
+                obs_mode if 'obs_mode' in given else None, option_texts,
+                'this robot node was started with')
+        else:
+            options = parse_env_options(self.env_id, [o for o in option_texts if o])
+            model = model_record(self.env_id, options)
+        self.model = model
         joints = declare_empty_array(
             self, 'joints', Parameter.Type.STRING_ARRAY, 'order of the values of '
             'effort_controller/commands: each actuated joint once; [] = the actuated joints in '
@@ -117,7 +137,7 @@ class RobotNode(Node):
         self.paused = declare(
             'paused', False, 'while true the robot keeps publishing its state at the rate but '
             'does not advance the physics (takes effect at once)', read_only=False)
-        self.space = level_space(self.env_id)
+        self.space = level_space(self.env_id, env_options=options)
         self.level_name, level = parse_level_spec(self.space, self.level_text)
         self.robot = RealTimeRobot(self.env_id, obs_mode, list(joints or []) or None, level,
                                    self.seed, max_steps or None, settings.validate(),
@@ -165,7 +185,8 @@ class RobotNode(Node):
             f'{self.env_id} ({obs_mode}) at {self.target_hz:g} Hz (dt {self.iface.dt * 1e3:g} '
             f'ms{"" if abs(self.target_hz * self.iface.dt - 1.0) < 1e-9 else ", not real time"}); '
             f'commands: '
-            f'{", ".join(self.robot.joints)}; level {self.level_name}')
+            f'{", ".join(self.robot.joints)}; level {self.level_name}; model '
+            f'{describe_model(self.model)}')
 
     # -- parameters ------------------------------------------------------------------------
     def _settings(self, params) -> RobotSettings:
@@ -313,6 +334,8 @@ class RobotNode(Node):
         settings = self.robot.settings
         values = {
             'target_rate_hz': f'{self.target_hz:g}',
+            'model': str(self.model['name']),
+            'model_sha256': str(self.model['sha256']),
             'achieved_rate_hz': f'{rate:.2f}',
             'period_p50_ms': pct(window, 50),
             'period_p99_ms': pct(window, 99),

@@ -49,7 +49,8 @@ from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_OR
                                  level_space)
 from ued_ros.core.simulators import MAX_SIMULATORS
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, Connected, declare_level_slots,
-                                declare_param, declare_run_id, label_outside_level_sets,
+                                declare_env_options, declare_param, declare_run_id,
+                                label_outside_level_sets,
                                 level_to_msg, now_msg, run_node, slot_param,
                                 validate_level_params)
 
@@ -110,7 +111,8 @@ class SimulatorNode(Node):
         # Global slot of local slot 0: messages carry global slots, env_<i>.* parameters local.
         self.slot_offset = self.index * self.num_envs
         self.groups = split_slots(self.num_envs, groups)
-        self.space = level_space(self.env_id)
+        self.env_options = declare_env_options(self, self.env_id)
+        self.space = level_space(self.env_id, env_options=self.env_options)
         self.slots = EnvSlots(self.env_id, self.num_envs, self.seed + self.slot_offset, self.space,
                               max_steps or None, self.obs_mode)
         declare_level_slots(self, self.space, self.num_envs)

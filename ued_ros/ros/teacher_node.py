@@ -40,7 +40,8 @@ from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.level_log import LevelLog, handed_out_ids
 from ued_ros.core.levels import MANUAL_ORIGIN, level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
-from ued_ros.ros.common import (EVENT_QOS, Connected, declare_config, declare_param, declare_run_id,
+from ued_ros.ros.common import (EVENT_QOS, Connected, declare_config, declare_env_options,
+                                declare_param, declare_run_id,
                                 level_to_msg, msg_to_level, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog, read_rows
 
@@ -84,7 +85,8 @@ class TeacherNode(Node):
 
             raise UnknownNameError('algorithm', self.algo, algos)
         varied = [v for v in varied if v]
-        self.space = level_space(self.env_id, varied or None)
+        self.env_options = declare_env_options(self, self.env_id)
+        self.space = level_space(self.env_id, varied or None, self.env_options)
         cls = REGISTRY[self.algo]
         read_config = None
         config = None
