@@ -19,8 +19,9 @@ __all__ = ['REQUIRED_MODULES', 'ROS_MODULES', 'SIM_MODULES', 'in_ci',
 
 ROS_MODULES: tuple[str, ...] = ('rclpy', 'ued_ros_msgs')
 """ROS modules whose absence fails the tests in CI."""
-SIM_MODULES: tuple[str, ...] = ('gymnasium', 'mujoco')
-"""Simulation modules whose absence fails the tests in CI."""
+SIM_MODULES: tuple[str, ...] = ('gymnasium', 'mujoco', 'dm_control')
+"""Simulation modules whose absence fails the tests in CI (dm_control: the MuJoCo models it
+ships, requirements-models.txt; its tests skip with "could not import 'dm_control'")."""
 REQUIRED_MODULES: tuple[str, ...] = ROS_MODULES + SIM_MODULES
 """Every top-level module whose absence fails the tests in CI."""
 

@@ -1,0 +1,370 @@
+"""The user's own robot model (env options): parsing and refusals, everything derived from the
+loaded model (level schema, robot interface, limits, stand-in, health rule), the model record
+and its copy, and a model that ships inside another pip package (dm_control's cheetah).
+
+Expected values are computed by hand from the XML written below (or from dm_control's XML,
+quoted where used), never from this code's output.
+"""
+
+import hashlib
+import importlib.util
+import math
+import pathlib
+
+import numpy as np
+import pytest
+
+pytest.importorskip('gymnasium')
+pytest.importorskip('mujoco')
+
+from ued_ros.core.env_options import (check_same_model, checkpoint_model, copy_model,  # noqa: E402
+                                      model_files, model_record, option_strings,
+                                      parse_env_options)
+from ued_ros.core.errors import ConfigError, UnknownNameError  # noqa: E402
+
+# A two-actuator hopper (Gymnasium's Hopper-v5 code runs it: rootx/rootz/rooty then the legs),
+# with its own gravity, gears, masses, damping and joint ranges, and one included file.
+HOPPER2 = """<mujoco model="hopper2">
+  <compiler angle="radian" inertiafromgeom="false"/>
+  <option gravity="0 0 -9.0" timestep="0.004"/>
+  <include file="parts/floor.xml"/>
+  <worldbody>
+    <body name="torso" pos="0 0 1.25">
+      <joint name="rootx" type="slide" axis="1 0 0" limited="false"/>
+      <joint name="rootz" type="slide" axis="0 0 1" limited="false" ref="1.25"/>
+      <joint name="rooty" type="hinge" axis="0 1 0" limited="false"/>
+      <inertial pos="0 0 0" mass="3" diaginertia="0.1 0.1 0.1"/>
+      <geom type="capsule" fromto="0 0 0.2 0 0 -0.2" size="0.05" friction="0.8 0.1 0.1"/>
+      <body name="thigh" pos="0 0 -0.2">
+        <joint name="thigh" type="hinge" axis="0 -1 0" range="-2.0 0.0" limited="true"
+               damping="2"/>
+        <inertial pos="0 0 -0.2" mass="2" diaginertia="0.05 0.05 0.05"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.45" size="0.04" friction="0.8 0.1 0.1"/>
+        <body name="foot" pos="0 0 -0.45">
+          <joint name="foot" type="hinge" axis="0 -1 0" range="-0.5 0.5" limited="true"
+                 damping="1"/>
+          <inertial pos="0.1 0 0" mass="1" diaginertia="0.02 0.02 0.02"/>
+          <geom type="capsule" fromto="-0.1 0 0 0.3 0 0" size="0.05" friction="0.8 0.1 0.1"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="thigh" gear="150" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="foot" gear="50" ctrlrange="-1 1" ctrllimited="true"/>
+  </actuator>
+</mujoco>
+"""
+FLOOR = """<mujoco>
+  <worldbody>
+    <geom name="floor" type="plane" size="20 20 0.1" friction="0.9 0.1 0.1"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.fixture
+def hopper2(tmp_path):
+    """The model above written as robots/hopper2.xml + robots/parts/floor.xml."""
+    (tmp_path / 'robots' / 'parts').mkdir(parents=True)
+    xml = tmp_path / 'robots' / 'hopper2.xml'
+    xml.write_text(HOPPER2)
+    (tmp_path / 'robots' / 'parts' / 'floor.xml').write_text(FLOOR)
+    return xml
+
+
+def _sha(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# -- parsing and refusals ------------------------------------------------------------------
+
+def test_options_are_typed_as_the_constructor_defaults(hopper2, monkeypatch):
+    monkeypatch.chdir(hopper2.parent.parent)  # relative paths resolve against the cwd
+    opts = parse_env_options('Ant-v5', ['xml_file=robots/hopper2.xml',
+                                        'healthy_z_range=0.2,1.0', 'ctrl_cost_weight=0.25',
+                                        'frame_skip=4', 'terminate_when_unhealthy=false',
+                                        'forward_reward_weight=2'])
+    assert dict(opts) == {'xml_file': str(hopper2.resolve()), 'healthy_z_range': (0.2, 1.0),
+                          'ctrl_cost_weight': 0.25, 'frame_skip': 4,
+                          'terminate_when_unhealthy': False,
+                          # annotated float with the int default 1: a float
+                          'forward_reward_weight': 2.0}
+    assert isinstance(dict(opts)['frame_skip'], int)
+    assert [k for k, _ in opts] == sorted(k for k, _ in opts)
+    # The texts read back to the same value (what params.yaml and checkpoints store).
+    assert parse_env_options('Ant-v5', option_strings(opts)) == opts
+    assert parse_env_options('Ant-v5', {'frame_skip': 4}) == (('frame_skip', 4),)
+    assert parse_env_options('Ant-v5', []) == () and parse_env_options('Ant-v5', None) == ()
+
+
+@pytest.mark.parametrize('items, message', [
+    (['healthy_z_range=1'], "healthy_z_range='1' of Ant-v5: allowed: 2 comma-separated numbers"),
+    (['frame_skip=2.5'], "frame_skip='2.5' of Ant-v5: allowed: an integer (default 5)"),
+    (['ctrl_cost_weight=abc'], 'allowed: a number (default 0.5)'),
+    (['terminate_when_unhealthy=maybe'], 'allowed: true or false'),
+    (['xml_file=does/not/exist.xml'], 'no such file'),
+    (['frame_skip=4', 'frame_skip=5'], 'given twice'),
+    (['frame_skip'], 'allowed: NAME=VALUE'),
+    (['include_cfrc_ext_in_observation=false'], 'is set by obs_mode'),
+])
+def test_bad_options_are_refused_naming_value_and_allowed(items, message):
+    with pytest.raises(ConfigError, match='.*') as info:
+        parse_env_options('Ant-v5', items)
+    assert message in str(info.value)
+
+
+def test_unknown_option_lists_the_constructor_keywords():
+    with pytest.raises(UnknownNameError) as info:
+        parse_env_options('Hopper-v5', ['healthy_z=1'])
+    text = str(info.value)
+    assert "'healthy_z'" in text
+    # Hopper-v5's keywords (inspect.signature of HopperEnv.__init__), rendering ones left out.
+    for name in ('xml_file', 'frame_skip', 'healthy_z_range', 'healthy_angle_range',
+                 'ctrl_cost_weight', 'reset_noise_scale', 'terminate_when_unhealthy'):
+        assert name in text
+    assert 'default_camera_config' not in text
+    with pytest.raises(UnknownNameError):
+        parse_env_options('Hopper-v5', ['render_mode=human'])
+
+
+# -- everything derives from the loaded model ----------------------------------------------
+
+def test_level_schema_derives_from_the_own_model(hopper2):
+    from ued_ros.core.levels import level_space
+
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}'])
+    space = level_space('Hopper-v5', env_options=opts)
+    assert space.env_options == opts
+    assert space.varied == ('gravity', 'gear_scale')
+    g = space.spec('gravity')  # |(0, 0, -9.0)| = 9.0; +-30 %, 0.5x-1.5x
+    assert (g.default, g.train_low, g.train_high, g.allowed_low, g.allowed_high) == \
+        pytest.approx((9.0, 6.3, 11.7, 4.5, 13.5))
+    # Contacts (floor and capsules, contype 1) and damped joints: friction and damping exist.
+    assert {'friction_scale', 'mass_scale', 'damping_scale'} <= set(space.names)
+    assert level_space('Hopper-v5').spec('gravity').default == pytest.approx(9.81)
+
+
+def test_level_env_scales_from_the_own_model(hopper2):
+    from ued_ros.core.envs import LevelEnv
+    from ued_ros.core.levels import level_space
+
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}'])
+    env = LevelEnv('Hopper-v5', level_space('Hopper-v5', env_options=opts))
+    try:
+        m = env.model
+        assert m.body_mass.tolist() == pytest.approx([0.0, 3.0, 2.0, 1.0])
+        assert m.actuator_gear[:, 0].tolist() == [150.0, 50.0]
+        env.reset(env.space.make({'mass_scale': 1.2, 'gear_scale': 0.5, 'gravity': 10.8,
+                                  'damping_scale': 1.5}), seed=0)
+        assert m.body_mass.tolist() == pytest.approx([0.0, 3.6, 2.4, 1.2])
+        assert m.actuator_gear[:, 0].tolist() == pytest.approx([75.0, 25.0])
+        assert m.opt.gravity.tolist() == pytest.approx([0.0, 0.0, -10.8])
+        # dofs rootx rootz rooty (undamped) thigh (2) foot (1)
+        assert m.dof_damping.tolist() == pytest.approx([0, 0, 0, 3.0, 1.5])
+        assert env.observation_space.shape == (9,)  # qpos[1:] (4) + qvel (5)
+        assert env.action_space.shape == (2,)
+    finally:
+        env.close()
+
+
+def test_robot_interface_and_limits_derive_from_the_own_model(hopper2):
+    from ued_ros.robot.obs_mapping import robot_interface
+
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}'])
+    iface = robot_interface('Hopper-v5', 'full', opts)
+    assert iface.joints == ('rootx', 'rootz', 'rooty', 'thigh', 'foot')
+    assert iface.actuated == ('thigh', 'foot')
+    assert iface.joint_qpos.tolist() == [0, 1, 2, 3, 4]
+    assert iface.obs_dim == 9 and iface.nq == 5 and iface.nv == 5
+    assert iface.effort_high.tolist() == [150.0, 50.0]  # ctrlrange 1 x gear
+    assert iface.effort_low.tolist() == [-150.0, -50.0]
+    assert iface.actuated_low.tolist() == [-2.0, -0.5]  # jnt_range (radian)
+    assert iface.actuated_high.tolist() == [0.0, 0.5]
+    assert iface.dt == pytest.approx(4 * 0.004)  # Hopper's frame_skip 4 x timestep
+    # frame_skip is an env option too: the control period follows.
+    faster = robot_interface('Hopper-v5', 'full', opts + (('frame_skip', 2),))
+    assert faster.dt == pytest.approx(2 * 0.004)
+    # The world x kept in the observation (exclude_current_positions_from_observation=false).
+    with_x = robot_interface('Hopper-v5', 'full', tuple(sorted(
+        opts + (('exclude_current_positions_from_observation', False),))))
+    assert with_x.obs_dim == 10
+    assert with_x.observation(np.arange(5.0), np.zeros(5))[:5].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_robot_stand_in_and_health_rule_use_the_own_model(hopper2):
+    from ued_ros.core.levels import level_space
+    from ued_ros.robot.robot_sim import RealTimeRobot
+    from ued_ros.robot.safety import EnvHealthRule
+
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}', 'healthy_z_range=0.5,5.0'])
+    robot = RealTimeRobot('Hopper-v5', space=level_space('Hopper-v5', env_options=opts))
+    assert robot.joints == ('thigh', 'foot') and robot.num_commands == 2
+    assert robot.env.model.actuator_gear[:, 0].tolist() == [150.0, 50.0]
+    robot.env.close()
+    rule = EnvHealthRule('Hopper-v5', 'full', opts)
+    try:
+        assert tuple(rule.options['healthy_z_range']) == (0.5, 5.0)
+        qpos = np.array([0.0, 0.6, 0.0, -0.5, 0.0])  # z 0.6 inside (0.5, 5.0)
+        assert rule(qpos, np.zeros(5))
+        qpos[1] = 0.45  # below the option's 0.5 (Gymnasium's default 0.7 would say so too)
+        assert not rule(qpos, np.zeros(5))
+        qpos[1] = 0.6
+        qpos[2] = 0.3  # torso angle outside the default healthy_angle_range (-0.2, 0.2)
+        assert not rule(qpos, np.zeros(5))
+    finally:
+        rule.close()
+
+
+# -- the record, the copy and the refusals -------------------------------------------------
+
+def test_model_record_hashes_the_xml_and_its_includes(hopper2, tmp_path):
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}'])
+    assert model_files(hopper2) == [hopper2.resolve(),
+                                    (hopper2.parent / 'parts' / 'floor.xml').resolve()]
+    record = model_record('Hopper-v5', opts)
+    assert record['name'] == 'hopper2.xml' and record['sha256'] == _sha(HOPPER2)
+    assert record['files'] == [{'path': 'hopper2.xml', 'sha256': _sha(HOPPER2)},
+                               {'path': 'parts/floor.xml', 'sha256': _sha(FLOOR)}]
+    lines = f'hopper2.xml {_sha(HOPPER2)}\nparts/floor.xml {_sha(FLOOR)}\n'
+    assert record['tree_sha256'] == _sha(lines)
+    assert record['gymnasium_default'] is False
+    assert model_record('Hopper-v5')['gymnasium_default'] is True
+    assert model_record('Hopper-v5')['name'] == 'hopper.xml'
+    # The copy keeps the layout, loads, and is the same model (content, not path).
+    copied = copy_model('Hopper-v5', opts, tmp_path / 'run' / 'model')
+    xml = dict(copied)['xml_file']
+    assert xml == str((tmp_path / 'run' / 'model' / 'hopper2.xml').resolve())
+    assert (tmp_path / 'run' / 'model' / 'parts' / 'floor.xml').read_text() == FLOOR
+    here = model_record('Hopper-v5', copied)
+    check_same_model(record, here, 'trained on', 'now')
+    assert copy_model('Hopper-v5', (), tmp_path / 'none') == ()
+    assert not (tmp_path / 'none').exists()
+
+
+def test_a_changed_include_or_another_model_is_refused_by_name(hopper2):
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}'])
+    record = model_record('Hopper-v5', opts)
+    (hopper2.parent / 'parts' / 'floor.xml').write_text(FLOOR.replace('0.9 0.1', '0.3 0.1'))
+    with pytest.raises(ConfigError) as info:
+        check_same_model(record, model_record('Hopper-v5', opts), 'checkpoint trained on',
+                         'this robot node was started with')
+    text = str(info.value)
+    assert f'checkpoint trained on model hopper2.xml sha256 {_sha(HOPPER2)[:12]}' in text
+    assert 'this robot node was started with hopper2.xml' in text
+    with pytest.raises(ConfigError) as info:
+        check_same_model(record, model_record('Hopper-v5'), 'checkpoint trained on',
+                         'this robot node was started with')
+    default = model_record('Hopper-v5')
+    assert f'this robot node was started with hopper.xml sha256 {default["sha256"][:12]}' in \
+        str(info.value)
+    # A checkpoint from before models were recorded: only Gymnasium's default model fits.
+    check_same_model(None, default, 'old checkpoint', 'here')
+    with pytest.raises(ConfigError, match='records no model'):
+        check_same_model(None, record, 'old checkpoint', 'here')
+
+
+def test_checkpoint_model_uses_the_recorded_options_and_refuses_others(hopper2):
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}', 'healthy_z_range=0.5,5.0'])
+    state = {'env': 'Hopper-v5', 'env_options': option_strings(opts),
+             'model': model_record('Hopper-v5', opts)}
+    got, record = checkpoint_model(state, 'ck.pt', 'Hopper-v5')
+    assert got == opts and record['name'] == 'hopper2.xml'
+    # The same model and options given again: accepted.
+    assert checkpoint_model(state, 'ck.pt', 'Hopper-v5', option_strings(opts))[0] == opts
+    with pytest.raises(ConfigError, match=r"trained with env options \{'healthy_z_range'"):
+        checkpoint_model(state, 'ck.pt', 'Hopper-v5',
+                         [f'xml_file={hopper2}', 'healthy_z_range=0.7,5.0'])
+    with pytest.raises(ConfigError, match='trained on model hopper2.xml .*; this node was '
+                                          'started with hopper.xml'):
+        checkpoint_model(state, 'ck.pt', 'Hopper-v5', ['healthy_z_range=0.5,5.0'])
+    # An old checkpoint (no env_options, no model): Gymnasium's default model, unchanged.
+    assert checkpoint_model({'env': 'Hopper-v5'}, 'old.pt', 'Hopper-v5')[0] == ()
+
+
+def test_a_model_the_env_code_cannot_run_names_the_file(tmp_path):
+    from ued_ros.core.envs import make_gym_env
+
+    bad = tmp_path / 'broken.xml'
+    bad.write_text('<mujoco><worldbody><body><joint type="hinge"/></body></worldbody>'
+                   '<actuator><motor joint="nope"/></actuator></mujoco>')
+    opts = parse_env_options('Hopper-v5', [f'xml_file={bad}'])
+    with pytest.raises(ConfigError, match=r"Hopper-v5 with env options .*broken\.xml.* does "
+                                          'not load'):
+        make_gym_env('Hopper-v5', env_options=opts)
+
+
+def test_checkpoint_of_another_actuator_count_is_refused_naming_both(hopper2, tmp_path):
+    """A Hopper-v5 policy (3 actions) on the 2-actuator model: the deploy policy names the
+    model and both counts."""
+    from ued_ros.core import checkpoint
+    from ued_ros.core.sac import SACAgent, SACConfig
+    from ued_ros.robot.deploy import DeployError, load_deploy_policy
+    from ued_ros.robot.obs_mapping import robot_interface
+
+    iface = robot_interface('Hopper-v5')
+    agent = SACAgent(iface.obs_dim, iface.ctrl_low.astype(np.float32),
+                     iface.ctrl_high.astype(np.float32),
+                     SACConfig(hidden_sizes=(8, 8), buffer_size=4, batch_size=2))
+    opts = parse_env_options('Hopper-v5', [f'xml_file={hopper2}'])
+    path = tmp_path / 'policy_protagonist.pt'
+    checkpoint.save(path, {'env': 'Hopper-v5', 'obs_mode': 'full', 'role': 'protagonist',
+                           'steps': 0, 'env_options': option_strings(opts),
+                           'model': model_record('Hopper-v5', opts),
+                           'agent': agent.state_dict(include_replay=False)})
+    with pytest.raises(DeployError) as info:
+        load_deploy_policy(path)
+    text = str(info.value)
+    assert 'act_dim 3' in text and 'hopper2.xml' in text and '(2 actuators)' in text
+    assert 'allowed: obs_dim 9, act_dim 2' in text
+
+
+# -- a model shipped by another package: dm_control's cheetah --------------------------------
+
+@pytest.fixture
+def dm_cheetah():
+    spec = importlib.util.find_spec('dm_control')  # finds, never imports (no dependencies)
+    if spec is None:
+        pytest.skip("could not import 'dm_control' (requirements-models.txt; scripts/setup.sh "
+                    'installs it with --no-deps)')
+    path = pathlib.Path(spec.origin).parent / 'suite' / 'cheetah.xml'
+    assert path.is_file(), path
+    return path
+
+
+def test_dm_control_cheetah_differs_from_gymnasium_and_what_derives_follows(dm_cheetah):
+    from ued_ros.core.envs import make_gym_env
+    from ued_ros.core.levels import level_space
+    from ued_ros.robot.obs_mapping import robot_interface
+
+    opts = parse_env_options('HalfCheetah-v5', [f'xml_file={dm_cheetah}'])
+    record = model_record('HalfCheetah-v5', opts)
+    # cheetah.xml includes ./common/skybox.xml, visual.xml and materials.xml.
+    assert [f['path'] for f in record['files']] == [
+        'cheetah.xml', 'common/skybox.xml', 'common/visual.xml', 'common/materials.xml']
+    assert record['sha256'] == hashlib.sha256(dm_cheetah.read_bytes()).hexdigest()
+    ours, gym_default = (robot_interface('HalfCheetah-v5', 'full', o) for o in (opts, ()))
+    # The same joint layout (Gymnasium's HalfCheetah observation code runs it) ...
+    assert ours.joints == gym_default.joints == (
+        'rootx', 'rootz', 'rooty', 'bthigh', 'bshin', 'bfoot', 'fthigh', 'fshin', 'ffoot')
+    assert ours.obs_dim == gym_default.obs_dim == 17
+    # ... but another robot. dm_control's <motor name="fthigh" joint="fthigh" gear="90"/>
+    # (Gymnasium: 120); <joint name="bfoot" range="-230 50"/> in degrees (Gymnasium: -.4 .785
+    # rad); <joint name="bshin" range="-50 50"/> degrees.
+    assert ours.gear.tolist() == [120.0, 90.0, 60.0, 90.0, 60.0, 30.0]
+    assert gym_default.gear.tolist() == [120.0, 90.0, 60.0, 120.0, 60.0, 30.0]
+    assert ours.effort_high[3] == 90.0 and gym_default.effort_high[3] == 120.0
+    assert ours.actuated_low[2] == pytest.approx(math.radians(-230))
+    assert ours.actuated_high[1] == pytest.approx(math.radians(50))
+    assert gym_default.actuated_low[2] == pytest.approx(-0.4)
+    # Joint stiffness (dm_control: bthigh stiffness 240) and the level schema of the model.
+    env = make_gym_env('HalfCheetah-v5', env_options=opts)
+    try:
+        assert env.unwrapped.model.jnt_stiffness[3] == 240.0
+        assert env.unwrapped.model.opt.timestep == 0.01  # <option timestep="0.01"/>
+    finally:
+        env.close()
+    space = level_space('HalfCheetah-v5', env_options=opts)
+    assert space.spec('gravity').default == pytest.approx(9.81)
+    assert {'friction_scale', 'damping_scale'} <= set(space.names)
+    assert record['tree_sha256'] != model_record('HalfCheetah-v5')['tree_sha256']
