@@ -357,7 +357,8 @@ def test_dm_control_cheetah_differs_from_gymnasium_and_what_derives_follows(dm_c
     assert ours.actuated_low[2] == pytest.approx(math.radians(-230))
     assert ours.actuated_high[1] == pytest.approx(math.radians(50))
     assert gym_default.actuated_low[2] == pytest.approx(-0.4)
-    # Joint stiffness (dm_control: bthigh stiffness 240) and the level schema of the model.
+    # Values read from the loaded file (bthigh stiffness="240", <option timestep="0.01"/>)
+    # and the level schema of the model.
     env = make_gym_env('HalfCheetah-v5', env_options=opts)
     try:
         assert env.unwrapped.model.jnt_stiffness[3] == 240.0
@@ -368,3 +369,53 @@ def test_dm_control_cheetah_differs_from_gymnasium_and_what_derives_follows(dm_c
     assert space.spec('gravity').default == pytest.approx(9.81)
     assert {'friction_scale', 'damping_scale'} <= set(space.names)
     assert record['tree_sha256'] != model_record('HalfCheetah-v5')['tree_sha256']
+
+
+# -- the train CLI's plumbing: --env-option, params files, --set ---------------------------
+
+def test_train_flag_and_params_file_give_every_env_node_the_same_options(hopper2, tmp_path,
+                                                                           monkeypatch):
+    from ued_ros.cli.train import RunSpec, build_params, node_key
+    from ued_ros.core.params_files import dump_params, load_params_file
+
+    monkeypatch.chdir(hopper2.parent.parent)
+    spec = RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'a'),
+                   env_options=['xml_file=robots/hopper2.xml', 'healthy_z_range=0.5,5'])
+    params = build_params(spec, ('protagonist',))
+    want = [f'healthy_z_range=0.5,5.0', f'xml_file={hopper2.resolve()}']
+    for node in ('simulator', 'policy', 'teacher'):
+        assert params[node_key(node)]['env_options'] == want
+    for node in ('curriculum', 'recorder'):
+        assert 'env_options' not in params[node_key(node)]
+    assert spec.env_options == want
+    # The gravity level parameters of the simulator are doubles of the loaded model's schema.
+    dump_params(params, tmp_path / 'p.yaml')
+    assert load_params_file(tmp_path / 'p.yaml')[node_key('policy')]['env_options'] == want
+    # The same through a params file (relative path: the current directory) ...
+    user = tmp_path / 'mine.yaml'
+    user.write_text("/**/simulator:\n  ros__parameters:\n    env_options: "
+                    "['xml_file=robots/hopper2.xml']\n")
+    spec = RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'b'),
+                   params_files=[str(user)])
+    params = build_params(spec, ('protagonist',))
+    assert params[node_key('teacher')]['env_options'] == [f'xml_file={hopper2.resolve()}']
+    # ... and none at all without options (rcl cannot type an empty list).
+    plain = build_params(RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'c')),
+                         ('protagonist',))
+    assert all('env_options' not in v for v in plain.values())
+
+
+def test_train_refuses_different_options_for_different_nodes(hopper2, tmp_path):
+    from ued_ros.cli.train import RunSpec, build_params
+
+    spec = RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'a'),
+                   env_options=[f'xml_file={hopper2}'],
+                   overrides=['policy.env_options=["frame_skip=2"]'])
+    with pytest.raises(ConfigError) as info:
+        build_params(spec, ('protagonist',))
+    text = str(info.value)
+    assert 'env_options differ between nodes' in text and "['frame_skip=2']" in text
+    assert f'--env-option [\'xml_file={hopper2.resolve()}\']' in text
+    with pytest.raises(UnknownNameError, match="env option of Hopper-v5 .*'gear'"):
+        build_params(RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'b'),
+                             env_options=['gear=2']), ('protagonist',))

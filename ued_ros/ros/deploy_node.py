@@ -466,6 +466,9 @@ class DeployNode(LifecycleNode):
         values = dict(health.values, lifecycle_state=self._state(), trigger=self.trigger,
                       rate_hz=f'{self.rate_hz:g}', env=self.env_id or self._value('env'),
                       obs_mode=self.policy.obs_mode if self.policy else self._value('obs_mode'))
+        model = self.policy.model if self.policy is not None else None
+        if model:
+            values.update(model=model['name'], model_sha256=model['sha256'])
         status = DiagnosticStatus(
             level=bytes([health.level]), name=self.status_name, message=health.message,
             hardware_id=self.env_id or self._value('env'),
