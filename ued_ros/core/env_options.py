@@ -35,7 +35,7 @@ from typing import Any, Mapping, Sequence
 
 from ued_ros.core.errors import ConfigError, UnknownNameError
 
-__all__ = ['EnvOptions', 'NOT_OPTIONS', 'OBS_MODE_OPTIONS', 'option_defaults',
+__all__ = ['EnvOptions', 'check_env_id', 'make_env', 'NOT_OPTIONS', 'OBS_MODE_OPTIONS', 'option_defaults',
            'parse_env_options', 'option_strings', 'options_kwargs', 'model_path',
            'model_files', 'model_record', 'copy_model', 'check_same_model', 'describe_model',
            'record_of', 'checkpoint_model', 'MODEL_DIR']
@@ -56,15 +56,40 @@ MODEL_DIR = 'model'
 _ASSET_DIRS = {'mesh': 'meshdir', 'hfield': 'meshdir', 'skin': 'meshdir', 'texture': 'texturedir'}
 
 
+def check_env_id(env_id: str) -> None:
+    """Raise :class:`UnknownNameError` listing Gymnasium's MuJoCo v5 envs for an id that is
+    not registered."""
+    import gymnasium as gym
+
+    if env_id not in gym.registry:
+        mujoco = sorted(k for k, s in gym.registry.items()
+                        if 'mujoco' in str(s.entry_point) and k.endswith('-v5'))
+        raise UnknownNameError('environment', env_id, mujoco)
+
+
+def make_env(env_id: str, options: EnvOptions = (), **kwargs: Any):
+    """``gymnasium.make(env_id, **kwargs)`` with the env ``options``; a model or option the
+    env's code cannot run raises :class:`ConfigError` naming the options (the file)."""
+    import gymnasium as gym
+
+    check_env_id(env_id)
+    if not options:
+        return gym.make(env_id, **kwargs)
+    try:
+        return gym.make(env_id, **kwargs, **options_kwargs(options))
+    except Exception as exc:  # noqa: BLE001 - MuJoCo's compiler and the env's code: any error
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f'{env_id} with env options {dict(options)} does not load '
+                          f'({type(exc).__name__}: {reason[:300]}); allowed: an MJCF model and '
+                          f'options that {env_id} runs') from None
+
+
 @functools.lru_cache(maxsize=None)
 def _env_class(env_id: str) -> type:
     import gymnasium as gym
     from gymnasium.envs.registration import load_env_creator
 
-    if env_id not in gym.registry:
-        from ued_ros.core.levels import level_space
-
-        level_space(env_id)  # raises UnknownNameError listing the MuJoCo envs
+    check_env_id(env_id)
     entry = gym.spec(env_id).entry_point
     return load_env_creator(entry) if isinstance(entry, str) else entry
 

@@ -32,30 +32,14 @@ def make_gym_env(env_id: str, max_episode_steps: 'int | None' = None, obs_mode: 
     ``xml_file``, reward and termination options) go to the env's constructor; a model the
     env's code cannot run raises :class:`~ued_ros.core.errors.ConfigError` naming the file.
     """
-    import gymnasium as gym
-
+    from ued_ros.core.env_options import check_env_id, make_env
     from ued_ros.core.obs_rules import gym_kwargs
 
-    if env_id not in gym.registry:
-        from ued_ros.core.errors import UnknownNameError
-
-        level_space(env_id)  # raises UnknownNameError listing the MuJoCo envs
-        raise UnknownNameError('environment', env_id, [])
+    check_env_id(env_id)
     kwargs: dict = dict(gym_kwargs(env_id, obs_mode))
     if max_episode_steps:
         kwargs['max_episode_steps'] = int(max_episode_steps)
-    if not env_options:
-        return gym.make(env_id, **kwargs)
-    options = dict(env_options)
-    try:
-        return gym.make(env_id, **kwargs, **options)
-    except Exception as exc:  # noqa: BLE001 - MuJoCo's compiler and the env's code: any error
-        from ued_ros.core.errors import ConfigError
-
-        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ConfigError(f'{env_id} with env options {options} does not load '
-                          f'({type(exc).__name__}: {reason[:300]}); allowed: an MJCF model and '
-                          f'options that {env_id} runs') from None
+    return make_env(env_id, tuple(env_options), **kwargs)
 
 
 class LevelEnv:

@@ -530,9 +530,9 @@ def _read_model_defaults(env_id: str, env_options: tuple = (),
     """Level parameters of the model ``env_id`` loads under ``env_options``: gravity (unless
     ``gravity`` is False) and the fluid defaults read from ``model.opt``, friction where the
     model has contacts, damping where a dof is damped."""
-    from ued_ros.core.envs import make_gym_env
+    from ued_ros.core.env_options import make_env
 
-    env = make_gym_env(env_id, env_options=env_options)
+    env = make_env(env_id, env_options)
     try:
         model = env.unwrapped.model
     except AttributeError:
@@ -610,20 +610,16 @@ def level_space(env_id: str, varied: 'Iterable[str] | None' = None,
     """
     env_options = tuple(env_options or ())
     if env_options:
-        import gymnasium as gym
+        from ued_ros.core.env_options import check_env_id
 
-        if env_id not in gym.registry:
-            return level_space(env_id, varied)  # raises, listing the MuJoCo envs
+        check_env_id(env_id)
         params, default_varied = _model_space(env_id, env_options)
     elif env_id in KNOWN_ENVS:
         params, default_varied = KNOWN_ENVS[env_id]
     else:
-        import gymnasium as gym
+        from ued_ros.core.env_options import check_env_id
 
-        if env_id not in gym.registry:
-            mujoco = sorted(k for k, s in gym.registry.items()
-                            if 'mujoco' in str(s.entry_point) and k.endswith('-v5'))
-            raise UnknownNameError('environment', env_id, mujoco or sorted(KNOWN_ENVS))
+        check_env_id(env_id)  # an unknown id: the error lists the MuJoCo envs
         params = _read_model_defaults(env_id)
         default_varied = ('gravity', 'gear_scale')
     if varied is None:
