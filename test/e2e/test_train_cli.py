@@ -55,6 +55,12 @@ def test_short_run_writes_a_complete_run_dir(ros_env, tmp_path):
     (['--set', 'policy.sac.batch_size=-3'], 'batch_size'),
     (['--set', 'simulator.num_envs=two'], 'num_envs'),
     (['--steps', '0'], '--steps must be >= 1'),
+    (['--env-option', 'healthy_z=1'],
+     "unknown env option of Hopper-v5 (its constructor keywords) 'healthy_z'; allowed: "
+     'ctrl_cost_weight, exclude_current_positions_from_observation, forward_reward_weight, '
+     'frame_skip, healthy_angle_range'),
+    (['--env-option', 'xml_file=robots/none.xml'], 'no such file'),
+    (['--env-option', 'healthy_z_range=0.2'], 'allowed: 2 comma-separated numbers'),
 ])
 def test_bad_input_is_one_clear_error_and_writes_nothing(ros_env, tmp_path, args, message):
     run = tmp_path / 'run'
