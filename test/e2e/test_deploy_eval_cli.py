@@ -143,7 +143,10 @@ def test_own_model_train_evaluate_deploy_eval_and_refusal_by_name(ros_env, tmp_p
     cell = deployed['cells'][0]
     assert cell['lengths'] == [40, 40] and all(np.isfinite(cell['returns']))
     assert 30.0 < cell['period_p50_ms'] < 70.0  # 20 Hz control: frame_skip 5 x 0.01 s
-    assert cell['ratio'] == pytest.approx(1.0, abs=0.25), de.stdout
+    # Same model, checkpoint, level and seeds at 20 Hz (a 50 ms period leaves every state time
+    # to arrive): real time reproduces lockstep (a ratio is unstable near a return of 0).
+    assert abs(cell['mean'] - cell['lockstep_mean']) <= \
+        0.1 * abs(cell['lockstep_mean']) + 0.5, de.stdout
     print('deploy-eval', {k: cell[k] for k in ('mean', 'lockstep_mean', 'ratio')})
 
     # The robot stand-in started from the checkpoint with Gymnasium's own cheetah: refused,
