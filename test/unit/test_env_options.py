@@ -382,7 +382,7 @@ def test_train_flag_and_params_file_give_every_env_node_the_same_options(hopper2
     spec = RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'a'),
                    env_options=['xml_file=robots/hopper2.xml', 'healthy_z_range=0.5,5'])
     params = build_params(spec, ('protagonist',))
-    want = [f'healthy_z_range=0.5,5.0', f'xml_file={hopper2.resolve()}']
+    want = ['healthy_z_range=0.5,5.0', f'xml_file={hopper2.resolve()}']
     for node in ('simulator', 'policy', 'teacher'):
         assert params[node_key(node)]['env_options'] == want
     for node in ('curriculum', 'recorder'):

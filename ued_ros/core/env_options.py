@@ -35,10 +35,10 @@ from typing import Any, Mapping, Sequence
 
 from ued_ros.core.errors import ConfigError, UnknownNameError
 
-__all__ = ['EnvOptions', 'check_env_id', 'make_env', 'NOT_OPTIONS', 'OBS_MODE_OPTIONS', 'option_defaults',
-           'parse_env_options', 'option_strings', 'options_kwargs', 'model_path',
-           'model_files', 'model_record', 'copy_model', 'check_same_model', 'describe_model',
-           'record_of', 'checkpoint_model', 'MODEL_DIR']
+__all__ = ['EnvOptions', 'MODEL_DIR', 'NOT_OPTIONS', 'OBS_MODE_OPTIONS', 'check_env_id',
+           'check_same_model', 'checkpoint_model', 'copy_model', 'describe_model', 'make_env',
+           'model_files', 'model_path', 'model_record', 'option_defaults', 'option_strings',
+           'options_kwargs', 'parse_env_options', 'record_of']
 
 EnvOptions = tuple
 """A checked set of env options: ``((name, value), ...)`` sorted by name; ``()`` = defaults."""
