@@ -419,3 +419,37 @@ def test_train_refuses_different_options_for_different_nodes(hopper2, tmp_path):
     with pytest.raises(UnknownNameError, match="env option of Hopper-v5 .*'gear'"):
         build_params(RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'b'),
                              env_options=['gear=2']), ('protagonist',))
+
+
+def test_train_copies_the_model_into_the_run_and_resume_checks_it(hopper2, tmp_path):
+    import json
+
+    from ued_ros.cli.train import RunSpec, _check_run_model, _record_model, build_params, node_key
+
+    run = tmp_path / 'run'
+    spec = RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(run),
+                   env_options=[f'xml_file={hopper2}', 'frame_skip=2'])
+    params = build_params(spec, ('protagonist',))
+    record = _record_model(spec, run, params)
+    copy = run / 'model' / 'hopper2.xml'
+    assert copy.read_text() == HOPPER2
+    assert (run / 'model' / 'parts' / 'floor.xml').read_text() == FLOOR
+    assert spec.env_options == ['frame_skip=2', f'xml_file={copy}']
+    assert params[node_key('simulator')]['env_options'] == spec.env_options
+    assert record['path'] == str(copy) and record['source'] == str(hopper2.resolve())
+    assert record['sha256'] == _sha(HOPPER2)
+    # --resume: the model in RUN_DIR/model must still be the recorded one.
+    (run / 'run.json').write_text(json.dumps({'model': record}))
+    resumed = RunSpec(env='Hopper-v5', run_dir=str(run), resume=True,
+                      env_options=list(spec.env_options))
+    _check_run_model(resumed, run)
+    copy.write_text(HOPPER2.replace('gear="150"', 'gear="160"'))
+    with pytest.raises(ConfigError, match=f'was trained on model hopper2.xml sha256 '
+                                          f'{_sha(HOPPER2)[:12]}.*--resume would now load '
+                                          'hopper2.xml'):
+        _check_run_model(resumed, run)
+    # The env's own model: recorded (Gymnasium's hopper.xml), nothing copied.
+    plain = RunSpec(env='Hopper-v5', scale='smoke', run_dir=str(tmp_path / 'p'))
+    rec = _record_model(plain, tmp_path / 'p', build_params(plain, ('protagonist',)))
+    assert rec['gymnasium_default'] and rec['name'] == 'hopper.xml'
+    assert not (tmp_path / 'p' / 'model').exists()
