@@ -218,18 +218,19 @@ def load_deploy_policy(path: 'str | os.PathLike[str]', env_id: 'str | None' = No
 
 def checkpoint_env(path: 'str | os.PathLike[str]', env_id: 'str | None' = None,
                    obs_mode: 'str | None' = None, env_options: 'Sequence[str] | None' = None,
-                   who: str = 'this robot node was started with'
-                   ) -> tuple[str, str, tuple, dict]:
+                   who: str = 'this robot node was started with',
+                   state: 'dict | None' = None) -> tuple[str, str, tuple, dict]:
     """``(env_id, obs_mode, env_options, model record)`` a checkpoint was trained on.
 
     ``env_id`` / ``obs_mode`` (None: the checkpoint's) must be the checkpoint's and
     ``env_options`` (None or []: the checkpoint's) must load the same model with the same
-    options (:func:`trained_model`); otherwise :class:`DeployError` names both.
+    options (:func:`trained_model`); otherwise :class:`DeployError` names both. ``state``:
+    the checkpoint already loaded (else it is read from ``path``).
     """
     from ued_ros.core import checkpoint
 
     path = os.path.abspath(os.fspath(path))
-    state = checkpoint.load(path)
+    state = checkpoint.load(path) if state is None else state
     if not isinstance(state, dict) or 'env' not in state:
         raise CheckpointError(f'checkpoint {path!r} is not a policy checkpoint; allowed: a '
                               "checkpoints/policy_<role>.pt file with 'env'")

@@ -44,6 +44,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from ued_ros.core.checkpoint import load as load_checkpoint
 from ued_ros.core.env_options import describe_model, model_record, parse_env_options
 from ued_ros.core.errors import UedError
 from ued_ros.core.evaluation import DEFAULT_SEED, parse_level_spec
@@ -73,27 +74,28 @@ class RobotNode(Node):
         """Declare parameters, build the robot, start the control timer."""
         super().__init__('robot', **kwargs)
         declare = functools.partial(declare_param, self)
-        self.env_id = declare(
-            'env', 'Hopper-v5', 'Gymnasium MuJoCo v5 environment the robot is '
-            '(Hopper-v5, Walker2d-v5, HalfCheetah-v5, Swimmer-v5, Ant-v5, Humanoid-v5, '
-            'InvertedPendulum-v5)')
-        obs_mode = declare(
-            'obs_mode', 'full', f'observation mode of the env ({", ".join(OBS_MODES)}); '
-            'Ant-v5 and Humanoid-v5 need proprioceptive (only joints and odometry)')
-        option_texts = declare_empty_array(
-            self, 'env_options', Parameter.Type.STRING_ARRAY, ENV_OPTIONS_DOC + ' (with '
-            "checkpoint: [] = the checkpoint's; otherwise the same model and options)")
         checkpoint = declare(
             'checkpoint', '', "a policy checkpoint (checkpoints/policy_<role>.pt): the robot is "
             'the model it was trained on (its env, obs_mode and env_options, the model file '
             'checked against the sha256 it recorded); env / obs_mode / env_options given '
             "besides must be the checkpoint's (refused naming both models); '' = none")
+        state = load_checkpoint(checkpoint) if checkpoint else {}
+        state = state if isinstance(state, dict) else {}  # checkpoint_env refuses it by name
+        self.env_id = declare(
+            'env', str(state.get('env', 'Hopper-v5')), 'Gymnasium MuJoCo v5 environment the '
+            'robot is (Hopper-v5, Walker2d-v5, HalfCheetah-v5, Swimmer-v5, Ant-v5, Humanoid-v5, '
+            "InvertedPendulum-v5; with checkpoint: the checkpoint's)")
+        obs_mode = declare(
+            'obs_mode', str(state.get('obs_mode') or 'full') if checkpoint else 'full',
+            f'observation mode of the env ({", ".join(OBS_MODES)}); Ant-v5 and Humanoid-v5 '
+            "need proprioceptive (only joints and odometry; with checkpoint: the checkpoint's)")
+        option_texts = declare_empty_array(
+            self, 'env_options', Parameter.Type.STRING_ARRAY, ENV_OPTIONS_DOC + ' (with '
+            "checkpoint: [] = the checkpoint's; otherwise the same model and options)")
         if checkpoint:
-            given = self._parameter_overrides
             self.env_id, obs_mode, options, model = checkpoint_env(
-                checkpoint, self.env_id if 'env' in given else None,
-                obs_mode if 'obs_mode' in given else None, option_texts,
-                'this robot node was started with')
+                checkpoint, self.env_id, obs_mode, option_texts,
+                'this robot node was started with', state)
         else:
             options = parse_env_options(self.env_id, [o for o in option_texts if o])
             model = model_record(self.env_id, options)
