@@ -14,19 +14,24 @@ BIN = pathlib.Path(sys.executable).parent
 
 
 def write_policy_checkpoint(path, env_id='Hopper-v5', obs_mode=None, seed=1, obs_dim=None,
-                            act_low=None, act_high=None):
+                            act_low=None, act_high=None, env_options=None):
     """An untrained policy checkpoint in the layout the policy node writes (normaliser fed).
 
-    ``obs_mode`` None writes no ``obs_mode`` key (a checkpoint from before it existed).
+    ``obs_mode`` None writes no ``obs_mode`` key (a checkpoint from before it existed);
+    ``env_options`` None writes neither ``env_options`` nor ``model`` (a checkpoint from
+    before models were recorded), texts (``xml_file=...``) write both, as the policy node.
     """
+    from ued_ros.core.env_options import model_record, option_strings, parse_env_options
+
     from ued_ros.core import checkpoint
     from ued_ros.robot.obs_mapping import robot_interface
     from ued_ros.core.sac.agent import SACAgent
     from ued_ros.core.sac.config import SACConfig
 
     path = pathlib.Path(path)
+    options = parse_env_options(env_id, env_options)
     if obs_dim is None:
-        iface = robot_interface(env_id, obs_mode or 'full')
+        iface = robot_interface(env_id, obs_mode or 'full', options)
         obs_dim, act_low, act_high = iface.obs_dim, iface.ctrl_low, iface.ctrl_high
     agent = SACAgent(obs_dim, act_low, act_high,
                      SACConfig(hidden_sizes=(32, 32), buffer_size=64, seed=seed))
@@ -36,6 +41,8 @@ def write_policy_checkpoint(path, env_id='Hopper-v5', obs_mode=None, seed=1, obs
              'next_eval': 0, 'last_eval_step': 0, 'logs': {}, 'agent': agent.state_dict()}
     if obs_mode is not None:
         state['obs_mode'] = obs_mode
+    if env_options is not None:
+        state.update(env_options=option_strings(options), model=model_record(env_id, options))
     checkpoint.save(path, state)
     return path
 

@@ -453,3 +453,35 @@ def test_train_copies_the_model_into_the_run_and_resume_checks_it(hopper2, tmp_p
     rec = _record_model(plain, tmp_path / 'p', build_params(plain, ('protagonist',)))
     assert rec['gymnasium_default'] and rec['name'] == 'hopper.xml'
     assert not (tmp_path / 'p' / 'model').exists()
+
+
+def test_deploy_policy_runs_the_trained_model_and_refuses_another_by_name(hopper2, tmp_path):
+    from ued_test_helpers import write_policy_checkpoint
+
+    from ued_ros.core.env_options import model_path
+    from ued_ros.robot.deploy import DeployController, DeployError, load_deploy_policy
+
+    path = write_policy_checkpoint(tmp_path / 'policy_protagonist.pt', 'Hopper-v5', 'full',
+                                   env_options=[f'xml_file={hopper2}',
+                                                'healthy_z_range=0.5,5.0'])
+    policy = load_deploy_policy(path)
+    assert policy.interface.actuated == ('thigh', 'foot')
+    assert policy.model['sha256'] == _sha(HOPPER2)
+    assert policy.act(np.zeros(9)).shape == (2,)
+    from ued_ros.robot.safety import SafetyConfig
+
+    # The fall guard: the env's health rule with the trained options.
+    ctl = DeployController(policy, safety=SafetyConfig())
+    assert tuple(ctl.health_rule.options['healthy_z_range']) == (0.5, 5.0)
+    ctl.health_rule.close()
+    with pytest.raises(DeployError) as info:
+        load_deploy_policy(path, env_options=[f'xml_file={model_path("Hopper-v5")}',
+                                              'healthy_z_range=0.5,5.0'],
+                           who='this deploy node was started with')
+    assert f'trained on model hopper2.xml sha256 {_sha(HOPPER2)[:12]}' in str(info.value)
+    assert 'this deploy node was started with hopper.xml sha256' in str(info.value)
+    # An old checkpoint (no model recorded) still loads, on Gymnasium's model.
+    old = load_deploy_policy(write_policy_checkpoint(tmp_path / 'old.pt'))
+    assert old.model['gymnasium_default'] and old.interface.actuated == ('thigh_joint',
+                                                                        'leg_joint',
+                                                                        'foot_joint')
