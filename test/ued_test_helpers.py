@@ -167,3 +167,54 @@ def launch_ros_evaluate(tree, prefix=''):
         else:
             out[name] = value
     return out
+
+
+# A two-actuator hopper (Gymnasium's Hopper-v5 code runs it: rootx/rootz/rooty then the legs),
+# with its own gravity, gears, masses, damping and joint ranges, and one included file.
+HOPPER2 = """<mujoco model="hopper2">
+  <compiler angle="radian" inertiafromgeom="false"/>
+  <option gravity="0 0 -9.0" timestep="0.004"/>
+  <include file="parts/floor.xml"/>
+  <worldbody>
+    <body name="torso" pos="0 0 1.25">
+      <joint name="rootx" type="slide" axis="1 0 0" limited="false"/>
+      <joint name="rootz" type="slide" axis="0 0 1" limited="false" ref="1.25"/>
+      <joint name="rooty" type="hinge" axis="0 1 0" limited="false"/>
+      <inertial pos="0 0 0" mass="3" diaginertia="0.1 0.1 0.1"/>
+      <geom type="capsule" fromto="0 0 0.2 0 0 -0.2" size="0.05" friction="0.8 0.1 0.1"/>
+      <body name="thigh" pos="0 0 -0.2">
+        <joint name="thigh" type="hinge" axis="0 -1 0" range="-2.0 0.0" limited="true"
+               damping="2"/>
+        <inertial pos="0 0 -0.2" mass="2" diaginertia="0.05 0.05 0.05"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.45" size="0.04" friction="0.8 0.1 0.1"/>
+        <body name="foot" pos="0 0 -0.45">
+          <joint name="foot" type="hinge" axis="0 -1 0" range="-0.5 0.5" limited="true"
+                 damping="1"/>
+          <inertial pos="0.1 0 0" mass="1" diaginertia="0.02 0.02 0.02"/>
+          <geom type="capsule" fromto="-0.1 0 0 0.3 0 0" size="0.05" friction="0.8 0.1 0.1"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="thigh" gear="150" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="foot" gear="50" ctrlrange="-1 1" ctrllimited="true"/>
+  </actuator>
+</mujoco>
+"""
+FLOOR = """<mujoco>
+  <worldbody>
+    <geom name="floor" type="plane" size="20 20 0.1" friction="0.9 0.1 0.1"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def write_hopper2(directory):
+    """Write :data:`HOPPER2` as ``<directory>/robots/hopper2.xml`` with its include
+    ``robots/parts/floor.xml``; return the XML's path."""
+    root = pathlib.Path(directory) / 'robots'
+    (root / 'parts').mkdir(parents=True, exist_ok=True)
+    (root / 'hopper2.xml').write_text(HOPPER2)
+    (root / 'parts' / 'floor.xml').write_text(FLOOR)
+    return root / 'hopper2.xml'

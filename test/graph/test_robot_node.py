@@ -250,3 +250,47 @@ def test_floating_base_odometry(ros_env, tmp_path):
         base_orientation=(q.w, q.x, q.y, q.z), base_linear=(lin.x, lin.y, lin.z),
         base_angular=(ang.x, ang.y, ang.z))
     assert obs.shape == (iface.obs_dim,) and np.isfinite(obs).all()
+
+
+def test_robot_on_the_users_model(ros_env, tmp_path):
+    """``env_options:=[xml_file=...]``: the robot is that model (two-actuator hopper written by
+    test_env_options): its joints on joint_states, 2-value commands applied with its gears (a
+    3-value command is refused), its rate (frame_skip 4 x 4 ms = 62.5 Hz), its name and sha256
+    in /diagnostics; and a bad option or missing file exits 2 naming it."""
+    import hashlib
+
+    from ued_test_helpers import write_hopper2
+
+    xml = write_hopper2(tmp_path)
+    log_path = tmp_path / 'robot.log'
+    proc = start_node('robot', ros_env, log_path, 'env:=Hopper-v5',
+                      f"env_options:=['xml_file={xml}']", ros_args=('-r', '__ns:=/hw'))
+    rclpy.init()
+    c = Controller(proc, log_path)
+    try:
+        c.spin_until(lambda: c.states, 60, 'joint_states')
+        c.states.clear()
+        c.spin_for(2.0)
+        times = [t for t, _ in c.states]
+        assert (len(times) - 1) / (times[-1] - times[0]) == pytest.approx(62.5, rel=0.25)
+        assert list(c.states[-1][1].name) == ['rootx', 'rootz', 'rooty', 'thigh', 'foot']
+        c.spin_until(lambda: c.diag.get('model'), 5, 'diagnostics')
+        assert c.diag['model'] == 'hopper2.xml'
+        assert c.diag['model_sha256'] == hashlib.sha256(xml.read_bytes()).hexdigest()
+        # effort = what the motors applied: ctrl x gear (150, 50): a command of 0.5 x range.
+        c.command([75.0, -25.0])
+        c.spin_until(lambda: c.states and list(c.states[-1][1].effort)[3:] == [75.0, -25.0],
+                     5, 'the command applied')
+        c.command([1.0, 2.0, 3.0])
+        c.spin_until(lambda: c.diag.get('commands_rejected') == '1', 5, 'rejected command')
+    finally:
+        c.node.destroy_node()
+        rclpy.shutdown()
+        stop_node(proc)
+    for override, named in ((f"env_options:=['xml_file={tmp_path}/none.xml']", 'no such file'),
+                            ("env_options:=['healthy_z=1']", "'healthy_z'")):
+        out = subprocess.run([ROBOT, '--ros-args', '-p', override], env=ros_env,
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, out.stderr
+        errors = [line for line in out.stderr.splitlines() if line.startswith('error:')]
+        assert len(errors) == 1 and named in errors[0], out.stderr

@@ -2,8 +2,9 @@
 loaded model (level schema, robot interface, limits, stand-in, health rule), the model record
 and its copy, and a model that ships inside another pip package (dm_control's cheetah).
 
-Expected values are computed by hand from the XML written below (or from dm_control's XML,
-quoted where used), never from this code's output.
+Expected values are computed by hand from the XML written by the test
+(``ued_test_helpers.HOPPER2``) or from dm_control's XML (quoted where used), never from this
+code's output.
 """
 
 import hashlib
@@ -21,56 +22,13 @@ from ued_ros.core.env_options import (check_same_model, checkpoint_model, copy_m
                                       model_files, model_record, option_strings,
                                       parse_env_options)
 from ued_ros.core.errors import ConfigError, UnknownNameError  # noqa: E402
-
-# A two-actuator hopper (Gymnasium's Hopper-v5 code runs it: rootx/rootz/rooty then the legs),
-# with its own gravity, gears, masses, damping and joint ranges, and one included file.
-HOPPER2 = """<mujoco model="hopper2">
-  <compiler angle="radian" inertiafromgeom="false"/>
-  <option gravity="0 0 -9.0" timestep="0.004"/>
-  <include file="parts/floor.xml"/>
-  <worldbody>
-    <body name="torso" pos="0 0 1.25">
-      <joint name="rootx" type="slide" axis="1 0 0" limited="false"/>
-      <joint name="rootz" type="slide" axis="0 0 1" limited="false" ref="1.25"/>
-      <joint name="rooty" type="hinge" axis="0 1 0" limited="false"/>
-      <inertial pos="0 0 0" mass="3" diaginertia="0.1 0.1 0.1"/>
-      <geom type="capsule" fromto="0 0 0.2 0 0 -0.2" size="0.05" friction="0.8 0.1 0.1"/>
-      <body name="thigh" pos="0 0 -0.2">
-        <joint name="thigh" type="hinge" axis="0 -1 0" range="-2.0 0.0" limited="true"
-               damping="2"/>
-        <inertial pos="0 0 -0.2" mass="2" diaginertia="0.05 0.05 0.05"/>
-        <geom type="capsule" fromto="0 0 0 0 0 -0.45" size="0.04" friction="0.8 0.1 0.1"/>
-        <body name="foot" pos="0 0 -0.45">
-          <joint name="foot" type="hinge" axis="0 -1 0" range="-0.5 0.5" limited="true"
-                 damping="1"/>
-          <inertial pos="0.1 0 0" mass="1" diaginertia="0.02 0.02 0.02"/>
-          <geom type="capsule" fromto="-0.1 0 0 0.3 0 0" size="0.05" friction="0.8 0.1 0.1"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <motor joint="thigh" gear="150" ctrlrange="-1 1" ctrllimited="true"/>
-    <motor joint="foot" gear="50" ctrlrange="-1 1" ctrllimited="true"/>
-  </actuator>
-</mujoco>
-"""
-FLOOR = """<mujoco>
-  <worldbody>
-    <geom name="floor" type="plane" size="20 20 0.1" friction="0.9 0.1 0.1"/>
-  </worldbody>
-</mujoco>
-"""
-
+from ued_test_helpers import FLOOR, HOPPER2, write_hopper2  # noqa: E402
 
 @pytest.fixture
 def hopper2(tmp_path):
-    """The model above written as robots/hopper2.xml + robots/parts/floor.xml."""
-    (tmp_path / 'robots' / 'parts').mkdir(parents=True)
-    xml = tmp_path / 'robots' / 'hopper2.xml'
-    xml.write_text(HOPPER2)
-    (tmp_path / 'robots' / 'parts' / 'floor.xml').write_text(FLOOR)
-    return xml
+    """The two-actuator hopper (ued_test_helpers.HOPPER2) as robots/hopper2.xml +
+    robots/parts/floor.xml."""
+    return write_hopper2(tmp_path)
 
 
 def _sha(text: str) -> str:
