@@ -443,3 +443,35 @@ def test_deploy_policy_runs_the_trained_model_and_refuses_another_by_name(hopper
     assert old.model['gymnasium_default'] and old.interface.actuated == ('thigh_joint',
                                                                         'leg_joint',
                                                                         'foot_joint')
+
+
+def test_options_without_a_model_keep_the_envs_schema():
+    """Reward / termination / frame_skip options do not change model.opt or the physics: the
+    level vector keeps the env's layout (Swimmer: viscosity, density, gear_scale, ...)."""
+    from ued_ros.core.levels import level_space
+
+    opts = parse_env_options('Swimmer-v5', ['ctrl_cost_weight=0.001'])
+    space = level_space('Swimmer-v5', env_options=opts)
+    assert space.params == level_space('Swimmer-v5').params
+    assert space.names[:3] == ('viscosity', 'density', 'gear_scale')
+    assert space.env_options == opts
+
+
+def test_own_swimmer_model_reads_its_medium(tmp_path):
+    """A Swimmer model in a thinner, denser medium: the level defaults are the model's
+    ``<option viscosity density>``, in Swimmer's layout."""
+    from ued_ros.core.env_options import model_path
+    from ued_ros.core.levels import level_space
+
+    text = model_path('Swimmer-v5').read_text()
+    assert 'viscosity="0.1"' in text and 'density="4000"' in text
+    xml = tmp_path / 'swimmer_oil.xml'
+    xml.write_text(text.replace('viscosity="0.1"', 'viscosity="0.05"').replace(
+        'density="4000"', 'density="900"'))
+    space = level_space('Swimmer-v5', env_options=parse_env_options('Swimmer-v5',
+                                                                    [f'xml_file={xml}']))
+    assert space.names == level_space('Swimmer-v5').names
+    assert space.spec('viscosity').default == pytest.approx(0.05)
+    assert space.spec('density').default == pytest.approx(900.0)
+    assert space.spec('density').train_high == pytest.approx(1170.0)
+    assert space.varied == ('viscosity', 'gear_scale')

@@ -539,12 +539,10 @@ def _read_model_defaults(env_id: str, env_options: tuple = (),
         env.close()
         raise UnknownNameError('MuJoCo environment', env_id, sorted(KNOWN_ENVS)) from None
     g = float(np.linalg.norm(model.opt.gravity))
-    specs = [_gravity(g)] if gravity and g > 0 else []
-    specs.append(_gear())
-    if model.opt.viscosity > 0:
-        specs.append(_viscosity(float(model.opt.viscosity)))
-    if model.opt.density > 0:
-        specs.append(_density(float(model.opt.density)))
+    fluid = ([_viscosity(float(model.opt.viscosity))] if model.opt.viscosity > 0 else []) + \
+        ([_density(float(model.opt.density))] if model.opt.density > 0 else [])
+    # The paper envs' layouts: gravity, gear_scale (then a medium); Swimmer's medium first.
+    specs = [_gravity(g), _gear()] + fluid if gravity and g > 0 else fluid + [_gear()]
     contype, conaffinity = model.geom_contype, model.geom_conaffinity
     contacts = bool(((contype[:, None] & conaffinity[None, :]) != 0).any()) or model.npair > 0
     damped = bool((model.dof_damping > 0).any())
@@ -609,7 +607,9 @@ def level_space(env_id: str, varied: 'Iterable[str] | None' = None,
     damping (:class:`ued_ros.core.envs.LevelEnv` captures them).
     """
     env_options = tuple(env_options or ())
-    if env_options:
+    if any(name == 'xml_file' for name, _ in env_options):
+        # Another model: its defaults. (Reward, termination and frame_skip options leave
+        # model.opt and the physics parameters as they are: the env's own schema below.)
         from ued_ros.core.env_options import check_env_id
 
         check_env_id(env_id)
