@@ -2,6 +2,8 @@
 /**/policy:
   ros__parameters:
     env: Hopper-v5
+    # env_options: ['xml_file=robots/my_robot.xml', 'healthy_z_range=0.2,1.0']  # the env's
+    #   constructor options (ued-ros train --env-option; docs/DEPLOY.md 4); unset: the env's own
     role: protagonist
     num_envs: 1                   # env slots of all its simulators together (simulators x each one's num_envs)
     simulators: 1                 # simulator processes serving it (ued-ros train --simulators K); action, sim_<k>/action

@@ -2,6 +2,8 @@
 /**/simulator:
   ros__parameters:
     env: Hopper-v5                # Gymnasium MuJoCo v5 id (paper: HalfCheetah, Ant, Swimmer, Hopper, Walker2d, Humanoid)
+    # env_options: ['xml_file=robots/my_robot.xml', 'healthy_z_range=0.2,1.0']  # the env's
+    #   constructor options (ued-ros train --env-option; docs/DEPLOY.md 4); unset: the env's own
     num_envs: 1                   # env slots per simulator (paper: 16 processes; one slot each)
     seed: 0                       # global slot i uses seed + i
     simulator_index: 0            # k of K simulators per role: serves global slots k*num_envs..; ued-ros train sets it
