@@ -8,6 +8,7 @@ table per node. ``--check`` fails if the committed file is stale.
 from __future__ import annotations
 
 import os
+import re
 import pathlib
 import sys
 
@@ -33,7 +34,7 @@ def _rows(node, skip_slots_after: int = 0) -> list[str]:
     for name in sorted(node._parameters):
         if name in ('use_sim_time', 'start_type_description_service'):
             continue
-        if name.startswith('env_') and not name.startswith(f'env_{skip_slots_after}.'):
+        if re.match(r'env_\d+\.', name) and not name.startswith(f'env_{skip_slots_after}.'):
             continue
         d = node.describe_parameter(name)
         rng = ''
