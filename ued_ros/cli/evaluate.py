@@ -82,6 +82,12 @@ def format_result(result: dict[str, Any]) -> str:
     head = (f'{result["env"]} {result.get("algo") or ""} {result["role"]}, checkpoint at '
             f'{result["checkpoint_steps"]} steps, {result["episodes"]} episodes per level '
             f'(time limit {result.get("max_episode_steps") or "env default"})').replace('  ', ' ')
+    model = result.get('model')
+    if model and not model.get('gymnasium_default'):
+        from ued_ros.core.env_options import describe_model
+
+        head += f'; model {describe_model(model)}'
+
     width = max([len(n) for n in levels] + [5])
     cols = ''.join(f'{n:>12}' for n in names)
     lines = [head, f'{"level":<{width}}{cols}{"mean":>11}{"std":>9}{"min":>9}{"max":>9}  box']
