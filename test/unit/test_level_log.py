@@ -128,3 +128,15 @@ def test_restore_remembers_what_was_reported():
     log = _log()
     assert log.restore(rows) == 1
     assert log.reported('protagonist', 2, G, 4) and not log.reported('protagonist', 2, G, 5)
+
+
+def test_a_burst_of_late_results_still_finds_every_assignment():
+    """Results that lag 20 assignments behind (a loaded policy) still settle each one."""
+    log = _log()
+    for e in range(20):
+        log.assigned('protagonist', 1, G, e, 100 + e, 'new', True, 0.0, V)
+    assert log.waiting == 20
+    rows = [r for e in range(20) for r in log.ran('protagonist', 1, G, e, 100, 'new', True, V,
+                                                   1.0)]
+    dropped = [r['episode_index'] for r in rows if r['status'] == 'dropped']
+    assert dropped == list(range(1, 20)) and log.waiting == 0

@@ -53,10 +53,14 @@ class LevelLog:
     """Assignments waiting for their episode's result, and the rows to log about them.
 
     ``keep`` bounds the assignments kept per (role, slot): older ones are results the teacher
-    never got (it was down, or the episode was never reported); they stay ``assigned``.
+    never got (it was down, or the episode was never reported); they stay ``assigned``. It is a
+    memory bound only, far above the lag of a loaded machine: results come from the policy
+    after its update phase, so a slot of short episodes can have a dozen or more assignments
+    out before their results arrive in a burst (seen: 14 within 2 s, InvertedPendulum under
+    load; with the old bound of 8 the oldest were forgotten and then not recorded as dropped).
     """
 
-    def __init__(self, keep: int = 8, clock=time.time):
+    def __init__(self, keep: int = 1024, clock=time.time):
         if keep < 1:
             raise ValueError(f'LevelLog keep = {keep!r}; allowed: >= 1')
         self.keep = int(keep)
