@@ -35,7 +35,10 @@
       value_samples: 4            # action samples of V(s) = E[min Q - alpha log pi]
       value_score_td: soft        # PLR TD error: soft (r - alpha log pi + gamma V' - V) or plain
       torch_threads: 1            # one thread per process: 2 threads collapse when cores are shared
-      update_threads: 0           # threads of an update phase (0: torch_threads); 2 if a core idles
+      # threads of an update phase (0: torch_threads). 2 makes one update 1.6x faster in one
+      # process, but the graph slower: Hopper DR, scale cpu, 8k steps, AMD EPYC 2 cores: 100 s
+      # at 0, 204 s at 2, 133 s at 2 with OMP_WAIT_POLICY=PASSIVE (session of 2026-12-23)
+      update_threads: 0
       device: cpu
       fused_adam: true
       update_impl: fused          # hand-written backward (sac/fused.py); autograd = the reference

@@ -66,7 +66,7 @@ class SACConfig:
     torch_threads: int = 1
     """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
     update_threads: int = 0
-    """torch threads in an update phase of several updates (0: torch_threads; for an idle core)."""
+    """torch threads in an update phase of several updates (0: torch_threads; see policy.yaml)."""
     device: str = 'cpu'
     """Torch device of the networks and the update (cpu or cuda[:N])."""
     fused_adam: bool = True
