@@ -79,9 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     # No try/except: a subcommand module that fails to import is a bug to show as it is (its
     # real ImportError), not a subcommand that silently goes missing.
-    from ued_ros.cli import bench, check, deploy_eval, evaluate, report, robustness, sfl, sweep
+    from ued_ros.cli import (bench, check, deploy_eval, evaluate, replay_stats, report,
+                             robustness, sfl, sweep)
 
-    for module in (evaluate, deploy_eval, robustness, report, sweep, bench, sfl, check):
+    for module in (evaluate, deploy_eval, robustness, report, sweep, bench, sfl, check,
+                   replay_stats):
         module.add_parser(sub)
     return parser
 
