@@ -97,8 +97,9 @@ def _nodes(context):
                   on_exit=_on_exit(f'deploy node {ns.rstrip("/")}/deploy', respawns,
                                    ': the robot gets no commands from it'))]
     if robot:
-        stand_in = {'env': env, 'obs_mode': obs_mode or 'full', 'level': arg('level'),
-                    'paused': paused}
+        # checkpoint: the stand-in is the checkpoint's model (the user's own xml_file too).
+        stand_in = {'checkpoint': checkpoint, 'env': env, 'obs_mode': obs_mode or 'full',
+                    'level': arg('level'), 'paused': paused}
         nodes.append(Node(package='ued_ros', executable='robot', namespace=ns,
                           remappings=remaps, parameters=[stand_in],
                           on_exit=_on_exit(f'stand-in robot {ns.rstrip("/")}/robot', 0,

@@ -351,8 +351,9 @@ def test_deploy_launch_file(monkeypatch, tmp_path):
     assert deploy['remappings'] == remaps and robot['remappings'] == remaps
     assert deploy['namespace'] == robot['namespace'] == '/hop1'
     assert deploy['parameters'][-1]['autostart'] is False
-    assert robot['parameters'] == [{'env': 'Hopper-v5', 'obs_mode': 'full', 'level': 'default',
-                                    'paused': True}]  # the checkpoint's env
+    # The checkpoint's env, and the checkpoint itself: the stand-in is its model (xml_file).
+    assert robot['parameters'] == [{'checkpoint': ckpt, 'env': 'Hopper-v5', 'obs_mode': 'full',
+                                    'level': 'default', 'paused': True}]
     assert made.handlers[0](_Exit(-9), _ExitContext()) is None  # respawn:=true
     assert 'rejected its input' in _stops(made.handlers[0], 2)
     assert 'stand-in robot /hop1/robot exited with 0' in _stops(made.handlers[1], 0)
