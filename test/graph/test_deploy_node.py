@@ -286,7 +286,15 @@ def test_deploy_node_state_trigger(ros_env, tmp_path, hopper_ckpt):
 def test_deploy_node_bad_input_is_one_clear_error(ros_env, tmp_path, hopper_ckpt):
     corrupt = tmp_path / 'corrupt.pt'
     corrupt.write_bytes(b'PK\x03\x04 truncated')
+    from ued_test_helpers import write_hopper2
+
+    other = write_hopper2(tmp_path)
     cases = {
+        # Another model than the checkpoint's (Gymnasium's hopper.xml: recorded by none here).
+        'other_model': ([f'checkpoint:={hopper_ckpt}', f"env_options:=['xml_file={other}']"],
+                        'this deploy node was started with hopper2.xml sha256'),
+        'bad_env_option': ([f'checkpoint:={hopper_ckpt}', "env_options:=['healthy_z=1']"],
+                           "'healthy_z'"),
         'unknown_env': ([f'checkpoint:={hopper_ckpt}', 'env:=Nope-v5'], "'Nope-v5'"),
         'other_env': ([f'checkpoint:={hopper_ckpt}', 'env:=Walker2d-v5'], "'Walker2d-v5'"),
         'corrupt': ([f'checkpoint:={corrupt}'], str(corrupt)),
