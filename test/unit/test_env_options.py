@@ -53,6 +53,10 @@ def test_options_are_typed_as_the_constructor_defaults(hopper2, monkeypatch):
     # The texts read back to the same value (what params.yaml and checkpoints store).
     assert parse_env_options('Ant-v5', option_strings(opts)) == opts
     assert parse_env_options('Ant-v5', {'frame_skip': 4}) == (('frame_skip', 4),)
+    # Ant-v5's main_body is annotated int | str: a body id or a body name.
+    assert parse_env_options('Ant-v5', ['main_body=torso', 'frame_skip=0x3']) == (
+        ('frame_skip', 3), ('main_body', 'torso'))
+    assert parse_env_options('Ant-v5', ['main_body=2']) == (('main_body', 2),)
     assert parse_env_options('Ant-v5', []) == () and parse_env_options('Ant-v5', None) == ()
 
 

@@ -115,6 +115,16 @@ def _float_options(env_id: str) -> frozenset:
                      and not isinstance(p.default, bool))
 
 
+@functools.lru_cache(maxsize=None)
+def _int_or_str_options(env_id: str) -> frozenset:
+    """Options annotated ``int | str`` (Ant-v5's main_body: a body id or name)."""
+    import typing
+
+    params = inspect.signature(_env_class(env_id).__init__).parameters
+    return frozenset(n for n, p in params.items()
+                     if set(typing.get_args(p.annotation)) == {int, str})
+
+
 def _allowed(env_id: str) -> list[str]:
     return [n for n in option_defaults(env_id) if n not in NOT_OPTIONS | OBS_MODE_OPTIONS]
 
@@ -158,9 +168,12 @@ def _typed(env_id: str, name: str, value: Any, base_dir: 'str | os.PathLike[str]
             v = int(value, 0) if isinstance(value, str) else value
         except ValueError:
             v = None
-        if not (isinstance(v, int) and not isinstance(v, bool)):
-            raise ConfigError(f'{where}: allowed: an integer (default {default})')
-        return int(v)
+        if isinstance(v, int) and not isinstance(v, bool):
+            return int(v)
+        if name in _int_or_str_options(env_id) and isinstance(value, str) and value:
+            return value  # Ant-v5's main_body: a body id or a body name
+        allowed = 'an integer or a name' if name in _int_or_str_options(env_id) else 'an integer'
+        raise ConfigError(f'{where}: allowed: {allowed} (default {default})')
     if isinstance(default, float):
         try:
             v = float(value) if isinstance(value, str) else value
