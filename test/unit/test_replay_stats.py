@@ -77,3 +77,19 @@ def test_cli_on_a_run_directory(tmp_path, capsys):
     assert s['buffer'][-1]['fill'] == 1.0
     assert main(['replay-stats', str(tmp_path), '--window', '-5']) == 2
     assert '--window -5' in capsys.readouterr().err
+
+
+def test_cli_names_runs_of_the_same_name_by_their_directory(tmp_path, capsys):
+    from ued_ros.cli.main import main
+
+    for variant in ('default', 'cap200'):
+        run = tmp_path / variant / 'runs' / 'Hopper-v5_plr_robust_s0'
+        (run / 'logs' / 'protagonist').mkdir(parents=True)
+        (run / 'run.json').write_text(json.dumps({'env': 'Hopper-v5', 'algo': 'plr_robust',
+                                                  'seed': 0, 'steps': 10}))
+        (run / 'logs' / 'protagonist' / 'episodes.csv').write_text(
+            'step,level_id,origin,learn,length\n10,1,replay,1,10\n')
+    assert main(['replay-stats', str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert '| cap200/runs/Hopper-v5_plr_robust_s0 |' in text
+    assert '| default/runs/Hopper-v5_plr_robust_s0 |' in text

@@ -47,7 +47,14 @@ def run(args: argparse.Namespace, out=None) -> int:
         raise ConfigError(f'--window {args.window}; allowed: 0 (a tenth of each run) or a '
                           'positive number of env steps')
     out = out or sys.stdout
-    stats = [replay_stats(p, args.role, args.window) for p in find_runs(args.runs)]
+    paths = find_runs(args.runs)
+    stats = [replay_stats(p, args.role, args.window) for p in paths]
+    if len({s.run for s in stats}) < len(stats):  # e.g. variants of one algo and seed
+        import os
+
+        root = pathlib.Path(os.path.commonpath([str(p) for p in paths]))
+        for s, p in zip(stats, paths):
+            s.run = str(p.relative_to(root)) if p != root else s.run
     print(stats_markdown(stats), file=out, end='')
     if args.json:
         path = pathlib.Path(args.json)
