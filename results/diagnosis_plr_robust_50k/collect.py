@@ -1,0 +1,52 @@
+"""Collect the diagnosis runs' small results into this folder (run from the repo root).
+
+    .venv/bin/python results/diagnosis_plr_robust_50k/collect.py /work/diag
+
+Writes summary.csv (per run: variant, commit, CPU, updates, transfer means per level, the best
+and final evaluation on the default level, the steps at which the evaluation first reached
+1,000 and 2,000) and curves.csv (every evaluation point). replay_stats.md / .json come from
+``ued-ros replay-stats`` on the same directories.
+"""
+
+import csv
+import json
+import pathlib
+import sys
+
+
+def main(root: str) -> None:
+    here = pathlib.Path(__file__).resolve().parent
+    rows, curves = [], []
+    for run in sorted(pathlib.Path(root).glob('*/runs/*')):
+        if not (run / 'transfer.json').is_file():
+            print(f'skipped (not finished and evaluated): {run}')
+            continue
+        info = json.loads((run / 'run.json').read_text())
+        transfer = json.loads((run / 'transfer.json').read_text())
+        prov = info.get('provenance') or {}
+        evals = list(csv.DictReader(open(run / 'logs' / 'protagonist' / 'eval.csv')))
+        means = [(int(e['step']), float(e['mean_return'])) for e in evals]
+        variant = run.parent.parent.name
+        first = lambda x: next((s for s, m in means if m >= x), '')  # noqa: E731
+        rows.append({
+            'variant': variant, 'run': run.name, 'algo': info['algo'], 'seed': info['seed'],
+            'steps': info['steps'], 'overrides': ' '.join(info.get('overrides') or []),
+            'commit': (prov.get('git') or {}).get('commit', 'unknown'),
+            'dirty': (prov.get('git') or {}).get('dirty', ''),
+            'cpu': (prov.get('host') or {}).get('cpu', ''),
+            'updates': transfer.get('updates_run'),
+            **{f'transfer_{k}': round(v['mean'], 1) for k, v in transfer['levels'].items()},
+            'eval_best': max(m for _, m in means), 'eval_final': means[-1][1],
+            'first_step_eval_ge_1000': first(1000), 'first_step_eval_ge_2000': first(2000)})
+        curves += [{'variant': variant, 'run': run.name, 'step': s, 'mean_return': round(m, 1)}
+                   for s, m in means]
+    for name, data in (('summary.csv', rows), ('curves.csv', curves)):
+        with open(here / name, 'w', newline='') as f:
+            w = csv.DictWriter(f, fieldnames=list(data[0]))
+            w.writeheader()
+            w.writerows(data)
+    print(f'wrote {len(rows)} runs to {here}')
+
+
+if __name__ == '__main__':
+    main(sys.argv[1])
