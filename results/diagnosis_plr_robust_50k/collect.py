@@ -2,7 +2,7 @@
 
     .venv/bin/python results/diagnosis_plr_robust_50k/collect.py /work/diag
 
-Writes summary.csv (per run: variant, commit, CPU, updates, transfer means per level, the best
+Writes runs.csv (per run: variant, algo@variant, env, commit, CPU, wall seconds, updates, transfer means per level, the best
 and final evaluation on the default level, the steps at which the evaluation first reached
 1,000 and 2,000) and curves.csv (every evaluation point). replay_stats.md / .json come from
 ``ued-ros replay-stats`` on the same directories.
@@ -27,10 +27,15 @@ def main(root: str) -> None:
         evals = list(csv.DictReader(open(run / 'logs' / 'protagonist' / 'eval.csv')))
         means = [(int(e['step']), float(e['mean_return'])) for e in evals]
         variant = run.parent.parent.name
+        sweep = json.loads((run.parent.parent / 'sweep.json').read_text())
+        seconds = next((r.get('seconds') for r in sweep.get('runs', [])
+                        if r.get('name') == run.name), '')
         first = lambda x: next((s for s, m in means if m >= x), '')  # noqa: E731
         rows.append({
-            'variant': variant, 'run': run.name, 'algo': info['algo'], 'seed': info['seed'],
-            'steps': info['steps'], 'overrides': ' '.join(info.get('overrides') or []),
+            'variant': variant, 'run': run.name, 'env': info['env'],
+            'algo': info['algo'] + ('' if variant == 'default' else f'@{variant}'),
+            'seed': info['seed'], 'steps': info['steps'], 'state': 'finished',
+            'seconds': round(seconds, 1) if seconds else '', 'overrides': ' '.join(info.get('overrides') or []),
             'commit': (prov.get('git') or {}).get('commit', 'unknown'),
             'dirty': (prov.get('git') or {}).get('dirty', ''),
             'cpu': (prov.get('host') or {}).get('cpu', ''),
@@ -40,7 +45,7 @@ def main(root: str) -> None:
             'first_step_eval_ge_1000': first(1000), 'first_step_eval_ge_2000': first(2000)})
         curves += [{'variant': variant, 'run': run.name, 'step': s, 'mean_return': round(m, 1)}
                    for s, m in means]
-    for name, data in (('summary.csv', rows), ('curves.csv', curves)):
+    for name, data in (('runs.csv', rows), ('curves.csv', curves)):
         with open(here / name, 'w', newline='') as f:
             w = csv.DictWriter(f, fieldnames=list(data[0]))
             w.writeheader()

@@ -106,17 +106,22 @@ class Controller:
                                f'set {name}')
 
 
+def _state_rate(c, seconds: float) -> float:
+    """joint_states messages per second, counted over ``seconds`` after the first one."""
+    c.spin_until(lambda: c.states, 60, 'joint_states')
+    c.states.clear()
+    c.spin_for(seconds)
+    times = [t for t, _ in c.states]
+    return (len(times) - 1) / (times[-1] - times[0])
+
+
 def test_robot_node(robot_proc):
     proc, log_path = robot_proc
     rclpy.init()
     c = Controller(proc, log_path)
     try:
         # joint_states at ~125 Hz with the model's joint names (rate measured over 3 s).
-        c.spin_until(lambda: c.states, 60, 'joint_states')
-        c.states.clear()
-        c.spin_for(3.0)
-        times = [t for t, _ in c.states]
-        rate = (len(times) - 1) / (times[-1] - times[0])
+        rate = _state_rate(c, 3.0)
         assert rate == pytest.approx(125.0, rel=0.2), rate
         msg = c.states[-1][1]
         assert list(msg.name) == JOINTS
@@ -268,11 +273,8 @@ def test_robot_on_the_users_model(ros_env, tmp_path):
     rclpy.init()
     c = Controller(proc, log_path)
     try:
-        c.spin_until(lambda: c.states, 60, 'joint_states')
-        c.states.clear()
-        c.spin_for(2.0)
-        times = [t for t, _ in c.states]
-        assert (len(times) - 1) / (times[-1] - times[0]) == pytest.approx(62.5, rel=0.25)
+        rate = _state_rate(c, 2.0)
+        assert rate == pytest.approx(62.5, rel=0.25), rate
         assert list(c.states[-1][1].name) == ['rootx', 'rootz', 'rooty', 'thigh', 'foot']
         c.spin_until(lambda: c.diag.get('model'), 5, 'diagnostics')
         assert c.diag['model'] == 'hopper2.xml'
