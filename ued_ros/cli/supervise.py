@@ -119,6 +119,28 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
     return status['exit_code']
 
 
+def finish_trained(spec: RunSpec, run: pathlib.Path, roles: tuple[str, ...], out) -> 'int | None':
+    """``--resume`` of a run whose checkpoint is already at ``--steps``: nothing to train.
+
+    A run stopped after its last checkpoint but before its supervisor wrote status.json (a
+    Ctrl-C at the end, a lost node) is complete. Write its status.json (exit 0, state
+    'finished', ``already_trained``) instead of starting the graph; return 0. None when the
+    run still has steps to train (or was trained past ``--steps``: preflight refuses that).
+    """
+    steps = _checkpoint_steps(run, roles[0])
+    if steps != spec.steps:
+        return None
+    print(f'{run}: the {roles[0]} checkpoint is already at --steps {steps}: nothing to train '
+          '(the run was stopped after its last checkpoint); status.json written', file=out)
+    status = {'exit_code': 0, 'seconds': 0.0, 'state': _state(0), 'run_id': spec.run_id,
+              'only': spec.only, 'stopped_by_user': False, 'already_trained': True,
+              'streams': {'clean': True}, 'restarts': {}, 'exits': {}}
+    tmp = run / 'status.json.tmp'
+    tmp.write_text(json.dumps(status, indent=2))
+    os.replace(tmp, run / 'status.json')
+    return 0
+
+
 def _state(code: int) -> str:
     """``status.json`` state: finished (clean), disturbed, stopped (by the user) or failed."""
     if code == 0:

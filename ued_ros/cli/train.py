@@ -148,6 +148,13 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     from ued_ros.core import provenance
 
     run, params, roles = prepare(spec)
+    if spec.resume:
+        from ued_ros.cli.supervise import finish_trained
+
+        done = finish_trained(spec, run, roles, out)
+        if done is not None:
+            _count_resume(run)
+            return done
     with tempfile.TemporaryDirectory() as tmp:
         probe = pathlib.Path(tmp) / 'params.yaml'
         dump_params(params, probe)
@@ -189,6 +196,18 @@ def train(spec: RunSpec, out=sys.stdout) -> int:
     code = _supervise(spec, run, procs, roles, out)
     print(where, file=out, flush=True)
     return code
+
+
+def _count_resume(run: pathlib.Path) -> None:
+    """run.json: one more resume, with its provenance (a resume that had nothing to train)."""
+    from ued_ros.core import provenance
+
+    info = json.loads((run / 'run.json').read_text())
+    info['resumes'] = int(info.get('resumes', 0)) + 1
+    info['resume_provenance'] = [*info.get('resume_provenance', []), provenance.collect()]
+    tmp = run / 'run.json.tmp'
+    tmp.write_text(json.dumps(info, indent=2))
+    os.replace(tmp, run / 'run.json')
 
 
 def _record_model(spec: RunSpec, run: pathlib.Path, params) -> dict:
