@@ -188,6 +188,9 @@ def _wait(pred, timeout, proc, what, lines=None):
 
 
 RUN_STEPS = 10_000
+# The smoke test's Ctrl-C must land mid-run: on a quiet machine a 10,000-step run trains in ~30 s
+# (330 steps/s), and both runs finished before the driver's cancellation reached them (CI).
+SMOKE_STEPS = 30_000
 """Steps of each run of the smoke and node-loss sweeps: the Ctrl-C (or the node loss) must land
 after a run's first checkpoint (step 400) and before it finishes. At 1000 and 3000 steps an
 unloaded machine finished a run (3000 steps in 22 s) before the other node's task had started
@@ -198,7 +201,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     lab, out = cluster['lab'], tmp_path / 'sweep'
     names = [f'{ENV}_dr_s0', f'{ENV}_dr_s1']
     t0 = time.monotonic()
-    driver = subprocess.Popen(_sweep_argv(cluster, out, 'dr', RUN_STEPS, '--seeds', '0,1'),
+    driver = subprocess.Popen(_sweep_argv(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1'),
                               env=cluster['env'], stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     try:
@@ -228,7 +231,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     assert first['backend']['name'] == 'ray' and first['storage'] == 'shared'
 
     # The rerun resumes both runs from their checkpoints and finishes them.
-    proc = _sweep(cluster, out, 'dr', RUN_STEPS, '--seeds', '0,1')
+    proc = _sweep(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1')
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
     assert '(0 already finished)' in log and log.count(' done  ') == 2, log
@@ -240,7 +243,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
         assert placed[n]['resumed_from'] >= 400, placed  # the smoke preset saves every 400
         assert placed[n]['trained'] and placed[n]['attempt'] == 1
         steps = _steps(out / 'runs' / n)
-        assert steps == sorted(set(steps)) and steps[-1] <= RUN_STEPS, steps
+        assert steps == sorted(set(steps)) and steps[-1] <= SMOKE_STEPS, steps
         assert json.loads((out / 'runs' / n / 'run.json').read_text())['resumes'] == 1
     assert {r['status'] for r in sweep['runs']} == {'done'}
     # The driver checked every run's records (ued-ros check), as a local sweep does.
@@ -256,7 +259,7 @@ def test_smoke_sweep_over_two_nodes_ctrl_c_resume_and_report(cluster, tmp_path):
     assert 'transfer evaluation of' not in text  # evaluated on the nodes already
 
     # Nothing left to do: no task is submitted.
-    proc = _sweep(cluster, out, 'dr', RUN_STEPS, '--seeds', '0,1', '--no-report')
+    proc = _sweep(cluster, out, 'dr', SMOKE_STEPS, '--seeds', '0,1', '--no-report')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '(2 already finished)' in proc.stdout and ' done  ' not in proc.stdout
 
