@@ -113,10 +113,15 @@ def _supervise(spec: RunSpec, run: pathlib.Path, procs: dict[str, _Proc],
         'stopped_by_user': stop['flag'], 'streams': streams,
         'restarts': {k: p.restarts for k, p in procs.items()},
         'exits': {k: p.exits for k, p in procs.items()}}
+    _write_status(run, status)
+    return status['exit_code']
+
+
+def _write_status(run: pathlib.Path, status: dict) -> None:
+    """Write ``RUN/status.json`` atomically."""
     tmp = run / 'status.json.tmp'
     tmp.write_text(json.dumps(status, indent=2))
     os.replace(tmp, run / 'status.json')
-    return status['exit_code']
 
 
 def finish_trained(spec: RunSpec, run: pathlib.Path, roles: tuple[str, ...], out) -> 'int | None':
@@ -135,9 +140,7 @@ def finish_trained(spec: RunSpec, run: pathlib.Path, roles: tuple[str, ...], out
     status = {'exit_code': 0, 'seconds': 0.0, 'state': _state(0), 'run_id': spec.run_id,
               'only': spec.only, 'stopped_by_user': False, 'already_trained': True,
               'streams': {'clean': True}, 'restarts': {}, 'exits': {}}
-    tmp = run / 'status.json.tmp'
-    tmp.write_text(json.dumps(status, indent=2))
-    os.replace(tmp, run / 'status.json')
+    _write_status(run, status)
     return 0
 
 
