@@ -10,6 +10,7 @@
     total_steps: 0                # env steps over all slots; 0 = run until stopped (paper: 5,760,000)
     gae_lambda: 0.95              # GAE lambda of PLR scores (dcd default)
     score_episodes: true          # value scores of finished episodes; train / launch set it per algorithm
+    score_warmup_episodes: true   # false: episodes with a warm-up (random-action) step are reported unscored
     checkpoint_every: 10000
     checkpoint_replay: false
     eval_interval: 16000          # paper section 5.1: evaluate every 16,000 steps ...

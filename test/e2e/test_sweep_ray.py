@@ -187,7 +187,7 @@ def _wait(pred, timeout, proc, what, lines=None):
         ':\n' + ''.join(lines)[-4000:] if lines is not None else ''))
 
 
-RUN_STEPS = 10_000
+RUN_STEPS = 20_000
 # The smoke test's Ctrl-C must land mid-run: on a quiet machine a 10,000-step run trains in ~30 s
 # (330 steps/s), and both runs finished before the driver's cancellation reached them (CI).
 SMOKE_STEPS = 30_000
@@ -335,10 +335,17 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
         assert not str(run_dir).startswith(str(out))  # --storage none: node-local scratch
         # The driver's progress line says the worker run's first checkpoint reached it.
         # A policy checkpoint (step >= 400; -1 is a teacher checkpoint only).
+        # The kill must land mid-training: a checkpoint from the first half of the run (the
+        # final one, sent before the evaluation, makes the retry only evaluate: CI once).
         saved = re.compile(re.escape(f'{run_dir.name} @{WORKER} ') + r'\S+ \[checkpoint '
                            r'([1-9]\d{2,}) at the driver\]')
-        _wait(lambda: any(saved.search(ln) for ln in lines), 300,
-              driver, 'a policy checkpoint of the worker run at the driver', lines)
+
+        def mid_run():
+            steps = [int(m.group(1)) for m in map(saved.search, lines) if m]
+            return steps and steps[-1] <= RUN_STEPS // 2 and str(run_dir) in _trains(lab, 1)
+
+        _wait(mid_run, 300, driver, 'a first-half policy checkpoint of the worker run at the '
+              'driver while it trains', lines)
         killed = _kill_all(lab, 1)
         lost_at = time.monotonic()
         driver.wait(timeout=600)
@@ -355,7 +362,8 @@ def test_node_lost_mid_run_is_retried_and_resumed_without_duplicates(cluster, tm
     lost = placed[run_dir.name]
     other = placed[(names - {run_dir.name}).pop()]
     assert lost['attempts'] == [WORKER, HEAD] and lost['attempt'] == 2, placed
-    assert (lost['resumed_from'] or 0) >= 400, (placed, sweep['runs'], log[-5000:])
+    assert (lost['resumed_from'] or 0) >= 400, (
+        [r['note'] for r in sweep['runs'] if r['name'] == run_dir.name], placed, log[-5000:])
     assert other['attempts'] == [HEAD] and other['resumed_from'] is None, placed
     assert log.count(' done  ') == 2 and 'FAILED' not in log, log
     # The driver checked each run's records on the copy it wrote (no bag: the CSV logs).

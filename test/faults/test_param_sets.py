@@ -75,6 +75,37 @@ def test_curriculum_atomic_set_keeps_the_teacher_label(sim):
         {'gravity': 11.0, 'gear_scale': 1.1}).as_dict())  # the sim-to-real ones: default
 
 
+def _teacher_set(sim, slot, level_id, episode, gravity):
+    return sim.set_parameters_atomically([
+        Parameter(f'env_{slot}.gravity', value=gravity),
+        Parameter(f'env_{slot}.level_id', value=level_id), Parameter(f'env_{slot}.learn', value=True),
+        Parameter(f'env_{slot}.origin', value='new'),
+        Parameter(f'env_{slot}.episode_index', value=episode)])
+
+
+def test_a_stale_teacher_level_never_replaces_the_waiting_one(sim):
+    """Slot 1 runs its episode 5: a teacher level for episode 5 arrives late (CI: on a fast
+    machine the slot had moved on) and is dropped, so the level waiting for episode 6, the
+    teacher's or a manual one, still runs there."""
+    sim.started = True
+    sim.slots.episode_index[1] = 5
+    assert _teacher_set(sim, 1, 7, 6, 11.0).successful
+    assert (sim.slots.pending[1].level_id, sim.slots.pending[1].episode_index) == (7, 6)
+    res = _teacher_set(sim, 1, 8, 5, 8.0)
+    assert res.successful, res.reason
+    p = sim.slots.pending[1]
+    assert (p.level_id, p.episode_index) == (7, 6) and p.level.as_dict()['gravity'] == 11.0
+    assert sim.counters['stale_levels'] == 1
+    [res] = sim.set_parameters([Parameter('env_1.gravity', value=12.5)])
+    assert res.successful and sim.slots.pending[1].origin == MANUAL_ORIGIN
+    assert _teacher_set(sim, 1, 9, 4, 9.0).successful
+    assert sim.slots.pending[1].origin == MANUAL_ORIGIN and sim.counters['stale_levels'] == 2
+    assert sim.slots.pending[1].level.as_dict()['gravity'] == 12.5
+    # Slot 0 is untouched by slot 1's episodes: its level for episode 0 is stale once started.
+    assert _teacher_set(sim, 0, 10, 1, 10.0).successful
+    assert sim.slots.pending[0].level_id == 10
+
+
 @pytest.mark.parametrize('params, words', [
     ([('env_0.origin', 'bogus')], ['bogus', 'not a known origin', *ORIGINS]),
     ([('env_0.origin', 'replay')], ['replay', 'teacher origin', 'env_0.level_id', 'manual']),

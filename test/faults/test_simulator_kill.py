@@ -71,9 +71,16 @@ def test_kill_one_of_two_simulators(ros_env, tmp_path, procs, fault_rng):
     policy_log = run / 'proc' / 'protagonist_policy.log'
     wait_for(lambda: node_pids(train.pid).get('sim_1/simulator_node', victim) != victim, 60,
              what='simulator 1 restarted by the supervisor')
+    def tails():
+        return ''.join(f'\n--- {n}:\n' + '\n'.join(
+            (run / 'proc' / f'{n}.log').read_text().splitlines()[-8:])
+            for n in ('curriculum', 'protagonist_simulator_1', 'protagonist_policy'))
+
+    # (seq back, or generation only: 'state generation A -> B at seq N')
     restart_line = wait_for(lambda: next((ln for ln in policy_log.read_text().splitlines()
-                                          if 'state seq went back' in ln), None), 120,
-                            what='the policy seeing simulator 1 restart')
+                                          if 'restarted; interrupted episodes discarded' in ln),
+                                         None), 120,
+                            what=lambda: 'the policy seeing simulator 1 restart' + tails())
     assert 'simulator 1 (sim_1) restarted' in restart_line, restart_line
     assert 'slots 2..3' in restart_line and 'the other simulators go on' in restart_line
     t_back = _log_time(restart_line)

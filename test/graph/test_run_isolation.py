@@ -65,3 +65,10 @@ def test_disturbed_streams_are_not_a_clean_exit(tmp_path):
         f.write('[INFO] fine\n')
     clean.scan()
     assert clean.summary({}, judge_restarts=True)['clean']
+    # A restart seen by its generation alone (the seq did not go back) counts too.
+    with open(proc / 'protagonist_policy.log', 'a') as f:
+        f.write('[WARN] state generation 17 -> 18 at seq 3: simulator 1 (sim_1) restarted; '
+                'interrupted episodes discarded (0 in flight on slots 2..3)\n')
+    clean.scan()
+    assert clean.restarts_seen == 1
+    assert clean.summary({}, judge_restarts=True)['unexplained_restarts'] == 1

@@ -15,11 +15,13 @@ class StreamHealth:
 
     Counted: the lines a node logs once per foreign run id (:data:`FOREIGN_MARK`), the states
     the policies logged as lost (``lost states A..B``) and the simulator restarts they saw
-    (``state seq went back``), per log file.
+    (``state seq went back ...: simulator ... restarted`` or, a restart seen by its generation
+    alone, ``state generation A -> B at seq N: simulator ... restarted``), per log file.
     """
 
     LOST = re.compile(r'lost states (\d+)\.\.(\d+)')
-    RESTART = 'state seq went back'
+    RESTART = re.compile(r'(state seq went back|state generation \d+ -> \d+ at seq \d+)'
+                         r'.*: simulator')
 
     def __init__(self, logs: pathlib.Path) -> None:
         """Watch what this supervisor's nodes add to the ``*.log`` files of ``logs``."""
@@ -47,7 +49,7 @@ class StreamHealth:
                     self.foreign.append(f'{path.stem}: {line.strip()}')
                 for a, b in self.LOST.findall(line):
                     self.lost += int(b) - int(a) + 1
-                self.restarts_seen += self.RESTART in line
+                self.restarts_seen += bool(self.RESTART.search(line))
         if out is not None and not self._warned and (self.foreign or self.lost):
             self._warned = True
             print(f'warning: streams disturbed: {self.describe(self.summary({}, False))}',

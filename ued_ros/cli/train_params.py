@@ -28,6 +28,22 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
     return node, param, parse_value(rhs, f'override {text!r}')  # as rcl reads -p values
 
 
+def _check_warmup_scoring(params: NodeParams, graph) -> None:
+    """``policy.score_warmup_episodes: false`` needs students that learn on new levels.
+
+    Unscored episodes are not stored by a PLR-family teacher; under PLR⊥ and ACCEL the warm-up
+    (``sac.learning_starts`` learned steps) is made of replays of stored levels, so with every
+    warm-up episode unscored nothing is stored, nothing replayed and the warm-up never ends.
+    """
+    value = params.get(node_key('policy'), {}).get('score_warmup_episodes', True)
+    if value is False and graph.score_episodes and not graph.learns_on_new_levels:
+        raise ConfigError(
+            f'policy.score_warmup_episodes = false is not allowed with --algo {graph.algo}: '
+            'its students learn only on replayed levels, and a level whose episode is '
+            'unscored is never stored, so the warm-up would never end; allowed: true, or an '
+            'algorithm that learns on new levels (plr)')
+
+
 def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
     """Merge node defaults, the scale preset, the algorithm overlay, user files and flags."""
     pdir = params_dir()
@@ -72,6 +88,7 @@ def build_params(spec: RunSpec, roles: tuple[str, ...]) -> NodeParams:
         node, param, value = _parse_override(text)
         params.setdefault(node_key(node), {})[param] = value
         spec.sources[(node, param)] = f'--set {text!r}'
+    _check_warmup_scoring(params, graph)
     options = run_env_options(spec, params, options)
     set_env_options(params, options)
     from ued_ros.core.levels import level_space

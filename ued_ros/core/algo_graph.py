@@ -71,6 +71,9 @@ class AlgoGraph:
     """Whether the policies compute value scores (the teacher's ``needs_value_scores``)."""
     run_id: str = ''
     """The run's id: its nodes live under :func:`run_namespace` and stamp and check it."""
+    learns_on_new_levels: bool = True
+    """Whether the students learn on newly generated levels (False: PLR⊥, ACCEL, whose
+    gradient data are replays only, so their warm-up is made of replayed levels)."""
 
     @property
     def main_role(self) -> str:
@@ -128,7 +131,8 @@ def algo_graph(algo: str, run_id: str = '') -> AlgoGraph:
         raise UnknownNameError('algorithm', algo, names)
     cls = REGISTRY[algo]
     return AlgoGraph(algo=algo, roles=tuple(cls.roles),
-                     score_episodes=bool(cls.needs_value_scores), run_id=check_run_id(run_id))
+                     score_episodes=bool(cls.needs_value_scores), run_id=check_run_id(run_id),
+                     learns_on_new_levels=bool(getattr(cls, 'train_on_new', True)))
 
 
 def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,

@@ -18,7 +18,11 @@ Faults. Each simulator's ``<role>/sim_stats`` (every ``stats_period_s``, 2 s by 
 heartbeat: after ``heartbeat_timeout_s`` without one the simulator is logged as silent (dead or
 restarting) and the assignments waiting for it are dropped (they answer the dead instance's
 requests; a restarted simulator asks again); it is logged again when it is back. A parameter
-set that gets no answer within ``set_timeout_s`` is logged and given up.
+set that gets no answer within ``set_timeout_s`` is given up (logged once until the simulator
+answers again) and its assignments go back to the queue unless a newer one for the slot came
+meanwhile: the next flush sends them again. Every call that stays unanswered is given up so
+(a request lost to a restarting simulator, twice in a row, no longer stalls its slots), and the
+late answer of a given-up call does not end the call sent after it.
 """
 
 from __future__ import annotations
@@ -79,9 +83,11 @@ class CurriculumNode(Node):
         self.param_clients = {t: AsyncParameterClient(self, f'{t}/{self.sim_name}')
                               for t in self.targets}
         self.pending: dict[tuple[str, int], object] = {}
-        self.in_flight: dict[str, float] = {}
+        self.in_flight: dict[str, tuple[float, int, list]] = {}
+        """Per target: (sent at, call number, assignments) of its unanswered call."""
+        self._calls = 0
         self.unreachable: set[str] = set()
-        self.counters = {'applied': 0, 'rejected': 0, 'superseded': 0}
+        self.counters = {'applied': 0, 'rejected': 0, 'superseded': 0, 'timeouts': 0}
         self.event_pub = self.run.publisher(
             self.create_publisher(TeacherEvent, 'curriculum_events', EVENT_QOS))
         self.create_subscription(LevelAssignment, 'level_assignment',
@@ -137,15 +143,11 @@ class CurriculumNode(Node):
     def _flush(self) -> None:
         now = time.monotonic()
         for role, client in self.param_clients.items():
-            started = self.in_flight.get(role)
-            if started is not None:
-                if now - started > self.timeout and role not in self.unreachable:
-                    self.unreachable.add(role)
-                    self.get_logger().error(
-                        f'simulator {role}/{self.sim_name} did not answer a parameter set '
-                        f'within {self.timeout:.1f} s (dead or restarting?)')
-                    self.in_flight.pop(role, None)
-                continue
+            call = self.in_flight.get(role)
+            if call is not None:
+                if now - call[0] <= self.timeout:
+                    continue
+                self._give_up(role, call)
             keys = [k for k in self.pending if k[0] == role]
             if not keys or not client.services_are_ready():
                 continue
@@ -165,12 +167,33 @@ class CurriculumNode(Node):
                        Parameter(slot_param(i, 'learn'), value=bool(lv.learn)),
                        Parameter(slot_param(i, 'origin'), value=str(lv.origin)),
                        Parameter(slot_param(i, 'episode_index'), value=int(msg.episode_index))]
-        self.in_flight[role] = time.monotonic()
+        self._calls += 1
+        call = self.in_flight[role] = (time.monotonic(), self._calls, msgs)
         future = client.set_parameters_atomically(params)
-        future.add_done_callback(lambda f, role=role, msgs=msgs: self._done(role, msgs, f))
+        future.add_done_callback(lambda f, role=role, msgs=msgs, n=call[1]:
+                                 self._done(role, msgs, f, n))
 
-    def _done(self, role: str, msgs: list, future) -> None:
-        self.in_flight.pop(role, None)
+    def _give_up(self, role: str, call: tuple) -> None:
+        """A call unanswered past ``set_timeout_s``: requeue its assignments (newest wins)."""
+        del self.in_flight[role]
+        self.counters['timeouts'] += 1
+        requeued = 0
+        for msg in call[2]:
+            key = (role, int(msg.slot))
+            if key not in self.pending:
+                self.pending[key] = msg
+                requeued += 1
+        if role not in self.unreachable:
+            self.unreachable.add(role)
+            self.get_logger().error(
+                f'simulator {role}/{self.sim_name} did not answer a parameter set within '
+                f'{self.timeout:.1f} s (dead or restarting?); {requeued} assignment(s) sent '
+                'again at the next try')
+
+    def _done(self, role: str, msgs: list, future, call: int = 0) -> None:
+        current = self.in_flight.get(role)
+        if current is not None and current[1] == call:
+            self.in_flight.pop(role)
         if role in self.unreachable:
             self.unreachable.discard(role)
             self.get_logger().info(f'simulator {role}/{self.sim_name} reachable again')

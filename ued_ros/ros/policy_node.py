@@ -95,6 +95,12 @@ class PolicyNode(Node):
             'compute value scores of finished episodes (GAE L1 / positive value loss, mean V). '
             'Only value-scored teachers (plr, plr_robust, accel) use them; ued-ros train and '
             'the launch file set this from the algorithm')
+        self.score_warmup = declare(
+            'score_warmup_episodes', True,
+            'value-score episodes with a step acted in the warm-up (uniform random actions '
+            'before sac.learning_starts), whose scores come from an untrained critic; false: '
+            'report them unscored (a PLR-family teacher then ignores them: their levels are '
+            'not stored)')
         self.checkpoint_path = declare('checkpoint_path', '', 'checkpoint file ("": none)')
         self.checkpoint_every = declare('checkpoint_every', 10000,
                                         'env steps between checkpoints')
@@ -174,7 +180,9 @@ class PolicyNode(Node):
                 ActionBatch, simulator_topic(k, 'action'), LOCKSTEP_QOS))
         self.sim_steps = [0] * self.simulators  # env steps per simulator (not checkpointed)
         self._soft_td = self.score_episodes and self.sac_config.value_score_td == 'soft'
-        self.counters = dict(lost=0, repeats=0, restarts=0, episodes=0)
+        self.counters = dict(lost=0, repeats=0, restarts=0, episodes=0, unscored_warmup=0)
+        # Slots whose episode in flight had a step acted in the warm-up (score_warmup_episodes).
+        self._warm = np.zeros(self.num_envs, bool)
         # Streams by StateBatch.first_slot (global slots), their seq checks and restarts, the
         # episodes in flight and the pairing of their scores with sim_episode results.
         self.lockstep = PolicyStreams(self.num_envs, self.simulators, counters=self.counters)
@@ -325,6 +333,8 @@ class PolicyNode(Node):
         else:
             # A first state or one after a gap: episodes that did not start here are partial.
             self.lockstep.begin(st, obs, msg.episode_start)
+        if self.agent.in_warmup:
+            self._warm[f:f + n] = True
         if self._soft_td:
             actions, log_probs = self.agent.act_with_log_prob(obs, random=self.agent.in_warmup)
             self.book.record_log_probs(f, log_probs)
@@ -394,8 +404,12 @@ class PolicyNode(Node):
             # A fault episode is reported (flagged, unscored) like any other, at its end; one
             # joined mid-way gets the simulator's return but no (wrong) value scores.
             scores = None
+            warm, self._warm[end.slot] = self._warm[end.slot], False
             if not (end.episode.partial or end.fault or not self.score_episodes):
-                scores = self._value_scores(end.episode, end.final_obs, end.terminated)
+                if warm and not self.score_warmup:
+                    self.counters['unscored_warmup'] += 1
+                else:
+                    scores = self._value_scores(end.episode, end.final_obs, end.terminated)
             self._deliver(self.book.add_scores(end.key, scores, self.steps))
         return due
 

@@ -153,7 +153,7 @@ class SimulatorNode(Node):
         # of a step runs from there to its action, stalls and resends included.
         self._sent_at = [time.monotonic()] * len(self.groups)
         self.counters = dict(steps=0, resends=0, stale_actions=0, future_actions=0,
-                             bad_actions=0, faults=0, episodes=0)
+                             bad_actions=0, faults=0, episodes=0, stale_levels=0)
         self._t0 = time.monotonic()
         self._policy = Connected(self.action_sub.get_publisher_count)
         self._last_publish = time.monotonic()
@@ -177,7 +177,31 @@ class SimulatorNode(Node):
 
     def _pre_set(self, params: list) -> list:
         params = label_outside_level_sets(self.space, params, lambda: next(self._manual_ids))
-        return self._keep_manual_levels(params)
+        return self._drop_stale_levels(self._keep_manual_levels(params))
+
+    def _drop_stale_levels(self, params: list) -> list:
+        """A teacher level for an episode the slot has already begun can never run (a slot
+        takes only the level meant for its next episode): it is dropped from the set, so it
+        does not replace the level waiting for that next episode (a manual one, or the
+        teacher's own). Counted as ``stale_levels``; the teacher records the assignment as
+        dropped when the episode's result shows the level it ran.
+        """
+        out = list(params)
+        for i in range(self.num_envs):
+            mine = {p.name.split('.', 1)[1]: p for p in out if p.name.startswith(f'env_{i}.')}
+            origin, index = mine.get('origin'), mine.get('episode_index')
+            if origin is None or origin.value not in TEACHER_ORIGINS or index is None:
+                continue
+            upcoming = self.slots.episode_index[i] + int(self.started)
+            if 0 <= index.value < upcoming:
+                self.counters['stale_levels'] += 1
+                dropped = {id(p) for p in mine.values()}
+                out = [p for p in out if id(p) not in dropped]
+        if params and not out:
+            # rclpy refuses a set left empty by this callback: the set stays a successful no-op
+            # (re-setting resend_period_s to its value), not a rejection the curriculum reports.
+            out = [Parameter('resend_period_s', value=self.resend_period)]
+        return out
 
     def _keep_manual_levels(self, params: list) -> list:
         """A manual level waiting for its slot's next reset runs at that reset.
