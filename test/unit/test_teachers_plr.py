@@ -284,6 +284,48 @@ def test_unknown_and_foreign_outcomes_are_ignored():
     assert teacher.stats()['buffer_size'] == 0.0
 
 
+def test_unscored_new_levels_lowest_stores_them_at_the_lowest_score():
+    """``unscored_new_levels: lowest`` (PLR⊥ with the warm-up unscored): an unscored new level
+    enters a buffer with a free row at the lowest stored score (0 when empty), is replayed, and
+    its replay's score replaces that placeholder; a full buffer or a replayed level ignores an
+    unscored outcome as before."""
+    nan = float('nan')
+    teacher = small('plr_robust', capacity=3, min_fill_ratio=1.0, replay_prob=1.0,
+                    unscored_new_levels='lowest')
+    first = teacher.propose('protagonist', 0)
+    events = teacher.observe(outcome_for(first, positive_value_loss=nan))
+    assert [(e.kind, e.value) for e in events] == [('insert', 0.0)], events
+    assert 'unscored' in events[0].detail
+    second = teacher.propose('protagonist', 0)
+    assert teacher.observe(outcome_for(second, positive_value_loss=2.0))[0].kind == 'insert'
+    third = teacher.propose('protagonist', 0)
+    events = teacher.observe(outcome_for(third, positive_value_loss=nan))
+    # The lowest stored score is now 0.0 (the first level's placeholder), not 2.0.
+    assert [(e.kind, e.value) for e in events] == [('insert', 0.0)]
+    assert teacher.stats()['buffer_size'] == 3.0 and teacher.counts['stored_unscored'] == 2
+    # Full (fill ratio 1 reached): replays only. A replay's score replaces the placeholder by
+    # score_alpha = 1 (the default: the newest score), an unscored replay keeps it.
+    assert teacher.config.score_alpha == 1.0
+    replay = teacher.propose('protagonist', 0)
+    assert replay.origin == 'replay'
+    row = lb.find(teacher.buffer, replay.level_id)
+    before = float(teacher.buffer.scores[row])
+    events = teacher.observe(outcome_for(replay, positive_value_loss=nan))
+    assert [e.kind for e in events] == ['ignored'] and teacher.buffer.scores[row] == before
+    replay = teacher.propose('protagonist', 0)
+    teacher.observe(outcome_for(replay, positive_value_loss=5.0))
+    assert teacher.buffer.scores[lb.find(teacher.buffer, replay.level_id)] == 5.0
+    # Full buffer: a new unscored level is ignored ('lowest' never evicts).
+    new = small('plr_robust', capacity=1, min_fill_ratio=1.0, replay_prob=0.0,
+                unscored_new_levels='lowest')
+    new.observe(outcome_for(new.propose('protagonist', 0), positive_value_loss=1.0))
+    events = new.observe(outcome_for(new.propose('protagonist', 0), positive_value_loss=nan))
+    assert [e.kind for e in events] == ['ignored'] and new.counts['stored_unscored'] == 0
+    # The default ignores them (test_unknown_and_foreign_outcomes_are_ignored).
+    with pytest.raises(ConfigError, match="unscored_new_levels = 'keep'.*allowed: ignore, lowest"):
+        small('plr_robust', unscored_new_levels='keep')
+
+
 def test_pending_proposals_are_matched_per_slot_in_any_order():
     teacher = small('plr_robust', capacity=20, min_fill_ratio=0.1, replay_prob=0.5)
     play(teacher, 4)

@@ -31,16 +31,22 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
 def _check_warmup_scoring(params: NodeParams, graph) -> None:
     """``policy.score_warmup_episodes: false`` needs students that learn on new levels.
 
-    Unscored episodes are not stored by a PLR-family teacher; under PLR⊥ and ACCEL the warm-up
-    (``sac.learning_starts`` learned steps) is made of replays of stored levels, so with every
-    warm-up episode unscored nothing is stored, nothing replayed and the warm-up never ends.
+    Unscored episodes are not stored by a PLR-family teacher by default; under PLR⊥ and ACCEL
+    the warm-up (``sac.learning_starts`` learned steps) is made of replays of stored levels, so
+    with every warm-up episode unscored nothing would be stored, nothing replayed and the
+    warm-up would never end, unless the teacher stores unscored new levels
+    (``teacher.algo_config.unscored_new_levels: lowest``).
     """
     value = params.get(node_key('policy'), {}).get('score_warmup_episodes', True)
-    if value is False and graph.score_episodes and not graph.learns_on_new_levels:
+    keep = params.get(node_key('teacher'), {}).get('algo_config.unscored_new_levels', 'ignore')
+    if (value is False and graph.score_episodes and not graph.learns_on_new_levels
+            and keep != 'lowest'):
         raise ConfigError(
-            f'policy.score_warmup_episodes = false is not allowed with --algo {graph.algo}: '
-            'its students learn only on replayed levels, and a level whose episode is '
-            'unscored is never stored, so the warm-up would never end; allowed: true, or an '
+            f'policy.score_warmup_episodes = false is not allowed with --algo {graph.algo} and '
+            f'teacher.algo_config.unscored_new_levels = {keep!r}: its students learn only on '
+            'replayed levels, and a level whose episode is unscored would never be stored, so '
+            'the warm-up would never end; allowed: true, or unscored_new_levels = lowest (the '
+            'unscored levels are stored at the lowest score and scored when replayed), or an '
             'algorithm that learns on new levels (plr)')
 
 

@@ -50,7 +50,8 @@ __all__ = [
 ]
 
 _COUNTERS = ('new', 'replay', 'edit', 'insert', 'evict', 'reject', 'duplicate',
-             'replay_scored', 'rescored', 'ignored', 'dropped', 'edits_made')
+             'replay_scored', 'rescored', 'ignored', 'dropped', 'edits_made',
+             'stored_unscored')
 
 
 @dataclass
@@ -59,6 +60,14 @@ class PLRConfig(LevelBufferConfig):
 
     score_function: str = 'l1_value_loss'
     """Level score: l1_value_loss (PLR, Jiang et al. 2021a), positive_value_loss or max_mc."""
+    unscored_new_levels: str = 'ignore'
+    """A new level whose episode came back unscored (no value scores: the policy's
+    ``score_warmup_episodes: false`` in the warm-up, or an episode joined mid-way): 'ignore'
+    (not stored) or 'lowest' (stored while the buffer has a free row, at the lowest stored
+    score, 0 when empty, and scored when it is replayed; PLR⊥ and ACCEL need it to leave the
+    warm-up unscored, since their warm-up is made of replays)."""
+
+    UNSCORED_NEW_LEVELS: ClassVar[tuple[str, ...]] = ('ignore', 'lowest')
 
     def validate(self) -> 'PLRConfig':
         """Check the buffer fields and the score name; raise :class:`ConfigError`."""
@@ -67,6 +76,10 @@ class PLRConfig(LevelBufferConfig):
             raise ConfigError(
                 f'{type(self).__name__}.score_function = {self.score_function!r} is not '
                 f'allowed; allowed: {", ".join(score_lib.SINGLE_STUDENT_SCORES)}')
+        if self.unscored_new_levels not in self.UNSCORED_NEW_LEVELS:
+            raise ConfigError(
+                f'{type(self).__name__}.unscored_new_levels = {self.unscored_new_levels!r} is '
+                f'not allowed; allowed: {", ".join(self.UNSCORED_NEW_LEVELS)}')
         return self
 
 
@@ -209,6 +222,10 @@ class PLR(Teacher):
             return [self._ignored(outcome, 'level was not proposed by this teacher')]
         score = self._score_outcome(outcome, row)
         if not math.isfinite(score):
+            if row < 0 and self.config.unscored_new_levels == 'lowest':
+                stored = self._store_unscored(entry, outcome)
+                if stored is not None:
+                    return stored
             return [self._ignored(
                 outcome, f'{self.config.score_function} score is {score!r} (unscored)')]
         ret = float(outcome.episode_return)
@@ -228,6 +245,22 @@ class PLR(Teacher):
         if entry.origin == 'replay':
             detail += ' (evicted while being replayed; offered again)'
         return self._insert(entry, score, ret, detail)
+
+    def _store_unscored(self, entry: _Pending,
+                        outcome: EpisodeOutcome) -> 'list[TeacherEvent] | None':
+        """``unscored_new_levels: lowest``: store a new level at the lowest stored score while
+        a row is free and it duplicates no stored level; None: not stored (ignored)."""
+        buf = self.buffer
+        if lb.size(buf) >= buf.capacity:
+            return None
+        if self.config.duplicate_tolerance > 0.0 and lb.size(buf):
+            dist = np.max(np.abs(buf.levels[buf.valid] - entry.unit), axis=1)
+            if float(dist.min()) <= self.config.duplicate_tolerance:
+                return None
+        lowest = float(buf.scores[buf.valid].min()) if lb.size(buf) else 0.0
+        self.counts['stored_unscored'] += 1
+        return self._insert(entry, lowest, float(outcome.episode_return),
+                            f'origin={entry.origin} unscored: stored at the lowest score')
 
     def _score_outcome(self, outcome: EpisodeOutcome, row: int) -> float:
         best = float(self.buffer.max_returns[row]) if row >= 0 else float('nan')
