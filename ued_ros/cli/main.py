@@ -35,7 +35,7 @@ def _add_train(sub) -> None:
                         'option, e.g. healthy_z_range=0.2,1.0, ctrl_cost_weight=0.1, '
                         'frame_skip=4 (docs/DEPLOY.md, section 4)')
     p.add_argument('--scale', default='small',
-                   help='preset params/scales/<scale>.yaml: small, smoke, cpu, paper')
+                   help='preset params/scales/<scale>.yaml: small, smoke, cpu, hop, paper')
     p.add_argument('--run-dir', default='', help='default runs/<env>_<algo>_s<seed>')
     p.add_argument('--params-file', action='append', default=[], dest='params_files',
                    help='extra ROS params file(s) applied after the presets')

@@ -105,6 +105,10 @@ SCALES: dict[str, Scale] = {
         overrides=('policy.eval_interval=2000',), robustness_points=7,
         description='the cpu preset at 50k steps x 5 seeds on Hopper, 25 evaluation points, '
                     'a 7x7 robustness grid: the first study that can rank (two runs at a time)'),
+    'pilot': Scale(
+        'pilot', 'hop', ('Hopper-v5',), 300_000, (0,), composed=True, record=False,
+        description='issue 24 item 3: the hop preset to 300k steps, one seed, an evaluation '
+                    'every 10k (--algos dr,plr_robust): the budget B where DR hops'),
     'paper': Scale(
         'paper', 'paper', ('HalfCheetah-v5', 'Ant-v5', 'Swimmer-v5', 'Hopper-v5', 'Walker2d-v5',
                            'Humanoid-v5'), 5_760_000, (0, 1, 2, 3, 4), num_envs=16,
