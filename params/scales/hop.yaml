@@ -14,11 +14,13 @@
       # Update-to-data ratio 1, as Table 2 (16,000 updates per 16,000 steps), but one update
       # after every env step (CleanRL's and SB3's schedule) instead of phases. Table 2's phase
       # is 1,000 steps per env process (16 processes); the cpu preset kept 1,000-step phases
-      # on one slot, and every 50k cpu-preset run stood (~1,000) without hopping, while the
-      # README's 20k-step small-preset DR run (1/1) had evaluation episodes of 2,000-2,900 at
-      # 14-18k steps (a newcomer's run, issue 24). The pilot runs DR at both schedules to
-      # 300k to settle it (issue 24 item 3). Speed is not the reason: with another run beside
-      # it on one AMD EPYC, DR trained at 61 steps/s at 1/1 against 65-76 at 1,000/1,000
+      # on one slot. At 50k steps its three DR seeds ended at 342-1,220 (best evaluations
+      # 1,020-2,094, seed 2 above 2,000 once), one DR seed at 1/1 at 1,171 (best 1,845), and
+      # the README's 20k-step small-preset DR run (1/1) had evaluation episodes of 2,000-2,900
+      # at 14-18k steps (a newcomer's run, issue 24): no schedule is shown better at 50k. The
+      # pilot runs DR at both schedules to 300k to settle it (issue 24 item 3); until then
+      # 1/1, the common SAC schedule. Speed is not the reason: with another run beside it on
+      # one AMD EPYC, DR trained at 63 steps/s at 1/1 against 65-76 at 1,000/1,000
       # (results/diagnosis_plr_robust_50k).
       update_interval: 1
       updates_per_interval: 1

@@ -1,6 +1,9 @@
 """Collect the diagnosis runs' small results into this folder (run from the repo root).
 
-    .venv/bin/python results/diagnosis_plr_robust_50k/collect.py /work/diag
+    .venv/bin/python results/diagnosis_plr_robust_50k/collect.py /work/diag /work/diag12
+
+Each ROOT holds one sweep directory per variant (ROOT/<variant>/runs/<run>); several roots
+(seed 0 in one session, seeds 1-2 in the next) are read as one table.
 
 Writes runs.csv (per run: variant, algo@variant, env, commit, CPU, wall seconds, updates, transfer means per level, the best
 and final evaluation on the default level, the steps at which the evaluation first reached
@@ -14,10 +17,12 @@ import pathlib
 import sys
 
 
-def main(root: str) -> None:
+def main(roots: list[str]) -> None:
     here = pathlib.Path(__file__).resolve().parent
     rows, curves = [], []
-    for run in sorted(pathlib.Path(root).glob('*/runs/*')):
+    runs = sorted((run for root in roots for run in pathlib.Path(root).glob('*/runs/*')),
+                  key=lambda r: (r.parent.parent.name, r.name))
+    for run in runs:
         if not (run / 'transfer.json').is_file():
             print(f'skipped (not finished and evaluated): {run}')
             continue
@@ -50,8 +55,35 @@ def main(root: str) -> None:
             w = csv.DictWriter(f, fieldnames=list(data[0]))
             w.writeheader()
             w.writerows(data)
+    _summary(here, rows)
     print(f'wrote {len(rows)} runs to {here}')
 
 
+def _summary(here: pathlib.Path, rows: list[dict]) -> None:
+    """summary.md: per variant, the seeds and the mean and range of what the runs ended at."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(r['algo'], []).append(r)
+    lines = ['| variant | seeds | gradient updates (mean) | transfer, default level: mean '
+             '[min, max] | per seed | final evaluation: mean | commits |',
+             '|---|---|---|---|---|---|---|']
+    for algo, rs in sorted(by.items()):
+        t = [float(r['transfer_default']) for r in rs]
+        per = ', '.join(f's{r["seed"]} {float(r["transfer_default"]):.0f}'
+                        for r in sorted(rs, key=lambda r: int(r['seed'])))
+        commits = ', '.join(sorted({r['commit'][:7] for r in rs}))
+        lines.append(f'| {algo} | {len(rs)} | {sum(int(r["updates"]) for r in rs) / len(rs):,.0f}'
+                     f' | {sum(t) / len(t):.0f} [{min(t):.0f}, {max(t):.0f}] | {per} | '
+                     f'{sum(float(r["eval_final"]) for r in rs) / len(rs):.0f} | {commits} |')
+    (here / 'summary.md').write_text(
+        '# Diagnosis runs by variant (written by collect.py from runs.csv\'s rows)\n\n'
+        'Hopper-v5, 50,000 steps (dr_half: 25,000), the `study` sweep scale. Transfer: the mean '
+        'return of 10 rollouts on the default level with the final policy. The seeds column '
+        'says how many runs a row has: a range, not a confidence interval.\n\n'
+        + '\n'.join(lines) + '\n')
+
+
 if __name__ == '__main__':
-    main(sys.argv[1])
+    if len(sys.argv) < 2:
+        sys.exit('usage: collect.py ROOT [ROOT ...]')
+    main(sys.argv[1:])
