@@ -33,7 +33,16 @@ def _spawn(script: str, new_session: bool = True) -> subprocess.Popen:
 
 
 def test_a_cooperative_group_stops_on_the_first_signal():
-    proc = _spawn('trap "exit 7" INT; echo ready; while :; do sleep 0.05; done')
+    # A Python process, not `sh -c 'trap "exit 7" INT; while :; do sleep 0.05; done'`, which
+    # once (CI, under load) ran on past the SIGINT until the SIGKILL (-9). The likely cause is
+    # sh's: a SIGINT that lands while sh forks `sleep` is taken by the child before its exec,
+    # the sleep exits normally, and a shell waiting for a child that did not die of SIGINT may
+    # ignore its own (wait-and-cooperative-exit). Python's handler has no such window.
+    proc = subprocess.Popen(
+        [sys.executable, '-c', 'import signal, sys, time\n'
+         'signal.signal(signal.SIGINT, lambda *a: sys.exit(7))\n'
+         'print("ready", flush=True)\n'
+         'time.sleep(60)\n'], stdout=subprocess.PIPE, text=True, start_new_session=True)
     assert proc.stdout.readline() == 'ready\n'
     killed = []
     assert stop_groups([proc], signal.SIGINT, timeout_s=5.0, on_kill=killed.append) == [7]
