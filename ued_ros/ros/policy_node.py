@@ -333,6 +333,7 @@ class PolicyNode(Node):
         else:
             # A first state or one after a gap: episodes that did not start here are partial.
             self.lockstep.begin(st, obs, msg.episode_start)
+            self._warm[f:f + n] = False  # (a restarted simulator's episodes begin afresh)
         if self.agent.in_warmup:
             self._warm[f:f + n] = True
         if self._soft_td:
