@@ -120,6 +120,28 @@ def test_policy_scores_episodes_only_for_value_scored_algorithms(tmp_path):
     assert build_params(spec, ('protagonist',))[node_key('policy')]['score_episodes'] is True
 
 
+def test_unscored_warmup_is_refused_where_the_warmup_is_made_of_replays(tmp_path):
+    """PLR⊥ / ACCEL with policy.score_warmup_episodes false need unscored_new_levels lowest
+    (their warm-up is made of replays; nothing unscored would be stored)."""
+    from ued_ros.cli.train import RunSpec, build_params, node_key
+
+    off = 'policy.score_warmup_episodes=false'
+    for algo in ('plr_robust', 'accel'):
+        spec = RunSpec(algo=algo, scale='smoke', run_dir=str(tmp_path / algo), overrides=[off])
+        with pytest.raises(ConfigError, match=f"with --algo {algo} and teacher.algo_config"
+                           r"\.unscored_new_levels = 'ignore'.*allowed: true, or "
+                           'unscored_new_levels = lowest'):
+            build_params(spec, ('protagonist',))
+        spec = RunSpec(algo=algo, scale='smoke', run_dir=str(tmp_path / f'{algo}_lowest'),
+                       overrides=[off, 'teacher.algo_config.unscored_new_levels=lowest'])
+        params = build_params(spec, ('protagonist',))
+        assert params[node_key('policy')]['score_warmup_episodes'] is False
+    for algo in ('plr', 'dr'):  # learns on new levels / scores nothing
+        spec = RunSpec(algo=algo, scale='smoke', run_dir=str(tmp_path / algo), overrides=[off])
+        assert build_params(spec, ('protagonist',))[node_key('policy')][
+            'score_warmup_episodes'] is False
+
+
 # value as written in a params file -> what rcl gives the node (by hand, from get_value)
 RCL_VALUES = [
     ('5', 5), ('+5', 5), ('010', 8), ('0x1F', 31), ('-0x10', -16), ('08', 8.0),
