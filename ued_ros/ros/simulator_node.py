@@ -188,15 +188,11 @@ class SimulatorNode(Node):
         """
         out = list(params)
         for i in range(self.num_envs):
-            mine = {p.name.split('.', 1)[1]: p for p in out if p.name.startswith(f'env_{i}.')}
-            origin, index = mine.get('origin'), mine.get('episode_index')
-            if origin is None or origin.value not in TEACHER_ORIGINS or index is None:
-                continue
-            upcoming = self.slots.episode_index[i] + int(self.started)
-            if 0 <= index.value < upcoming:
+            mine = self._teacher_slot_set(out, i)
+            index = mine.get('episode_index') if mine else None
+            if index is not None and 0 <= index.value < self._upcoming_episode(i):
                 self.counters['stale_levels'] += 1
-                dropped = {id(p) for p in mine.values()}
-                out = [p for p in out if id(p) not in dropped]
+                out = _without(out, mine)
         if params and not out:
             # rclpy refuses a set left empty by this callback: the set stays a successful no-op
             # (re-setting resend_period_s to its value), not a rejection the curriculum reports.
@@ -214,22 +210,32 @@ class SimulatorNode(Node):
             pending = self.slots.pending[i]
             if not (self.slots.fresh_pending[i] and pending.origin == MANUAL_ORIGIN):
                 continue
-            mine = {p.name.split('.', 1)[1]: p for p in out if p.name.startswith(f'env_{i}.')}
-            origin, index = mine.get('origin'), mine.get('episode_index')
-            if origin is None or origin.value not in TEACHER_ORIGINS or 'level_id' not in mine:
+            mine = self._teacher_slot_set(out, i)
+            if mine is None or 'level_id' not in mine:
                 continue
-            episode = self.slots.episode_index[i] + int(self.started)
+            index, episode = mine.get('episode_index'), self._upcoming_episode(i)
             if index is not None and index.value not in (-1, episode):
                 continue
             self.get_logger().warning(
-                f'slot {i}: teacher level {mine["level_id"].value} ({origin.value}) for '
-                f'episode {episode} dropped: manual level {pending.level_id}, set from outside '
-                'the curriculum, runs in that episode')
-            dropped = {id(p) for p in mine.values()}
-            out = [p for p in out if id(p) not in dropped]
+                f'slot {i}: teacher level {mine["level_id"].value} ({mine["origin"].value}) '
+                f'for episode {episode} dropped: manual level {pending.level_id}, set from '
+                'outside the curriculum, runs in that episode')
+            out = _without(out, mine)
             out += [Parameter(slot_param(i, 'origin'), value=MANUAL_ORIGIN),
                     Parameter(slot_param(i, 'level_id'), value=int(pending.level_id))]
         return out
+
+    @staticmethod
+    def _teacher_slot_set(params: list, i: int) -> 'dict | None':
+        """Slot ``i``'s parameters in ``params`` by name (``gravity``, ``origin``, ...) when
+        they carry a teacher origin (a curriculum set), else None."""
+        mine = {p.name.split('.', 1)[1]: p for p in params if p.name.startswith(f'env_{i}.')}
+        origin = mine.get('origin')
+        return mine if origin is not None and origin.value in TEACHER_ORIGINS else None
+
+    def _upcoming_episode(self, i: int) -> int:
+        """The index of slot ``i``'s next episode (0 before the simulator starts)."""
+        return self.slots.episode_index[i] + int(self.started)
 
     def _validate_params(self, params):
         for p in params:
@@ -440,6 +446,12 @@ class SimulatorNode(Node):
                 f'{rtt.max():.0f} ms; counters '
                 f'{dict(self.counters, foreign=self.run.foreign)}')
         self.slots.close()
+
+
+def _without(params: list, mine: dict) -> list:
+    """``params`` less the parameter objects in ``mine``."""
+    dropped = {id(p) for p in mine.values()}
+    return [p for p in params if id(p) not in dropped]
 
 
 def main(args=None) -> int:
