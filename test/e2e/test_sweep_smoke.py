@@ -79,17 +79,23 @@ def test_smoke_sweep_trains_evaluates_reports_and_resumes(tmp_path):
     assert check.returncode == 0, check.stdout + check.stderr
     assert check.stdout.count(': records agree') == len(ALGOS), check.stdout
 
-    # Resume: finished runs are skipped; an interrupted one is deleted and restarted.
+    # Resume: finished runs are skipped; an interrupted one goes on from its checkpoint (here
+    # the final one: --resume only finishes it), its directory and records kept.
     (runs['dr'] / 'status.json').write_text(json.dumps({'exit_code': 130}))
-    stale = runs['dr'] / 'stale_marker'
-    stale.write_text('x')
+    kept = runs['dr'] / 'kept_marker'
+    kept.write_text('x')
     proc = _sweep(tmp_path, out)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]
     assert '(1 already finished)' in log
     assert log.count(' done ') == 1 and f'{ENV}_dr_s0' in log
-    assert not stale.exists()
+    assert 'resumed from step 600' in log, log[-3000:]
+    assert kept.exists()
     assert json.loads((runs['dr'] / 'status.json').read_text())['exit_code'] == 0
+    assert json.loads((runs['dr'] / 'run.json').read_text())['resumes'] == 1
+    with open(runs['dr'] / 'logs' / 'protagonist' / 'eval.csv') as f:
+        steps = [int(r['step']) for r in csv.DictReader(f)]
+    assert steps == sorted(set(steps)) and steps[-1] <= 600
 
     # Another configuration in the same directory is refused before anything starts.
     proc = _sweep(tmp_path, out, '--seeds', '0', '--steps', '700')

@@ -89,6 +89,47 @@ def test_pack_and_unpack_move_a_run_dir_and_rewrite_its_paths(tmp_path):
     assert not (new.parent / 'r.unpack').exists()
 
 
+def test_a_snapshot_reports_the_step_of_the_checkpoint_it_holds(tmp_path):
+    """The step sent with a snapshot is read from the archive, not from the file on disk,
+    which the run may have replaced since it was packed."""
+    from ued_ros.core import checkpoint
+
+    run = tmp_path / 'r'
+    checkpoint.save(run / 'checkpoints' / 'policy_protagonist.pt', {'steps': 400})
+    data = sb.pack_run(run)
+    checkpoint.save(run / 'checkpoints' / 'policy_protagonist.pt', {'steps': 12800})
+    assert sb.archive_step(data) == 400
+    assert sb._checkpoint_step(run) == 12800
+    (run / 'checkpoints' / 'policy_protagonist.pt').unlink()
+    assert sb.archive_step(sb.pack_run(run)) == -1  # no policy checkpoint yet
+    assert sb.archive_step(b'not a tar') == -1
+
+
+def test_an_unfinished_run_resumes_and_one_of_another_configuration_restarts(tmp_path):
+    from types import SimpleNamespace
+
+    from ued_ros.core import checkpoint
+
+    scale = SimpleNamespace(steps=300, num_envs=1, preset='smoke', overrides=())
+    argv = ['py', '-m', 'ued_ros.cli.main', 'train', '--steps', '300', '--set', 'a.b=1']
+    run = tmp_path / 'Hopper-v5_dr_s0'
+    assert sb.resume_or_restart(run, scale, 'Hopper-v5', 'dr', 0, argv) == (argv, None, '')
+    (run / 'checkpoints').mkdir(parents=True)
+    (run / 'params.yaml').write_text('{}\n')
+    (run / 'run.json').write_text(json.dumps({
+        'env': 'Hopper-v5', 'algo': 'dr', 'seed': 0, 'steps': 300, 'num_envs': 1,
+        'scale': 'smoke', 'overrides': [], 'params_files': []}))
+    checkpoint.save(run / 'checkpoints' / 'policy_protagonist.pt', {'steps': 200})
+    got, step, note = sb.resume_or_restart(run, scale, 'Hopper-v5', 'dr', 0, argv)
+    assert got == ['py', '-m', 'ued_ros.cli.main', 'train', '--steps', '300', '--resume']
+    assert (step, note) == (200, 'resumed from step 200') and run.is_dir()
+    # Another seed in the directory: deleted, trained from 0, and the note says why.
+    got, step, note = sb.resume_or_restart(run, scale, 'Hopper-v5', 'dr', 1, argv)
+    assert got == argv and step is None and not run.exists()
+    assert note == ("the earlier attempt's run directory was not resumed (seed is 0, "
+                    'requested 1): trained from step 0')
+
+
 def test_cpus_per_run_counts_the_processes_a_run_starts():
     assert sb.cpus_per_run('dr', composed=True) == 1
     assert sb.cpus_per_run('dr', composed=False) == 2  # a simulator and a policy

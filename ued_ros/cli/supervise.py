@@ -13,8 +13,8 @@ from ued_ros.cli.bags import repair_bags
 from ued_ros.cli.processes import _Elsewhere, _Proc
 from ued_ros.cli.run_spec import EXIT_DISTURBED, FATAL, RunSpec
 from ued_ros.cli.stream_health import StreamHealth
-from ued_ros.core.errors import UedError
 from ued_ros.core.procs import stop_groups
+
 
 def _progress_line(run: pathlib.Path, roles: tuple[str, ...], t0: float,
                    final: bool = False) -> str:
@@ -160,12 +160,9 @@ def _reached_total(run: pathlib.Path, role: str, steps: int) -> bool:
 
 def _checkpoint_steps(run: pathlib.Path, role: str) -> int:
     """Env steps of ``role``'s policy checkpoint (-1 if there is none or it is unreadable)."""
-    from ued_ros.core import checkpoint as ckpt
+    from ued_ros.core import checkpoint
 
-    try:
-        return int(ckpt.load(run / 'checkpoints' / f'policy_{role}.pt')['steps'])
-    except (UedError, KeyError, TypeError, ValueError):
-        return -1
+    return checkpoint.policy_steps(run / 'checkpoints' / f'policy_{role}.pt')
 
 
 def _restart_dead(procs: dict[str, _Proc], main: str, spec: RunSpec, run: pathlib.Path,

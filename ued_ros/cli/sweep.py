@@ -10,7 +10,10 @@ evaluated on the unmodified env and Table 3's transfer levels (``transfer.json``
 report (``OUT/report``: report.md, CSV tables, PNG figures, configs/, manifest.json) is written.
 
 Resumable: a run whose status.json says exit code 0 and whose checkpoint exists is skipped; a
-run directory left by an interrupted or failed run is deleted and the run restarted. A finished
+run directory left by an interrupted or failed run with the same configuration is resumed from
+its last checkpoint (``ued-ros train --resume``: the records past the checkpoint are dropped),
+one with another configuration is deleted and trained from step 0, said in the run's note
+(:func:`~ued_ros.cli.sweep_backend.resume_or_restart`). A finished
 run whose run.json disagrees with the requested configuration stops the sweep before anything
 starts (choose another ``--out``). ``sweep.json`` keeps every invocation (``invocations``: its
 start, wall time, runs trained, and the machine load: ``os.getloadavg()`` at the start, at every

@@ -172,6 +172,25 @@ def _mismatch(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
             if info.get(k) != v]
 
 
+def resume_or_restart(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
+                      argv: Sequence[str]) -> tuple[list[str], 'int | None', str]:
+    """How a run left unfinished in ``run_dir`` goes on (both backends): the ``argv`` to run,
+    the checkpoint step it resumes from (None: from step 0) and a note ('' when the
+    directory does not exist). It resumes (``ued-ros train --resume``, which keeps the records
+    up to the checkpoint) when the directory holds the same configuration (run.json,
+    params.yaml); otherwise it is deleted and the note says why the run trains from 0."""
+    if not run_dir.exists():
+        return list(argv), None, ''
+    why_not = ([] if (run_dir / 'params.yaml').is_file() else ['no params.yaml']) + \
+        _mismatch(run_dir, scale, env, algo, seed, argv)
+    if not why_not:
+        step = max(0, _checkpoint_step(run_dir))
+        return resume_argv(argv), step, f'resumed from step {step}'
+    shutil.rmtree(run_dir)
+    return list(argv), None, (f'the earlier attempt\'s run directory was not resumed '
+                              f'({"; ".join(why_not)}): trained from step 0')
+
+
 def _child_env(domain: int, out: pathlib.Path) -> dict[str, str]:
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
@@ -248,14 +267,15 @@ class LocalRunner:
     def _train(self, plan: Any, slot: int) -> None:
         plan.domain = self.domain_base + slot
         plan.status = 'running'
-        if plan.run_dir.exists():
-            shutil.rmtree(plan.run_dir)
-            plan.note = 'restarted (left by an interrupted run)'
+        argv, _, plan.note = resume_or_restart(plan.run_dir, self.scale, plan.env, plan.algo,
+                                               plan.seed, plan.argv)
         log_dir = self.out / 'logs'
         log_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
-        with open(log_dir / f'{plan.name}.train.log', 'w') as log:
-            proc = subprocess.Popen(plan.argv, env=_child_env(plan.domain, self.out),
+        with open(log_dir / f'{plan.name}.train.log', 'a') as log:
+            log.write(f'--- {time.strftime("%Y-%m-%dT%H:%M:%S")}: {" ".join(argv[1:])}\n')
+            log.flush()
+            proc = subprocess.Popen(argv, env=_child_env(plan.domain, self.out),
                                     stdout=log, stderr=subprocess.STDOUT, cwd=self.out,
                                     start_new_session=True)
             with self.lock:
@@ -283,7 +303,7 @@ class LocalRunner:
         self._train(plan, slot)
         if self.stopping.is_set():
             plan.status = 'stopped'
-            plan.note = 'stopped by the user; restarts on resume'
+            plan.note = 'stopped by the user; resumes from its last checkpoint on a rerun'
         elif plan.returncode != 0:
             plan.status = 'failed'
             tail = _tail_lines(self.out / 'logs' / f'{plan.name}.train.log', 1)[:200]
@@ -503,18 +523,25 @@ def unpack_run(data: bytes, run_dir: pathlib.Path, old_path: str,
     shutil.rmtree(tmp, ignore_errors=True)
 
 
+def archive_step(data: bytes, role: str = 'protagonist') -> int:
+    """Env steps of the policy checkpoint inside a :func:`pack_run` archive (-1: none or
+    unreadable)."""
+    from ued_ros.core import checkpoint
+
+    try:
+        with tarfile.open(fileobj=io.BytesIO(data), mode='r:gz') as tar:
+            member = tar.extractfile(f'run/checkpoints/policy_{role}.pt')
+            raw = member.read() if member is not None else None
+    except (KeyError, tarfile.TarError, OSError):
+        return -1
+    return checkpoint.policy_steps(raw)
+
+
 def _checkpoint_step(run_dir: pathlib.Path, role: str = 'protagonist') -> int:
     """Env steps of the run's policy checkpoint (-1: none or unreadable)."""
     from ued_ros.core import checkpoint
-    from ued_ros.core.errors import UedError
 
-    path = run_dir / 'checkpoints' / f'policy_{role}.pt'
-    if not path.is_file():
-        return -1
-    try:
-        return int(checkpoint.load(path).get('steps', -1))
-    except (UedError, OSError, ValueError):
-        return -1
+    return checkpoint.policy_steps(run_dir / 'checkpoints' / f'policy_{role}.pt')
 
 
 def _tail_lines(path: pathlib.Path, n: int = 12) -> str:
@@ -573,16 +600,11 @@ def run_task(task: dict[str, Any], ledger: Any) -> dict[str, Any]:
             result['note'] = 'trained by an earlier attempt'
             result['returncode'] = 0
         else:
-            why_not = ([] if (run_dir / 'params.yaml').is_file() else ['no params.yaml']) + \
-                _mismatch(run_dir, scale, task['env'], task['algo'], task['seed'], argv)
-            if run_dir.exists() and not why_not:
-                result['resumed_from'] = max(0, _checkpoint_step(run_dir))
-                argv = resume_argv(argv)
-            elif run_dir.exists():
-                # Said in the result: a retry that trains again from step 0 is not silent.
-                result['note'] = (f'the earlier attempt\'s run directory was not resumed '
-                                  f'({"; ".join(why_not)}): trained from step 0')
-                shutil.rmtree(run_dir)
+            # Said in the result: a retry that trains again from step 0 is not silent.
+            argv, result['resumed_from'], note = resume_or_restart(
+                run_dir, scale, task['env'], task['algo'], task['seed'], argv)
+            if result['resumed_from'] is None:
+                result['note'] = note
             result['trained'] = True
             t_train = time.time()
             result['returncode'], cancelled = _supervise(
@@ -642,7 +664,6 @@ def _supervise(task: dict[str, Any], argv: list[str], env: dict[str, str],
     from ued_ros.cli.processes import _pdeathsig
 
     deadline = time.time() + task['run_timeout'] if task['run_timeout'] > 0 else float('inf')
-    seen = -1.0
     cancelled = False
     with open(log_path, 'ab') as log:
         log.write(f'--- {time.strftime("%Y-%m-%dT%H:%M:%S")} on {_node_ip()}: '
@@ -652,6 +673,15 @@ def _supervise(task: dict[str, Any], argv: list[str], env: dict[str, str],
         proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
                                 cwd=str(run_dir.parent), start_new_session=True,
                                 preexec_fn=_pdeathsig())
+        # Snapshots are packed and sent on their own thread, one at a time, so that the
+        # step and cancellation polls go on while one is under way (the first one imports
+        # torch to read its step: under load that once held the polls for ~55 s).
+        sender: 'threading.Thread | None' = None
+        sent = {'seen': -1.0}  # the newest checkpoint mtime sent
+
+        def send() -> None:
+            sent['seen'] = _send_snapshot(task['name'], run_dir, ledger, sent['seen'])
+
         try:
             while proc.poll() is None:
                 if time.time() > deadline:
@@ -666,12 +696,16 @@ def _supervise(task: dict[str, Any], argv: list[str], env: dict[str, str],
                 if cancelled:
                     stop_groups([proc], signal.SIGINT, timeout_s=30.0, kill_timeout_s=5.0)
                     break
-                if task['storage'] == 'none':
-                    seen = _send_snapshot(task['name'], run_dir, ledger, seen)
+                if task['storage'] == 'none' and (sender is None or not sender.is_alive()):
+                    sender = threading.Thread(target=send, daemon=True,
+                                              name=f'snapshot-{task["name"]}')
+                    sender.start()
         except BaseException:  # cancelled (KeyboardInterrupt) or the worker is shutting down
             stop_groups([proc], signal.SIGINT, timeout_s=20.0, kill_timeout_s=5.0)
             raise
         code = proc.wait()
+    if sender is not None:
+        sender.join()  # the final snapshot below is the newest: nothing older lands after it
     if task['storage'] == 'none' and code == 0:
         _send_snapshot(task['name'], run_dir, ledger, -1.0, force=True)
     return code, cancelled
@@ -693,8 +727,10 @@ def _send_snapshot(name: str, run_dir: pathlib.Path, ledger: Any, seen: float,
     if newest < 0 and not force:
         return seen
     try:
-        ray.get(ledger.put.remote(name, pack_run(run_dir), str(run_dir.resolve()),
-                                  _checkpoint_step(run_dir)), timeout=120)
+        data = pack_run(run_dir)
+        # The step of the checkpoint in this archive, not of the file on disk by now.
+        ray.get(ledger.put.remote(name, data, str(run_dir.resolve()), archive_step(data)),
+                timeout=120)
     except (ray.exceptions.RayError, OSError):
         return seen  # tried again at the next poll; a retry resumes from the last one sent
     return newest

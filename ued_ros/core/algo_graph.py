@@ -356,12 +356,9 @@ def _key_matches(key: str, fqn: str) -> bool:
 
 def _checkpoint_steps(inline: dict[str, Any]) -> int:
     """Env steps of the policy checkpoint at ``inline['checkpoint_path']`` (-1: none)."""
-    from ued_ros.core import checkpoint as ckpt
-    from ued_ros.core.errors import UedError
+    from ued_ros.core import checkpoint
 
-    path = inline.get('checkpoint_path')
-    if not path or not os.path.isfile(path):
-        return -1
+    return checkpoint.policy_steps(inline.get('checkpoint_path') or None)
     try:
         return int(ckpt.load(path)['steps'])
     except (UedError, KeyError, TypeError, ValueError):

@@ -17,7 +17,7 @@ import numpy as np
 
 from ued_ros.core.errors import CheckpointError
 
-__all__ = ['save', 'load', 'to_safe', 'from_safe']
+__all__ = ['save', 'load', 'policy_steps', 'to_safe', 'from_safe']
 
 _NUMPY_TAG = '__ndarray__'
 FORMAT_VERSION = 1
@@ -77,15 +77,22 @@ def save(path: 'str | os.PathLike[str]', state: dict[str, Any]) -> None:
         raise
 
 
-def load(path: 'str | os.PathLike[str]') -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save`; a corrupt file raises CheckpointError."""
+def load(path: 'str | os.PathLike[str] | bytes') -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save` (a path, or the file's bytes); a corrupt file
+    raises CheckpointError."""
+    import io
+
     import torch
 
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise CheckpointError(f'checkpoint {path!r} does not exist')
+    if isinstance(path, (bytes, bytearray)):
+        source: Any = io.BytesIO(path)
+        path = '<bytes>'
+    else:
+        path = source = os.fspath(path)
+        if not os.path.exists(path):
+            raise CheckpointError(f'checkpoint {path!r} does not exist')
     try:
-        payload = torch.load(path, map_location='cpu', weights_only=True)
+        payload = torch.load(source, map_location='cpu', weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means corrupt/unsafe
         # torch's message is a paragraph about weights_only; its first line says what failed.
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
@@ -99,3 +106,14 @@ def load(path: 'str | os.PathLike[str]') -> dict[str, Any]:
         raise CheckpointError(
             f'checkpoint {path!r} is not a ued_ros checkpoint (format {FORMAT_VERSION})')
     return from_safe(payload['state'])
+
+
+def policy_steps(path: 'str | os.PathLike[str] | bytes | None') -> int:
+    """Env steps of a policy checkpoint (a path, or the file's bytes); -1 when there is none
+    or it is unreadable (a run that has not saved one yet)."""
+    if path is None or (not isinstance(path, (bytes, bytearray)) and not os.path.isfile(path)):
+        return -1
+    try:
+        return int(load(path)['steps'])
+    except (CheckpointError, KeyError, TypeError, ValueError):
+        return -1
