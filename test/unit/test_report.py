@@ -3,6 +3,7 @@
 import csv
 import io
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -344,6 +345,8 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 20_000
     md = (out / 'report.md').read_text()
     assert '| PLR | — |' in md and '![learning curves](learning_curves.png)' in md
+    assert '- Hopper-v5: seeds that hop (transfer mean on the default level > 2,000): DR 0 of ' \
+        '2; ACCEL 0 of 2.' in md  # ~300 each; PLR has no finished run
     assert max(rep.tables.cell('default', 'Hopper-v5', a).mean for a in ('dr', 'accel')) == \
         pytest.approx(1.0)
     with open(out / 'scores.csv') as f:
@@ -374,6 +377,25 @@ def test_build_report_writes_tables_figures_and_configs(tmp_path):
     assert {r['window'] for r in trend} == {'29'}          # 40 bins of 100 steps
     # The report's copies are not mistaken for runs when the directory is scanned again.
     assert len(RU.find_runs([tmp_path])) == 5
+
+
+def test_seeds_that_hop_count_transfer_means_above_the_bar():
+    from types import SimpleNamespace as NS
+
+    def run(algo, seed, env='Hopper-v5'):
+        return NS(env=env, algo=algo, path=pathlib.Path(f'{env}_{algo}_s{seed}'))
+
+    runs = [run('dr', 0), run('dr', 1), run('dr', 2), run('sfl', 0), run('sfl', 1),
+            run('dr', 0, 'Walker2d-v5')]
+    means = [2500.0, 2000.0, 900.0, 3100.0, None, 5000.0]  # 2,000 itself does not hop
+    transfer_of = {r.path: {'levels': {'default': {'mean': m}}} for r, m in zip(runs, means)
+                   if m is not None}
+    lines = R.competence_lines(['dr', 'plr', 'sfl'], ['Hopper-v5', 'Walker2d-v5'], runs,
+                               transfer_of)
+    # PLR has no run, SFL's seed 1 no transfer result; Walker2d has no bar.
+    assert lines == ['- Hopper-v5: seeds that hop (transfer mean on the default level > '
+                     '2,000): DR 1 of 3; SFL 1 of 1.', '']
+    assert R.competence_lines(['dr'], ['Walker2d-v5'], runs, transfer_of) == []
 
 
 def test_find_runs_errors(tmp_path):

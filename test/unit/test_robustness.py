@@ -171,6 +171,54 @@ def test_report_section_tables_and_heatmaps(tmp_path):
     assert R.report_section([('Hopper-v5', 'dr', tmp_path / 'no_result')], out) == ([], [], [])
 
 
+def test_sfl_claim_verdicts_by_the_claims_rule_computed_by_hand():
+    # 4 + 4 seeds can separate (1 / C(8, 4) = 1/70 < 2.5 %). SFL's CVaRs all above PLR⊥'s:
+    # P(SFL > PLR⊥) = 16/16 = 1, and every bootstrap resample of a complete separation is 1 too.
+    sfl = {'cvar': [5.0, 6.0, 7.0, 8.0], 'worst': [0.0, 1.0, 2.0, 3.0]}
+    plr = {'cvar': [1.0, 2.0, 3.0, 4.0], 'worst': [4.0, 5.0, 6.0, 7.0]}
+    dr = {'cvar': [9.0, 9.0, 9.0, 9.0], 'worst': [9.0, 9.0, 9.0, 9.0]}  # not a rival
+    lines, rows = R.sfl_claim('Hopper-v5', {'sfl': sfl, 'plr_robust': plr, 'dr': dr},
+                              n_resamples=300)
+    by = {(r['statistic'], r['rival']): r for r in rows}
+    assert set(by) == {('cvar', 'plr_robust'), ('worst', 'plr_robust')}  # DR is no rival
+    assert by['cvar', 'plr_robust']['poi'] == 1.0 and by['cvar', 'plr_robust']['poi_lo'] == 1.0
+    assert by['cvar', 'plr_robust']['verdict'] == 'supported'
+    # Worst level: SFL's seeds all below (P = 0): contradicted.
+    assert by['worst', 'plr_robust']['poi'] == 0.0
+    assert by['worst', 'plr_robust']['verdict'] == 'contradicted'
+    text = '\n'.join(lines)
+    assert '| CVaR@10 % | supported | PLR⊥ 1.00 [1.00, 1.00] |' in text
+    assert '| worst level | contradicted | PLR⊥ 0.00 [0.00, 0.00] |' in text
+    # 3 + 3 seeds cannot separate at 95 % (1/20 = 5 %): not resolvable, and it says why.
+    lines, rows = R.sfl_claim('Hopper-v5', {'sfl': {k: v[:3] for k, v in sfl.items()},
+                                            'accel': {k: v[:3] for k, v in plr.items()}},
+                              n_resamples=300)
+    assert {r['verdict'] for r in rows} == {'not resolvable at this scale'}
+    assert '(3 seeds of SFL against 3 of ACCEL)' in '\n'.join(lines)
+    # Without SFL there is no claim; without a rival it is not resolvable.
+    assert R.sfl_claim('Hopper-v5', {'dr': dr}) == ([], [])
+    lines, rows = R.sfl_claim('Hopper-v5', {'sfl': sfl, 'dr': dr})
+    assert rows == [] and 'no regret-based curriculum in these runs' in '\n'.join(lines)
+
+
+def test_report_section_writes_sfl_claim_csv(tmp_path):
+    runs = []
+    for algo, offsets in (('sfl', (50, 60, 70, 80)), ('plr_robust', (0, 10, 20, 30))):
+        for seed, offset in enumerate(offsets):
+            run = tmp_path / f'Hopper-v5_{algo}_s{seed}'
+            run.mkdir()
+            R.write_robustness(run / 'robustness.json', _synthetic(offset=float(offset)))
+            runs.append(('Hopper-v5', algo, run))
+    out = tmp_path / 'report'
+    out.mkdir()
+    lines, rows, files = R.report_section(runs, out, n_resamples=300)
+    assert out / 'sfl_claim.csv' in files
+    text = (out / 'sfl_claim.csv').read_text().splitlines()
+    assert text[0].startswith('env,statistic,rival,seeds_sfl,seeds_rival,poi,poi_lo,poi_hi')
+    assert len(text) == 3 and all(',supported' in ln for ln in text[1:])
+    assert "**SFL's claim on Hopper-v5**" in '\n'.join(lines)
+
+
 def test_build_report_adds_the_section_and_robustness_csv(tmp_path):
     from ued_ros.analysis.report import build_report
     from ued_ros.analysis.runs import load_run

@@ -63,6 +63,15 @@ def test_spearman_table_by_hand():
     summary = level_summary(rows)
     assert (summary['success_0'], summary['success_between'], summary['success_1'],
             summary['regret_positive'], summary['learnability_positive']) == (0, 4, 0, 2, 2)
+    # the regret scores against learnability: (1, 2, 3, 4) vs ranks (1.5, 3.5, 3.5, 1.5): 0
+    assert t[('positive_value_loss', 'learnability')]['spearman'] == pytest.approx(0.0)
+    both = {(r['score'], r['target']): r['spearman'] for r in spearman_table(_rows(
+        positive_value_loss=[1, 2, 3], max_mc=[3, 1, 2], learnability=[0.1, 0.2, 0.3],
+        success_rate=[0, 0, 0], regret=[0, 0, 0]))}
+    # MaxMC (3, 1, 2) vs (1, 2, 3): d = (2, -1, -1), rho = 1 - 6 * 6 / (3 * 8) = -0.5
+    assert both[('positive_value_loss', 'learnability')] == pytest.approx(1.0)
+    assert both[('max_mc', 'learnability')] == pytest.approx(-0.5)
+    assert len(both) == 8  # 3 scores x 2 targets, and 2 regret scores vs learnability
     flat = _rows(positive_value_loss=[1, 1, 1], max_mc=[1, 2, 3], learnability=[1, 2, 3],
                  success_rate=[1, 2, 3], regret=[1, 2, 3])
     assert math.isnan(spearman_table(flat)[0]['spearman'])   # a constant score: no rho
@@ -133,3 +142,69 @@ def test_a_tiny_diagnosis_runs_and_writes_its_files(tmp_path):
     paths = write_outputs(tmp_path / 'out', rows, info)
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths.values())
     assert '| learnability p(1-p) |' in paths['md'].read_text()
+
+
+def _diagnosis(run, rhos):
+    """``run/sfl_diagnosis/correlations.csv`` with ``rhos[(score, target)]`` (NaN elsewhere)."""
+    from ued_ros.analysis.sfl_diagnosis import PAIRS
+
+    out = run / 'sfl_diagnosis'
+    out.mkdir(parents=True)
+    with open(out / 'correlations.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['env', 'score', 'target', 'spearman', 'p_value', 'levels'])
+        for sc, t in PAIRS:
+            w.writerow(['Hopper-v5', sc, t, rhos.get((sc, t), float('nan')), 0.5, 32])
+
+
+def test_report_section_pools_each_algorithms_seeds_by_hand(tmp_path):
+    from ued_ros.analysis.sfl_diagnosis import report_section
+
+    pair = ('positive_value_loss', 'learnability')
+    runs = []
+    for algo, seed, rho in (('sfl', 0, 0.2), ('sfl', 1, 0.6), ('sfl', 2, None),
+                            ('plr_robust', 0, -0.4)):
+        run = tmp_path / f'Hopper-v5_{algo}_s{seed}'
+        _diagnosis(run, {} if rho is None else {pair: rho})
+        runs.append(('Hopper-v5', algo, run))
+    runs.append(('Hopper-v5', 'dr', tmp_path / 'not_diagnosed'))
+    lines, rows = report_section(runs)
+    by = {(r['algo'], r['score'], r['target']): r for r in rows}
+    sfl = by[('sfl', *pair)]
+    assert (sfl['seeds'], sfl['undefined']) == (2, 1)
+    assert sfl['mean'] == pytest.approx(0.4) and (sfl['min'], sfl['max']) == (0.2, 0.6)
+    assert by[('plr_robust', *pair)]['mean'] == pytest.approx(-0.4)
+    assert not any(a == 'dr' for a, _, _ in by)
+    text = '\n'.join(lines)
+    assert '| PLR⊥ | ' in text and '0.40 [0.20, 0.60] (2), 1 undefined' in text
+    assert text.index('| PLR⊥ |') < text.index('| SFL |')  # the paper's row order
+    assert report_section([('Hopper-v5', 'dr', tmp_path / 'not_diagnosed')]) == ([], [])
+
+
+def test_cli_writes_into_the_run_directory_by_default(tmp_path, capsys):
+    from ued_ros.cli.main import main
+    from ued_ros.core import checkpoint
+    from ued_ros.core.sac import SACAgent, SACConfig
+
+    run = tmp_path / 'InvertedPendulum-v5_dr_s0'
+    (run / 'checkpoints').mkdir(parents=True)
+    (run / 'run.json').write_text(json.dumps({'env': 'InvertedPendulum-v5', 'algo': 'dr',
+                                              'seed': 0, 'steps': 0, 'roles': ['protagonist']}))
+    agent = SACAgent(4, np.array([-3.0]), np.array([3.0]),
+                     SACConfig(hidden_sizes=(8,), buffer_size=64))
+    checkpoint.save(run / 'checkpoints' / 'policy_protagonist.pt',
+                    {'env': 'InvertedPendulum-v5', 'role': 'protagonist', 'steps': 7,
+                     'updates_run': 0, 'next_eval': 0, 'agent': agent.state_dict()})
+    assert main(['sfl-diagnose', str(run), '--levels', '3', '--episodes', '1',
+                 '--eval-episodes', '1', '--max-episode-steps', '20']) == 0
+    out = run / 'sfl_diagnosis'
+    assert {p.name for p in out.iterdir()} >= {'correlations.csv', 'levels.csv',
+                                                'diagnosis.json', 'scatter.png'}
+    with open(out / 'correlations.csv') as f:
+        assert len(list(csv.DictReader(f))) == 8
+    assert '| vs learnability |' in capsys.readouterr().out
+    # A bare checkpoint has no run directory to write into: say so and what is allowed.
+    bare = tmp_path / 'policy.pt'
+    bare.write_bytes((run / 'checkpoints' / 'policy_protagonist.pt').read_bytes())
+    assert main(['sfl-diagnose', str(bare), '--levels', '3']) == 2
+    assert 'allowed: a RUN_DIR' in capsys.readouterr().err

@@ -11,6 +11,10 @@ PAPER_ALGOS: tuple[str, ...] = ('dr', 'plr', 'plr_robust', 'accel', 'paired', 'r
 ALGO_LABELS: dict[str, str] = {'dr': 'DR', 'plr': 'PLR', 'plr_robust': 'PLR⊥', 'accel': 'ACCEL',
                                'paired': 'PAIRED', 'repaired': 'REPAIRED', 'clutr': 'CLUTR',
                                'sfl': 'SFL'}
+REGRET_BASED: tuple[str, ...] = ('plr', 'plr_robust', 'accel', 'paired', 'repaired', 'clutr')
+"""The curricula that choose levels by a regret estimate (the PLR family: positive value loss
+or MaxMC; the PAIRED family: antagonist minus protagonist return). SFL's claim (Rutherford et
+al. 2024: better worst-case / CVaR than regret-based curricula) is checked against these."""
 PAPER_ENVS: tuple[str, ...] = ('HalfCheetah-v5', 'Ant-v5', 'Swimmer-v5', 'Hopper-v5',
                                'Walker2d-v5', 'Humanoid-v5')
 """Column order of the paper's tables."""

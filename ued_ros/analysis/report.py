@@ -100,6 +100,11 @@ __all__ = [
 ]
 
 PROTAGONIST = 'protagonist'
+COMPETENT_RETURN: dict[str, float] = {'Hopper-v5': 2000.0}
+"""Per env, the transfer return on the default level above which a seed counts as competent
+(the report's 'seeds that hop' line). Hopper: standing still for a 1,000-step episode earns
+about 1,000 (healthy reward 1 per step), so a mean above 2,000 needs forward hopping (published
+SAC curves reach ~2,160 at 300k steps). Envs without a value get no line."""
 
 
 # ------------------------------------------------------------------------------- the report
@@ -209,6 +214,37 @@ def _level_trends(runs: Sequence[RunRecord], role: str
 def _final_eval(run: RunRecord, role: str) -> float:
     _, values = read_eval_curve(run.path, role)
     return float(values[-1]) if values.size else math.nan
+
+
+def _level_mean(level: Mapping[str, Any]) -> float:
+    """A transfer level's mean return (of its rollouts' returns where it lists them)."""
+    returns = level.get('returns')
+    return float(np.mean(returns)) if returns else float(level['mean'])
+
+
+def competence_lines(algos: Sequence[str], envs: Sequence[str], runs: Sequence[RunRecord],
+                     transfer_of: Mapping[pathlib.Path, Mapping[str, Any]]) -> list[str]:
+    """Per env of :data:`COMPETENT_RETURN`: for each algorithm, how many of its seeds have a
+    transfer mean on the default level above the threshold (of the seeds with a transfer
+    result)."""
+    lines: list[str] = []
+    for env in envs:
+        if env not in COMPETENT_RETURN:
+            continue
+        bar = COMPETENT_RETURN[env]
+        cells = []
+        for algo in algos:
+            means = [_level_mean(transfer_of[r.path]['levels']['default']) for r in runs
+                     if r.env == env and r.algo == algo and r.path in transfer_of
+                     and 'default' in transfer_of[r.path].get('levels', {})]
+            if means:
+                cells.append(f'{ALGO_LABELS.get(algo, algo)} {sum(m > bar for m in means)} of '
+                             f'{len(means)}')
+        if cells:
+            verb = 'hop' if env.startswith('Hopper') else 'are competent'
+            lines.append(f'- {env}: seeds that {verb} (transfer mean on the default level '
+                         f'> {bar:,.0f}): {"; ".join(cells)}.')
+    return lines + [''] if lines else []
 
 
 def _copy_configs(runs: Sequence[RunRecord], out: pathlib.Path) -> list[dict[str, Any]]:
@@ -350,7 +386,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     files.append(out / 'manifest.json')
 
     md = _report_markdown(title, tables, used, skipped, run_rows, fig1, trend_figs, out,
-                          extra)
+                          extra, competence_lines(tables.algos, tables.envs, used, transfer_of))
     from ued_ros.analysis.deploy_eval import gap_section, report_section
 
     deploy_md, deploy_rows = report_section([(r.env, r.algo, r.path) for r in used], role)
@@ -371,6 +407,12 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
     if rob_rows:
         md += '\n'.join(['', *rob_md])
         files += [*rob_files, _write_rows(out / 'robustness.csv', rob_rows, tuple(rob_rows[0]))]
+    from ued_ros.analysis import sfl_diagnosis
+
+    sfl_md, sfl_rows = sfl_diagnosis.report_section([(r.env, r.algo, r.path) for r in used])
+    if sfl_rows:
+        md += '\n'.join(['', *sfl_md])
+        files.append(_write_rows(out / 'sfl_diagnosis.csv', sfl_rows, tuple(sfl_rows[0])))
     md += '\n'.join(['', *study_part.markdown])
     md += '\n'.join(['', '## Provenance', ''] + [f'- **warning:** {w}' for w in prov_warnings]
                      + [f'- `{line}`' for line in prov_lines] + [''])
@@ -382,7 +424,8 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
 def _report_markdown(title: str, tables: ScoreTables, used: Sequence[RunRecord],
                      skipped: Sequence[tuple[RunRecord, str]], run_rows: Sequence[dict],
                      fig1: pathlib.Path, trend_figs: Sequence[pathlib.Path],
-                     out: pathlib.Path, extra: 'Mapping[str, Any] | None') -> str:
+                     out: pathlib.Path, extra: 'Mapping[str, Any] | None',
+                     competence: Sequence[str] = ()) -> str:
     scales = sorted({r.scale for r in used})
     steps = sorted({r.steps for r in used})
     lines = [f'# {title}', '',
@@ -424,6 +467,7 @@ def _report_markdown(title: str, tables: ScoreTables, used: Sequence[RunRecord],
               'rollouts (cluster bootstrap). With one seed the IQM and its CI are over that '
               'seed\'s rollouts (†) and say nothing about seed variation.', '',
               '## Score tables', '', tables_markdown(tables, paper=True), '',
+              *competence,
               '## Learning curves (Figure 1)', '', f'![learning curves]({fig1.name})', '',
               '## Level parameter trends (Figure 2)', '']
     lines += [f'![{p.stem}]({p.name})' for p in trend_figs] + ['']

@@ -41,7 +41,9 @@ per algorithm (mean over seeds of each level's mean return; divided by the score
 normaliser when there is one, else raw; one colour scale for all algorithms of the env) and a
 table per algorithm: mean over levels, worst level and CVaR@10 %, each the mean over seeds of
 the per-seed statistic with a 95 % bootstrap CI over seeds
-(:func:`ued_ros.analysis.stats.cell_stats`).
+(:func:`ued_ros.analysis.stats.cell_stats`). Where SFL is among the runs, SFL's claim
+(:func:`sfl_claim`: its per-seed CVaR@10 % and worst level above every regret-based
+curriculum's, by the claims table's rule) follows the env's table, with ``sfl_claim.csv``.
 
 Pure Python: no rclpy.
 """
@@ -534,6 +536,8 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
     if not by_env:
         return [], [], []
     rows: list[dict[str, Any]] = []
+    claim_rows: list[dict[str, Any]] = []
+    per_seed: dict[tuple[str, str], dict[str, list[float]]] = {}
     files: list[pathlib.Path] = []
     lines = ['## Robustness over the level box (`ued-ros robustness`)', '',
              'Beyond the paper: each final checkpoint on a grid over the *allowed* range of '
@@ -603,12 +607,79 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | os.PathLike[str]']]
                     f'{_num(cells[k].mean, d)} [{_num(cells[k].mean_lo, d)}, '
                     f'{_num(cells[k].mean_hi, d)}]' for k in ('mean', 'worst', 'cvar'))
                 + f' | {row["worst_level"]} ({_num(row["worst_level_mean"], d)}) |')
+            per_seed[(env, algo)] = stats
         path = out / f'robustness_{env}.png'
         _plot_heatmaps(env, grid, maps, {a: sum(1 for x, _, _ in used if x == a) for a in maps},
                        unit, path)
         files.append(path)
         lines += ['', f'![robustness {env}]({path.name})', '']
+        claim_md, rows_env = sfl_claim(env, {a: per_seed[(env, a)] for a in algos}, confidence,
+                                       n_resamples, seed)
+        lines += claim_md
+        claim_rows += rows_env
+    if claim_rows:
+        from ued_ros.analysis.runs import _write_rows
+
+        files.append(_write_rows(out / 'sfl_claim.csv', claim_rows, tuple(claim_rows[0])))
     return lines, rows, files
+
+
+SFL_CLAIM_STATS = (('cvar', 'CVaR@10 %'), ('worst', 'worst level'))
+"""The per-seed robustness statistics of SFL's claim, with their labels."""
+
+
+def sfl_claim(env: str, per_seed: Mapping[str, Mapping[str, Sequence[float]]],
+              confidence: float = 0.95, n_resamples: int = 5000, seed: int = 0
+              ) -> tuple[list[str], list[dict[str, Any]]]:
+    """SFL's claim on one env's robustness grid: its CVaR@10 % (and worst level) is higher
+    than that of every regret-based curriculum present (:data:`~ued_ros.analysis.labels.
+    REGRET_BASED`). ``per_seed[algo][stat]``: one value per seed.
+
+    Per statistic, the verdict rule of the claims table ('X best', :func:`ued_ros.analysis.
+    study.verdict`): P(SFL > Y) over the seeds with its stratified bootstrap CI for every
+    rival Y; supported when every CI lies above 0.5, contradicted when one lies below, and
+    not resolvable with too few seeds (:func:`~ued_ros.analysis.stats.seeds_can_separate`)
+    or no rival. Returns markdown lines and CSV rows; ``([], [])`` without SFL."""
+    from ued_ros.analysis.labels import REGRET_BASED, algo_label
+    from ued_ros.analysis.stats import poi_ci, seeds_can_separate
+    from ued_ros.analysis.study import UNRESOLVED, verdict
+
+    if 'sfl' not in per_seed:
+        return [], []
+    rivals = [a for a in REGRET_BASED if a in per_seed]
+    lines = [f'**SFL\'s claim on {env}** (Rutherford et al. 2024: a better worst case than '
+             'regret-based curricula): P(SFL > Y) over the seeds, 95 % stratified bootstrap '
+             'CI, for every regret-based curriculum Y here; supported if every CI > 0.5, '
+             'contradicted if one is < 0.5; not resolvable below 4 + 4 (or 3 + 5) seeds.', '',
+             '| statistic | verdict | P(SFL > Y) [95 % CI] |', '|---|---|---|']
+    rows: list[dict[str, Any]] = []
+    n_sfl = len(per_seed['sfl'][SFL_CLAIM_STATS[0][0]])
+    for stat, label in SFL_CLAIM_STATS:
+        x = np.asarray(per_seed['sfl'][stat], float)
+        intervals, cells = [], []
+        thin = []
+        for y_algo in rivals:
+            y = np.asarray(per_seed[y_algo][stat], float)
+            p, lo, hi = poi_ci([x], [y], confidence, n_resamples, seed)
+            intervals.append((lo, hi))
+            if not seeds_can_separate(x.size, y.size, confidence):
+                thin.append(y_algo)
+            cells.append(f'{algo_label(y_algo)} {p:.2f} [{lo:.2f}, {hi:.2f}]')
+            rows.append({'env': env, 'statistic': stat, 'rival': y_algo, 'seeds_sfl': x.size,
+                         'seeds_rival': y.size, 'poi': p, 'poi_lo': lo, 'poi_hi': hi})
+        result = UNRESOLVED if thin else verdict(intervals, 0.5)
+        why = ''
+        if not rivals:
+            why = ' (no regret-based curriculum in these runs)'
+        elif thin:
+            why = (f' ({n_sfl} seeds of SFL against '
+                   + ', '.join(f'{len(per_seed[a][stat])} of {algo_label(a)}' for a in thin)
+                   + ')')
+        for r in rows:
+            if r['statistic'] == stat:
+                r['verdict'] = result
+        lines.append(f'| {label} | {result}{why} | {"; ".join(cells) or "—"} |')
+    return lines + [''], rows
 
 
 def _edges(values: Sequence[float]) -> np.ndarray:

@@ -37,15 +37,20 @@ from ued_ros.core.levels import Level, LevelSpace
 from ued_ros.core.teachers.sfl import (auto_outcome, learnability, level_successes,
                                        relative_threshold, ScoringEpisode, success_rate)
 
-__all__ = ['SCORES', 'TARGETS', 'LevelRow', 'sample_levels', 'rollout', 'score_level',
+__all__ = ['SCORES', 'TARGETS', 'PAIRS', 'LevelRow', 'sample_levels', 'rollout', 'score_level',
            'regret_estimate', 'spearman_table', 'diagnose', 'level_summary', 'table_markdown',
            'write_outputs', 'scoring_cost',
-           'scoring_plan']
+           'scoring_plan', 'DIAGNOSIS_DIR', 'report_section']
 
 SCORES = ('positive_value_loss', 'max_mc', 'learnability')
 """Level scores compared (PLR⊥ / ACCEL, jaxued's MaxMC, SFL)."""
 TARGETS = ('success_rate', 'regret')
 """What each score is correlated with."""
+PAIRS: tuple[tuple[str, str], ...] = (*((sc, t) for sc in SCORES for t in TARGETS),
+                                      ('positive_value_loss', 'learnability'),
+                                      ('max_mc', 'learnability'))
+"""The (score, target) pairs of the correlation table: every score against each target, and
+the two regret scores against SFL's learnability (do they pick the same levels?)."""
 SCORE_LABELS = {'positive_value_loss': 'positive value loss', 'max_mc': 'MaxMC',
                 'learnability': 'learnability p(1-p)', 'success_rate': 'success rate',
                 'regret': 'regret estimate'}
@@ -159,18 +164,17 @@ def spearman_table(rows: Sequence[LevelRow], env_id: str = '') -> list[dict[str,
     from scipy.stats import spearmanr
 
     out = []
-    for s in SCORES:
-        for t in TARGETS:
-            x = np.array([getattr(r, s) for r in rows], dtype=np.float64)
-            y = np.array([getattr(r, t) for r in rows], dtype=np.float64)
-            ok = np.isfinite(x) & np.isfinite(y)
-            n = int(ok.sum())
-            rho, pval = float('nan'), float('nan')
-            if n >= 3 and np.ptp(x[ok]) > 0 and np.ptp(y[ok]) > 0:
-                res = spearmanr(x[ok], y[ok])
-                rho, pval = float(res.statistic), float(res.pvalue)
-            out.append({'env': env_id, 'score': s, 'target': t, 'spearman': rho,
-                        'p_value': pval, 'levels': n})
+    for s, t in PAIRS:
+        x = np.array([getattr(r, s) for r in rows], dtype=np.float64)
+        y = np.array([getattr(r, t) for r in rows], dtype=np.float64)
+        ok = np.isfinite(x) & np.isfinite(y)
+        n = int(ok.sum())
+        rho, pval = float('nan'), float('nan')
+        if n >= 3 and np.ptp(x[ok]) > 0 and np.ptp(y[ok]) > 0:
+            res = spearmanr(x[ok], y[ok])
+            rho, pval = float(res.statistic), float(res.pvalue)
+        out.append({'env': env_id, 'score': s, 'target': t, 'spearman': rho,
+                    'p_value': pval, 'levels': n})
     return out
 
 
@@ -273,12 +277,15 @@ def table_markdown(table: Sequence[Mapping[str, Any]], info: Mapping[str, Any],
              f'return of {len(info["policies"])} policies ({", ".join(info["policies"])}) '
              'minus this one\'s' + (f'; episodes of at most {limit} steps' if limit else '')
              + '.', '',
-             '| score | vs success rate | p | vs regret estimate | p |', '|---|---|---|---|---|']
+             '| score | vs success rate | p | vs regret estimate | p | vs learnability | p |',
+             '|---|---|---|---|---|---|---|']
     by = {(r['score'], r['target']): r for r in table}
     for s in SCORES:
-        a, b = by[(s, 'success_rate')], by[(s, 'regret')]
-        lines.append(f'| {SCORE_LABELS[s]} | {_fmt(a["spearman"])} | {_fmt(a["p_value"])} | '
-                     f'{_fmt(b["spearman"])} | {_fmt(b["p_value"])} |')
+        cells = []
+        for t in (*TARGETS, 'learnability'):
+            c = by.get((s, t))
+            cells += ['—', '—'] if c is None else [_fmt(c['spearman']), _fmt(c['p_value'])]
+        lines.append(f'| {SCORE_LABELS[s]} | ' + ' | '.join(cells) + ' |')
     if rows is not None:
         c = level_summary(rows)
         lines += ['', f'Levels: success rate 0 on {c["success_0"]}, between 0 and 1 on '
@@ -393,3 +400,59 @@ def scoring_plan(budget: int, rebuild_every: int, num_levels: int, episodes_per_
             'scoring': float(scoring), 'train': float(train),
             'scoring_fraction': scoring / budget,
             'rounds_if_free': float((budget - 1) // rebuild_every)}
+
+
+DIAGNOSIS_DIR = 'sfl_diagnosis'
+"""Where ``ued-ros sfl-diagnose RUN_DIR`` writes by default, inside the run directory; the
+report reads each run's ``correlations.csv`` from there."""
+
+
+def report_section(run_dirs: Sequence[tuple[str, str, 'str | pathlib.Path']]
+                   ) -> tuple[list[str], list[dict[str, Any]]]:
+    """Markdown lines and CSV rows of the diagnoses found in ``(env, algo, run_dir)``
+    (``run_dir/sfl_diagnosis/correlations.csv``): per env, algorithm and (score, target), the
+    mean Spearman rho over the seeds with a diagnosis, its range and the seed count (a seed
+    whose rho is undefined, e.g. success 0 on every level, is counted apart). ``([], [])``
+    when no run has one."""
+    from ued_ros.analysis.labels import PAPER_ALGOS, PAPER_ENVS, _order, algo_label
+
+    found: dict[tuple[str, str], list[dict[tuple[str, str], float]]] = {}
+    for env, algo, run in run_dirs:
+        path = pathlib.Path(run) / DIAGNOSIS_DIR / 'correlations.csv'
+        if not path.is_file():
+            continue
+        with open(path, newline='') as f:
+            rhos = {(r['score'], r['target']): float(r['spearman']) for r in csv.DictReader(f)}
+        found.setdefault((str(env), str(algo)), []).append(rhos)
+    if not found:
+        return [], []
+    lines = ['## Level scores against success, regret and learnability (SFL\'s diagnosis)', '',
+             'Per final policy, `ued-ros sfl-diagnose RUN_DIR` scores levels drawn uniformly '
+             'from the training box (sampled-action rollouts) and measures success and a '
+             'regret estimate on them (:mod:`ued_ros.analysis.sfl_diagnosis`). Cells: Spearman '
+             'rho, mean over the seeds diagnosed [min, max] (n); "undefined" counts seeds '
+             'where a score or target was constant over the levels.', '']
+    rows: list[dict[str, Any]] = []
+    labels = [f'{SCORE_LABELS[sc]} vs {SCORE_LABELS[t]}' for sc, t in PAIRS]
+    for env in _order({e for e, _ in found}, PAPER_ENVS):
+        lines += [f'### {env}', '', '| algo | ' + ' | '.join(labels) + ' |',
+                  '|---|' + '---|' * len(PAIRS)]
+        for algo in _order({a for e, a in found if e == env}, PAPER_ALGOS):
+            seeds = found[(env, algo)]
+            cells = []
+            for pair in PAIRS:
+                vals = np.array([d.get(pair, math.nan) for d in seeds], dtype=np.float64)
+                ok = vals[np.isfinite(vals)]
+                undefined = int(vals.size - ok.size)
+                row = {'env': env, 'algo': algo, 'score': pair[0], 'target': pair[1],
+                       'seeds': int(ok.size), 'undefined': undefined,
+                       'mean': float(ok.mean()) if ok.size else math.nan,
+                       'min': float(ok.min()) if ok.size else math.nan,
+                       'max': float(ok.max()) if ok.size else math.nan}
+                rows.append(row)
+                cell = (f'{row["mean"]:.2f} [{row["min"]:.2f}, {row["max"]:.2f}] ({ok.size})'
+                        if ok.size else '—')
+                cells.append(cell + (f', {undefined} undefined' if undefined else ''))
+            lines.append(f'| {algo_label(algo)} | ' + ' | '.join(cells) + ' |')
+        lines.append('')
+    return lines, rows

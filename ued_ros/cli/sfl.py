@@ -2,6 +2,7 @@
 
 Examples::
 
+    ued-ros sfl-diagnose runs/hop_sfl --others runs/hop_dr      # -> runs/hop_sfl/sfl_diagnosis
     ued-ros sfl-diagnose runs/hop_sfl --others runs/hop_dr --out results/sfl/hopper
     ued-ros sfl-cost runs/hop_sfl runs/hop_dr
 
@@ -48,7 +49,9 @@ def add_parser(sub: Any) -> None:
                    help="episode time limit (default: the run's own, else the env's)")
     p.add_argument('--seed', type=int, default=20_000, help='levels and rollouts seed')
     p.add_argument('--vary', default='', help='varied level parameters (default: the env\'s)')
-    p.add_argument('--out', required=True, help='output directory')
+    p.add_argument('--out', default='',
+                   help='output directory (default: RUN_DIR/sfl_diagnosis, where ued-ros '
+                        'report finds it; required for a bare checkpoint)')
     p.set_defaults(func=diagnose_main)
     c = sub.add_parser('sfl-cost', help='env steps of scoring rollouts vs training per run',
                        description='Per run: env steps of SFL scoring rollouts, of other '
@@ -86,7 +89,14 @@ def diagnose_main(args: argparse.Namespace) -> int:
     from ued_ros.core.levels import level_space
     from ued_ros.analysis.transfer import run_max_episode_steps
 
+    from ued_ros.analysis.sfl_diagnosis import DIAGNOSIS_DIR
+
     main, run_dir, ckpt = _load(args.target)
+    if not args.out:
+        if run_dir is None:
+            raise ConfigError(f'{args.target!r} is a checkpoint outside a run directory; '
+                              'allowed: a RUN_DIR (writes RUN_DIR/sfl_diagnosis), or --out DIR')
+        args.out = str(run_dir / DIAGNOSIS_DIR)
     others = {}
     for t in args.others:
         pol, odir, ock = _load(t)
