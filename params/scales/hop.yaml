@@ -10,6 +10,11 @@
     eval_episodes: 10
     # A resumable run loses at most one evaluation interval.
     checkpoint_every: 10000
+    # The replay buffer goes into every checkpoint: a study run outlasts a session, and a run
+    # resumed without it learns from an empty buffer again (the pilot's 1/1 DR run was
+    # resumed so at 40k). Cost: the buffer's rows as stored, ~60 MB per Hopper checkpoint at
+    # a capacity of 1e6 (obs 11 + next-obs chain, action 3, reward, flags; float32).
+    checkpoint_replay: true
     sac:
       # Update-to-data ratio 1, as Table 2 (16,000 updates per 16,000 steps), but one update
       # after every env step (CleanRL's and SB3's schedule) instead of phases. Table 2's phase
