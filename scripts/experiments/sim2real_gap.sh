@@ -34,29 +34,20 @@ train() {  # arm (a) on domains 150.., arm (b) on 160.., side by side, one run e
   wait
 }
 
+source "$ROOT/scripts/experiments/lib.sh"
+
 # One run's two deploy-evals. $1 = run dir, $2 = ROS domain.
 deploy_one() {
-  local run=$1 dom=$2 log
-  [ -f "$run/status.json" ] && grep -q '"exit_code": 0' "$run/status.json" || return 0
-  log=$(mktemp -d)
+  local run=$1 dom=$2
   # Grid: friction 1.0 / 0.7 / 0.5 x latency 0 / 8 / 16 ms (0 / 1 / 2 control periods at
   # 125 Hz) x observation noise 0 / 0.02 (absolute, joint units).
-  if [ ! -f "$run/deploy_eval.json" ]; then
-    ROS_DOMAIN_ID=$dom ROS_LOG_DIR=$log "$UED" deploy-eval "$run" --level default \
-      --level friction_scale=0.7 --level friction_scale=0.5 --latency-ms 0,8,16 \
-      --noise 0,0.02 --episodes "$EPISODES" --max-episode-steps "$MAX_STEPS" --trigger state \
-      --no-bag --out "$run/deploy_eval.json" > "$run/deploy_eval.log" 2>&1 \
-      || { echo "deploy-eval failed: $run (see $run/deploy_eval.log)"; return 1; }
-  fi
+  deploy_eval_once "$run" "$dom" deploy_eval --level default --level friction_scale=0.7 \
+    --level friction_scale=0.5 --latency-ms 0,8,16 --noise 0,0.02 --episodes "$EPISODES" \
+    --max-episode-steps "$MAX_STEPS" --trigger state || return 1
   # The paper's transfer levels and the sim-to-real test levels, nominal signal.
-  if [ ! -f "$run/deploy_eval_levels.json" ]; then
-    ROS_DOMAIN_ID=$dom ROS_LOG_DIR=$log "$UED" deploy-eval "$run" --level 1 --level 2 \
-      --level 3 --level sim2real1 --level sim2real2 --level sim2real3 \
-      --episodes "$EPISODES" --max-episode-steps "$MAX_STEPS" --trigger state --no-bag \
-      --out "$run/deploy_eval_levels.json" > "$run/deploy_eval_levels.log" 2>&1 \
-      || { echo "deploy-eval failed: $run (see $run/deploy_eval_levels.log)"; return 1; }
-  fi
-  echo "deploy-eval done: $run"
+  deploy_eval_once "$run" "$dom" deploy_eval_levels --level 1 --level 2 --level 3 \
+    --level sim2real1 --level sim2real2 --level sim2real3 --episodes "$EPISODES" \
+    --max-episode-steps "$MAX_STEPS" --trigger state
 }
 export -f deploy_one
 export UED EPISODES MAX_STEPS

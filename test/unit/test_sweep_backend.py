@@ -130,6 +130,27 @@ def test_an_unfinished_run_resumes_and_one_of_another_configuration_restarts(tmp
                     'requested 1): trained from step 0')
 
 
+def test_algo_config_overrides_reach_only_the_algorithms_that_have_the_field(tmp_path):
+    from ued_ros.cli import sweep as S
+
+    overrides = ('teacher.algo_config.capacity=500', 'policy.eval_interval=100')
+    assert sb.overrides_for(overrides, 'plr_robust') == list(overrides)
+    assert sb.overrides_for(overrides, 'dr') == ['policy.eval_interval=100']
+    assert sb.overrides_for(overrides, 'sfl') == ['policy.eval_interval=100']  # no capacity
+    scale = S.replace(S.SCALES['smoke'], overrides=overrides)
+    argv = S.train_argv(scale, 'Hopper-v5', 'dr', 0, tmp_path / 'r')
+    assert 'teacher.algo_config.capacity=500' not in argv and 'policy.eval_interval=100' in argv
+    argv = S.train_argv(scale, 'Hopper-v5', 'accel', 0, tmp_path / 'r')
+    assert argv[argv.index('teacher.algo_config.capacity=500') - 1] == '--set'
+    sb.check_algo_overrides(overrides, ('dr', 'plr_robust'))
+    with pytest.raises(ConfigError, match=r"'teacher.algo_config.capacity=500': no algorithm "
+                                          r"of this sweep \(dr, sfl\) has algo_config.capacity; "
+                                          r"allowed: .*buffer_size"):
+        sb.check_algo_overrides(overrides, ('dr', 'sfl'))
+    with pytest.raises(ConfigError, match='capacty; allowed: .*capacity'):
+        sb.check_algo_overrides(('teacher.algo_config.capacty=5',), ('plr_robust',))
+
+
 def test_cpus_per_run_counts_the_processes_a_run_starts():
     assert sb.cpus_per_run('dr', composed=True) == 1
     assert sb.cpus_per_run('dr', composed=False) == 2  # a simulator and a policy

@@ -672,7 +672,7 @@ def sfl_claim(env: str, per_seed: Mapping[str, Mapping[str, Sequence[float]]],
         if not rivals:
             why = ' (no regret-based curriculum in these runs)'
         elif thin:
-            why = (f' ({n_sfl} seeds of SFL against '
+            why = (f' ({n_sfl} seed{"s" if n_sfl != 1 else ""} of SFL against '
                    + ', '.join(f'{len(per_seed[a][stat])} of {algo_label(a)}' for a in thin)
                    + ')')
         for r in rows:

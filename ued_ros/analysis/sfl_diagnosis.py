@@ -429,7 +429,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | pathlib.Path']]
     lines = ['## Level scores against success, regret and learnability (SFL\'s diagnosis)', '',
              'Per final policy, `ued-ros sfl-diagnose RUN_DIR` scores levels drawn uniformly '
              'from the training box (sampled-action rollouts) and measures success and a '
-             'regret estimate on them (:mod:`ued_ros.analysis.sfl_diagnosis`). Cells: Spearman '
+             'regret estimate on them (`ued_ros.analysis.sfl_diagnosis`). Cells: Spearman '
              'rho, mean over the seeds diagnosed [min, max] (n); "undefined" counts seeds '
              'where a score or target was constant over the levels.', '']
     rows: list[dict[str, Any]] = []

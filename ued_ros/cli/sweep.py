@@ -58,6 +58,7 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any, Sequence
 
 from ued_ros.cli.sweep_backend import (MAX_DOMAIN_ID, _finished, _loadavg, _mismatch,
+                                       check_algo_overrides, overrides_for,
                                        _raise_interrupt)
 
 __all__ = ['SCALES', 'Scale', 'RunPlan', 'add_parser', 'plan_runs', 'run', 'main']
@@ -112,6 +113,12 @@ SCALES: dict[str, Scale] = {
         'pilot', 'hop', ('Hopper-v5',), 300_000, (0,), composed=True, record=False,
         description='issue 24 item 3: the hop preset to 300k steps, one seed, an evaluation '
                     'every 10k (--algos dr,plr_robust): the budget B where DR hops'),
+    'hop_study': Scale(
+        'hop_study', 'hop', ('Hopper-v5',), 150_000, (0, 1, 2, 3, 4), composed=True,
+        record=False, robustness_points=7,
+        description='issue 24 item 4: the hop preset x 5 seeds on Hopper, a 7x7 robustness '
+                    'grid; --steps B, the budget the pilot measured '
+                    '(scripts/experiments/study_hopper.sh passes it and the schedule)'),
     'paper': Scale(
         'paper', 'paper', ('HalfCheetah-v5', 'Ant-v5', 'Swimmer-v5', 'Hopper-v5', 'Walker2d-v5',
                            'Humanoid-v5'), 5_760_000, (0, 1, 2, 3, 4), num_envs=16,
@@ -178,7 +185,9 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument('--record', action=argparse.BooleanOptionalAction, default=None,
                    help="record a bag per run (default: the scale's)")
     p.add_argument('--set', action='append', default=[], dest='overrides',
-                   metavar='NODE.PARAM=VALUE', help='extra override for every run')
+                   metavar='NODE.PARAM=VALUE',
+                   help='extra override for every run; teacher.algo_config.X goes to the runs '
+                        'whose algorithm has X (e.g. capacity: the level-buffer curricula)')
     p.add_argument('--params-file', action='append', default=[], dest='params_files',
                    help='extra params file for every run')
     p.add_argument('--jobs', type=int, default=0,
@@ -291,7 +300,7 @@ def train_argv(scale: Scale, env: str, algo: str, seed: int, run_dir: pathlib.Pa
         argv.append('--composed')
     if not scale.record:
         argv.append('--no-record')
-    for o in scale.overrides:
+    for o in overrides_for(scale.overrides, algo):
         argv += ['--set', o]
     for f in params_files:
         argv += ['--params-file', str(pathlib.Path(f).resolve())]
@@ -346,6 +355,7 @@ def run(args: argparse.Namespace, out=None) -> int:
 
     backend = sweep_backend.options_from_args(args)
     algos = _algos(args.algos)
+    check_algo_overrides(scale.overrides, algos)
     from ued_ros.core.levels import level_space
 
     for env in scale.envs:

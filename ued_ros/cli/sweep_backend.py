@@ -158,6 +158,39 @@ def _finished(run_dir: pathlib.Path) -> bool:
         return False
 
 
+ALGO_CONFIG_PREFIX = 'teacher.algo_config.'
+
+
+def overrides_for(overrides: Sequence[str], algo: str) -> list[str]:
+    """The sweep's ``--set`` overrides that ``algo``'s runs get: a sweep spans algorithms, so a
+    ``teacher.algo_config.X=...`` override goes only to the algorithms whose config has field
+    X (``--set teacher.algo_config.capacity=500`` sizes the level buffer of those with one),
+    as a scale preset's keys do; every other override goes to every run.
+    :func:`check_algo_overrides` refuses a key that no algorithm of the sweep has."""
+    from ued_ros.cli.train_params import algo_config_fields
+
+    fields = algo_config_fields(algo)
+    return [o for o in overrides if not o.startswith(ALGO_CONFIG_PREFIX)
+            or o[len(ALGO_CONFIG_PREFIX):].split('=', 1)[0] in fields]
+
+
+def check_algo_overrides(overrides: Sequence[str], algos: Sequence[str]) -> None:
+    """Raise ConfigError for a ``teacher.algo_config.X`` override that no algorithm of
+    ``algos`` has (a typo would otherwise reach no run)."""
+    from ued_ros.cli.train_params import algo_config_fields
+    from ued_ros.core.errors import ConfigError
+
+    known = set().union(*(algo_config_fields(a) for a in algos)) if algos else set()
+    for o in overrides:
+        if o.startswith(ALGO_CONFIG_PREFIX):
+            key = o[len(ALGO_CONFIG_PREFIX):].split('=', 1)[0]
+            if key not in known:
+                raise ConfigError(
+                    f'--set {o!r}: no algorithm of this sweep ({", ".join(algos)}) has '
+                    f'algo_config.{key}; allowed: ' + (', '.join(sorted(known)) or 'none (these '
+                                                       'algorithms have no algo_config)'))
+
+
 def _mismatch(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
               argv: Sequence[str]) -> list[str]:
     try:
@@ -167,7 +200,7 @@ def _mismatch(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
     files = [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
     want = {'env': env, 'algo': algo, 'seed': seed, 'steps': scale.steps,
             'num_envs': scale.num_envs, 'scale': scale.preset,
-            'overrides': list(scale.overrides), 'params_files': files}
+            'overrides': overrides_for(scale.overrides, algo), 'params_files': files}
     return [f'{k} is {info.get(k)!r}, requested {v!r}' for k, v in want.items()
             if info.get(k) != v]
 

@@ -176,20 +176,25 @@ def _user_file(spec: RunSpec, path: str) -> NodeParams:
     return layer
 
 
-def _only_algo_fields(layer: NodeParams, algo: str) -> NodeParams:
-    """Keep a preset's ``algo_config.*`` teacher keys only where ``algo`` has that field.
-
-    Scale presets set buffer sizes, PPO rollouts and VAE steps for every algorithm at once; a
-    user's own params file is not filtered (an unknown key there is an error).
-    """
+def algo_config_fields(algo: str) -> set[str]:
+    """The fields of ``algo``'s typed config (its teacher's ``algo_config.*`` parameters)."""
     import dataclasses
 
     from ued_ros.core.teachers.base import REGISTRY, algorithm_names
 
     algorithm_names()
     cls = REGISTRY.get(algo)
-    fields = {f.name for f in dataclasses.fields(cls.config_cls)} \
+    return {f.name for f in dataclasses.fields(cls.config_cls)} \
         if cls is not None and cls.config_cls is not None else set()
+
+
+def _only_algo_fields(layer: NodeParams, algo: str) -> NodeParams:
+    """Keep a preset's ``algo_config.*`` teacher keys only where ``algo`` has that field.
+
+    Scale presets set buffer sizes, PPO rollouts and VAE steps for every algorithm at once; a
+    user's own params file is not filtered (an unknown key there is an error).
+    """
+    fields = algo_config_fields(algo)
     out: NodeParams = {}
     for node, params in layer.items():
         out[node] = {k: v for k, v in params.items()
