@@ -182,19 +182,16 @@ def test_report_section_pools_each_algorithms_seeds_by_hand(tmp_path):
 
 
 def test_cli_writes_into_the_run_directory_by_default(tmp_path, capsys):
+    from ued_test_helpers import write_policy_checkpoint
+
     from ued_ros.cli.main import main
-    from ued_ros.core import checkpoint
-    from ued_ros.core.sac import SACAgent, SACConfig
 
     run = tmp_path / 'InvertedPendulum-v5_dr_s0'
     (run / 'checkpoints').mkdir(parents=True)
     (run / 'run.json').write_text(json.dumps({'env': 'InvertedPendulum-v5', 'algo': 'dr',
                                               'seed': 0, 'steps': 0, 'roles': ['protagonist']}))
-    agent = SACAgent(4, np.array([-3.0]), np.array([3.0]),
-                     SACConfig(hidden_sizes=(8,), buffer_size=64))
-    checkpoint.save(run / 'checkpoints' / 'policy_protagonist.pt',
-                    {'env': 'InvertedPendulum-v5', 'role': 'protagonist', 'steps': 7,
-                     'updates_run': 0, 'next_eval': 0, 'agent': agent.state_dict()})
+    write_policy_checkpoint(run / 'checkpoints' / 'policy_protagonist.pt', 'InvertedPendulum-v5',
+                            obs_dim=4, act_low=np.array([-3.0]), act_high=np.array([3.0]))
     assert main(['sfl-diagnose', str(run), '--levels', '3', '--episodes', '1',
                  '--eval-episodes', '1', '--max-episode-steps', '20']) == 0
     out = run / 'sfl_diagnosis'
