@@ -8,9 +8,9 @@ then 1,000 updates) and ``phases_plr`` (PLR⊥ at the phase schedule). Runs stil
 read too (their curves so far), so that the folder can be committed as the pilot goes.
 
 Writes curves.csv (every evaluation: variant, run, step, mean and std return on the default
-level), runs.csv (per run: variant, algo, commits, CPU, steps reached, evaluations, wall
-seconds of training so far, steps/s, the best and last evaluation, the step at which the
-evaluation first reached 2,000) and budget.md: the budget rule of issue 24 item 3 applied to
+level), runs.csv (per run: variant, name, env, algo, seed, target steps, state, wall seconds
+of training so far, steps reached, commits, CPU, evaluations, steps/s, the best and last
+evaluation, the step at which the evaluation first reached 2,000) and budget.md: the budget rule of issue 24 item 3 applied to
 each DR curve, B = the first evaluation step from which every later evaluation stays above
 2,000, rounded up to a multiple of 50k and never under 100k, or 'not yet' when the curve
 does not stay above 2,000 up to its last evaluation.
@@ -81,16 +81,20 @@ def main(root: str) -> None:
         host = (info.get('provenance') or {}).get('host') or {}
         first = stays_above(means)
         reached = next((s for s, m in means if m >= BAR), '')
-        rows.append({'variant': variant, 'run': run.name, 'algo': info['algo'],
+        finished = (run / 'status.json').is_file() and json.loads(
+            (run / 'status.json').read_text()).get('exit_code') == 0
+        # env, algo, seed, steps, seconds and state as the report's runs.csv names them (the
+        # results index of docs/RESULTS.md reads them).
+        rows.append({'variant': variant, 'name': run.name, 'env': info['env'],
+                     'algo': info['algo'], 'seed': info['seed'], 'steps': info.get('steps'),
+                     'state': 'finished' if finished else 'training',
+                     'seconds': round(secs), 'steps_reached': steps,
                      'commits': ' '.join(_commits(info)), 'cpu': host.get('cpu', ''),
-                     'steps': steps, 'target_steps': info.get('steps'),
-                     'evaluations': len(means), 'train_s': round(secs),
+                     'evaluations': len(means),
                      'steps_per_s': round(steps / secs, 1) if secs else '',
                      'best_eval': round(max((m for _, m in means), default=float('nan')), 1),
                      'last_eval': round(means[-1][1], 1) if means else '',
-                     'first_eval_2000': reached, 'stays_above_2000_from': first or '',
-                     'finished': (run / 'status.json').is_file()
-                     and json.loads((run / 'status.json').read_text()).get('exit_code') == 0})
+                     'first_eval_2000': reached, 'stays_above_2000_from': first or ''})
         if info['algo'] == 'dr':
             b = budget(first)
             last = means[-1][0] if means else 0
