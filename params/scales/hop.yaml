@@ -1,7 +1,8 @@
 # Scale "hop": the training preset of the Hopper study where policies should hop (issue 24),
 # derived from Table 2 (params/scales/paper.yaml) by the rules below, written before its runs.
 # The budget B (protagonist steps) is not here: the pilot (sweep scale "pilot", 300k steps)
-# measures it, and the study's sweep passes it as --steps. Values that depend on B say how.
+# measures it (results/pilot_hop_300k/budget.md: 150k from the DR run at this schedule), and
+# the study's sweep passes it as --steps. Values that depend on B say how.
 /**/policy:
   ros__parameters:
     # Evaluation every 10k steps over 10 rollouts: the issue's pilot cadence (B is read off
@@ -16,19 +17,18 @@
     # a capacity of 1e6 (obs 11 + next-obs chain, action 3, reward, flags; float32).
     checkpoint_replay: true
     sac:
-      # Update-to-data ratio 1, as Table 2 (16,000 updates per 16,000 steps), but one update
-      # after every env step (CleanRL's and SB3's schedule) instead of phases. Table 2's phase
-      # is 1,000 steps per env process (16 processes); the cpu preset kept 1,000-step phases
-      # on one slot. At 50k steps its three DR seeds ended at 342-1,220 (best evaluations
-      # 1,020-2,094, seed 2 above 2,000 once), one DR seed at 1/1 at 1,171 (best 1,845), and
-      # the README's 20k-step small-preset DR run (1/1) had evaluation episodes of 2,000-2,900
-      # at 14-18k steps (a newcomer's run, issue 24): no schedule is shown better at 50k. The
-      # pilot runs DR at both schedules to 300k to settle it (issue 24 item 3); until then
-      # 1/1, the common SAC schedule. Speed is not the reason: with another run beside it on
-      # one AMD EPYC, DR trained at 63 steps/s at 1/1 against 65-76 at 1,000/1,000
-      # (results/diagnosis_plr_robust_50k).
-      update_interval: 1
-      updates_per_interval: 1
+      # Update-to-data ratio 1, as Table 2 (16,000 updates per 16,000 steps), in phases of
+      # 1,000 env steps then 1,000 updates (the cpu and paper presets' schedule), chosen by the
+      # pilot (results/pilot_hop_300k, seed 0, 300k steps, an evaluation every 10k): at these
+      # phases DR hopped from 140k on, all 17 evaluations 3,086-3,209 to 300k (transfer 3,176
+      # on the default level); at one update after every step (CleanRL's and SB3's schedule)
+      # it swung between 727 and 2,957 over the same span, 6 of 13 above 2,000 (that run was
+      # resumed at 40k without its replay buffer: one seed, one perturbation, but no sign
+      # that 1/1 would settle). It is also the faster schedule here (42.6 against 37.7
+      # steps/s, two runs at once on one AMD EPYC). The 50k diagnosis could not tell them
+      # apart (results/diagnosis_plr_robust_50k).
+      update_interval: 1000
+      updates_per_interval: 1000
       # Uniform-action warm-up: the cpu preset's 2,000 (0.7 % of 300k; Table 2 has none
       # stated; policy.yaml's 5,000 is 1.7 %). Kept equal to the diagnosis runs' so that the
       # schedule is the one change against them.

@@ -10,8 +10,8 @@
 # (the hop preset checkpoints the replay buffer too); deploy-eval and sfl-diagnose skip runs
 # that have their result. The sweep runs seed-major (all of seed 0, then seed 1, ...), so a
 # study cut short is balanced; the report says how many seeds each cell has.
-# Scale (environment variables): B (required), SCHEDULE (phases: 1,000 steps then 1,000
-# updates, or 1: an update after every step), CAPACITY (level buffer rows; default by the hop
+# Scale (environment variables): B (required; the pilot's budget.md says 150000), SCHEDULE
+# (phases: the preset's 1,000 steps then 1,000 updates, or 1: an update after every step), CAPACITY (level buffer rows; default by the hop
 # preset's rule 330 x B / 50k / 2), SEEDS (0,1,2,3,4), ALGOS (dr,plr_robust,accel,sfl),
 # EPISODES (5 real-time episodes per deploy-eval cell), JOBS (2 runs at a time), SFL_LEVELS
 # (24 levels per diagnosis).
@@ -35,8 +35,8 @@ source "$ROOT/scripts/experiments/lib.sh"
 phase=${1:-all}
 
 case $SCHEDULE in
-  phases) SCHED=(--set policy.sac.update_interval=1000 --set policy.sac.updates_per_interval=1000) ;;
-  1) SCHED=() ;;
+  phases) SCHED=() ;;  # the hop preset's own (chosen by the pilot)
+  1) SCHED=(--set policy.sac.update_interval=1 --set policy.sac.updates_per_interval=1) ;;
   *) echo "error: SCHEDULE=$SCHEDULE; allowed: phases, 1" >&2; exit 2 ;;
 esac
 
