@@ -168,7 +168,18 @@ def test_report_section_pools_each_algorithms_seeds_by_hand(tmp_path):
         _diagnosis(run, {} if rho is None else {pair: rho})
         runs.append(('Hopper-v5', algo, run))
     runs.append(('Hopper-v5', 'dr', tmp_path / 'not_diagnosed'))
+    # A diagnosis of an older checkpoint than the run's own is left out and said.
+    from ued_ros.core import checkpoint
+
+    old = tmp_path / 'Hopper-v5_accel_s0'
+    _diagnosis(old, {pair: 0.9})
+    (old / 'sfl_diagnosis' / 'diagnosis.json').write_text(json.dumps({'policy_steps': 500}))
+    checkpoint.save(old / 'checkpoints' / 'policy_protagonist.pt', {'steps': 900})
+    runs.append(('Hopper-v5', 'accel', old))
     lines, rows = report_section(runs)
+    assert '- left out: `Hopper-v5_accel_s0`: its diagnosis is of the checkpoint at 500 ' \
+        "steps, the run's is at 900" in '\n'.join(lines)
+    assert not any(r['algo'] == 'accel' for r in rows)
     by = {(r['algo'], r['score'], r['target']): r for r in rows}
     sfl = by[('sfl', *pair)]
     assert (sfl['seeds'], sfl['undefined']) == (2, 1)
@@ -199,6 +210,8 @@ def test_cli_writes_into_the_run_directory_by_default(tmp_path, capsys):
                                                 'diagnosis.json', 'scatter.png'}
     with open(out / 'correlations.csv') as f:
         assert len(list(csv.DictReader(f))) == 8
+    # The checkpoint's step, which the report compares with the run's checkpoint now.
+    assert json.loads((out / 'diagnosis.json').read_text())['policy_steps'] == 1234
     assert '| vs learnability |' in capsys.readouterr().out
     # A bare checkpoint has no run directory to write into: say so and what is allowed.
     bare = tmp_path / 'policy.pt'

@@ -416,10 +416,28 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | pathlib.Path']]
     when no run has one."""
     from ued_ros.analysis.labels import PAPER_ALGOS, PAPER_ENVS, _order, algo_label
 
+    import json
+
+    from ued_ros.core import checkpoint
+
     found: dict[tuple[str, str], list[dict[tuple[str, str], float]]] = {}
+    stale: list[str] = []
     for env, algo, run in run_dirs:
         path = pathlib.Path(run) / DIAGNOSIS_DIR / 'correlations.csv'
         if not path.is_file():
+            continue
+        # A diagnosis of an earlier checkpoint than the run's own now is left out, said.
+        try:
+            diagnosed = int(json.loads((path.parent / 'diagnosis.json').read_text())
+                            .get('policy_steps', -1))
+        except (OSError, ValueError, TypeError):
+            diagnosed = -1
+        now = checkpoint.policy_steps(pathlib.Path(run) / 'checkpoints' /
+                                      'policy_protagonist.pt')
+        if diagnosed >= 0 and now >= 0 and diagnosed != now:
+            stale.append(f'- left out: `{pathlib.Path(run).name}`: its diagnosis is of the '
+                         f'checkpoint at {diagnosed} steps, the run\'s is at {now}; rerun '
+                         '`ued-ros sfl-diagnose` on it')
             continue
         with open(path, newline='') as f:
             rhos = {(r['score'], r['target']): float(r['spearman']) for r in csv.DictReader(f)}
@@ -427,6 +445,7 @@ def report_section(run_dirs: Sequence[tuple[str, str, 'str | pathlib.Path']]
     if not found:
         return [], []
     lines = ['## Level scores against success, regret and learnability (SFL\'s diagnosis)', '',
+             *stale, *([''] if stale else []),
              'Per final policy, `ued-ros sfl-diagnose RUN_DIR` scores levels drawn uniformly '
              'from the training box (sampled-action rollouts) and measures success and a '
              'regret estimate on them (`ued_ros.analysis.sfl_diagnosis`). Cells: Spearman '
