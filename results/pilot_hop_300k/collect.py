@@ -98,9 +98,13 @@ def main(root: str) -> None:
         if info['algo'] == 'dr':
             b = budget(first)
             last = means[-1][0] if means else 0
-            lines.append(f'- `{variant}/{run.name}`: evaluations to {last:,} steps; '
-                         + (f'every evaluation from {first:,} on is above 2,000: B = {b:,}'
-                            if b else 'not yet above 2,000 to its last evaluation: no B'))
+            if b and first == last:
+                what = 'only its last evaluation is above 2,000: no B (nothing stays above)'
+            elif b:
+                what = f'every evaluation from {first:,} on is above 2,000: B = {b:,}'
+            else:
+                what = 'not above 2,000 at its last evaluation: no B'
+            lines.append(f'- `{variant}/{run.name}`: evaluations to {last:,} steps; {what}')
     with open(here / 'runs.csv', 'w', newline='') as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
