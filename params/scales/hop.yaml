@@ -22,11 +22,11 @@
       # pilot (results/pilot_hop_300k, seed 0, 300k steps, an evaluation every 10k): at these
       # phases DR hopped from 140k on, all 17 evaluations 3,086-3,209 to 300k (transfer 3,176
       # on the default level); at one update after every step (CleanRL's and SB3's schedule)
-      # it swung between 727 and 2,957 over the same span, 6 of 13 above 2,000 (that run was
-      # resumed at 40k without its replay buffer: one seed, one perturbation, but no sign
-      # that 1/1 would settle). It is also the faster schedule here (42.6 against 37.7
-      # steps/s, two runs at once on one AMD EPYC). The 50k diagnosis could not tell them
-      # apart (results/diagnosis_plr_robust_50k).
+      # it swung between 727 and 3,072 over the same span, 9 of 17 above 2,000 (transfer
+      # 2,878; that run was resumed at 42,783 without its replay buffer: one seed, one
+      # perturbation, but no sign that 1/1 settles). The phases were also the faster schedule
+      # here (42.6 against 36.3 steps/s, two runs at once on one AMD EPYC). The 50k diagnosis
+      # could not tell them apart (results/diagnosis_plr_robust_50k).
       update_interval: 1000
       updates_per_interval: 1000
       # Uniform-action warm-up: the cpu preset's 2,000 (0.7 % of 300k; Table 2 has none
