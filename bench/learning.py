@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     """Run the learning benchmark; print the table; write JSON and markdown."""
-    from perf import check_device
+    from perf import check_device, check_sb3
 
     check_device(args.device)
     mode = 'quick' if args.quick else 'full'
@@ -132,6 +132,8 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     seeds = [int(x) for x in args.seeds.split(',') if x] or ([0] if args.quick else [0, 1])
     variants = [v for v in args.variants.split(',') if v] or (
         ['graph', 'sb3'] if args.quick else ['graph', 'graph_dr', 'sb3'])
+    if 'sb3' in variants:
+        check_sb3('ued-ros bench --learning (variant sb3)')
     budgets = dict(BUDGETS[mode])
     for item in filter(None, args.budgets.split(',')):
         k, v = item.split('=')

@@ -558,6 +558,22 @@ def check_device(device: str) -> None:
             raise SystemExit(2)
 
 
+def check_sb3(what: str) -> None:
+    """Raise SystemExit(2) with one line when ``what`` needs Stable-Baselines3 but it is absent.
+
+    Checked before the first measurement, so a run that would fail at its SB3 section does not
+    first spend its other sections' time.
+    """
+    import importlib.util
+
+    if importlib.util.find_spec('stable_baselines3') is None:
+        print(f'error: {what} needs stable-baselines3 (the reference of its ratios), which '
+              f'{sys.executable} cannot import; install the bench extras: '
+              f'.venv/bin/pip install -r requirements-bench.txt (or scripts/setup.sh --bench)',
+              file=sys.stderr)
+        raise SystemExit(2)
+
+
 def main(argv: list[str] | None = None) -> int:
     """``bench/perf.py`` entry point."""
     argv = sys.argv[1:] if argv is None else argv
@@ -617,8 +633,15 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     check_device(args.device)
     s = _settings(args)
     envs = [e for e in args.envs.split(',') if e] or list(TRAIN_ENVS)
-    sections = [x for x in (args.only or 'replay,roofline,breakdown,rtt,collect,train,'
-                            'simulators').split(',') if x]
+    sections = [x for x in (args.only or ','.join(SECTIONS)).split(',') if x]
+    bad = [x for x in sections if x not in SECTIONS]
+    if bad:
+        print(f'error: --only {args.only!r}: unknown section(s) {", ".join(map(repr, bad))}; '
+              f'allowed: {", ".join(SECTIONS)}', file=sys.stderr)
+        raise SystemExit(2)
+    sb3_sections = [x for x in sections if x in ('replay', 'train')]
+    if sb3_sections:
+        check_sb3(f'ued-ros bench (sections {",".join(sb3_sections)})')
     tag = args.host_tag or H.host_tag(args.device)
     out_path = pathlib.Path(args.out) if args.out else H.REPO / 'results' / 'bench' / f'{tag}.json'
     res: dict[str, Any] = {

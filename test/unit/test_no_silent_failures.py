@@ -160,3 +160,28 @@ def test_a_conftest_skipping_for_missing_ros_messages_fails_in_ci(tmp_path):
                           capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
     out = done.stdout + done.stderr
     assert done.returncode != 0 and 'in CI the ROS tests must run, not skip' in out, out
+
+
+def test_bench_without_stable_baselines3_stops_before_measuring(monkeypatch, capsys):
+    # The replay and train sections (and the learning bench's sb3 variant) measure against
+    # SB3: without it the run must stop at once with the install line, not after the other
+    # sections have run for half an hour.
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, 'find_spec',
+                        lambda name, *a: None if name == 'stable_baselines3' else real(name, *a))
+    for argv in (['--only', 'roofline,train'], ['--learning', '--envs', 'Hopper-v5']):
+        with pytest.raises(SystemExit) as e:
+            cli_main.main(['bench', *argv])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert 'needs stable-baselines3' in err and 'requirements-bench.txt' in err
+
+
+def test_bench_refuses_an_unknown_section(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli_main.main(['bench', '--only', 'train,bogus'])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "unknown section(s) 'bogus'" in err and 'allowed: replay, roofline' in err
