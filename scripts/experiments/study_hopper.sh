@@ -30,7 +30,7 @@ SFL_LEVELS=${SFL_LEVELS:-24}
 NAME=study_hopper_$((B / 1000))k
 SWEEP=${SWEEP:-$ROOT/sweeps/$NAME}
 OUT=${OUT:-$ROOT/results/$NAME}
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST UED EPISODES SFL_LEVELS
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST UED EPISODES SFL_LEVELS ALGOS
 source "$ROOT/scripts/experiments/lib.sh"
 phase=${1:-all}
 
@@ -71,15 +71,22 @@ deploy() {
 }
 
 # SFL's diagnosis of every final policy; the regret estimate uses the other curricula's
-# policies of the same seed. Writes RUN/sfl_diagnosis (the report's section).
+# policies of the same seed, so a run is diagnosed only when every run of its seed (ALGOS)
+# has finished (a diagnosis is not redone, and one made with fewer policies would stand).
+# Writes RUN/sfl_diagnosis (the report's section).
 sfl_one() {
-  local run=$1 seed others
-  [ -f "$run/status.json" ] && grep -q '"exit_code": 0' "$run/status.json" || return 0
+  local run=$1 seed base env others a o
+  run_finished "$run" || return 0
   [ -f "$run/sfl_diagnosis/correlations.csv" ] && return 0
   seed=${run##*_s}
+  base=$(basename "$run")
+  env=${base%%_*}
   others=()
-  for o in "$(dirname "$run")"/*_s"$seed"; do
-    [ "$o" != "$run" ] && [ -f "$o/status.json" ] && others+=("$o")
+  for a in ${ALGOS//,/ }; do
+    o=$(dirname "$run")/${env}_${a}_s$seed
+    [ "$o" = "$run" ] && continue
+    run_finished "$o" || { echo "sfl-diagnose waits: $run ($o has not finished)"; return 0; }
+    others+=("$o")
   done
   "$UED" sfl-diagnose "$run" ${others[@]+--others "${others[@]}"} --levels "$SFL_LEVELS" \
     --episodes 2 --eval-episodes 2 > "$run/sfl_diagnosis.log" 2>&1 \
