@@ -88,6 +88,18 @@ def host_tag(device: str) -> str:
     return tag
 
 
+def code_commit(tree: pathlib.Path = REPO) -> str:
+    """The measured tree's commit: its ``COMMIT`` file (an exported snapshot), else git HEAD
+    (``+dirty`` when a tracked file differs from it); ``''`` when neither is there."""
+    from ued_ros.core import provenance
+
+    mark = pathlib.Path(tree) / 'COMMIT'
+    if mark.is_file():
+        return mark.read_text().strip()
+    info = provenance.git_info(tree)
+    return '' if info['commit'] == provenance.UNKNOWN else provenance.commit_of({'git': info})
+
+
 def machine_info(device: str) -> dict[str, Any]:
     """What the numbers were measured on (versions included)."""
     import gymnasium

@@ -419,20 +419,6 @@ def parts_table(after: dict[str, Any], before: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
-def _commit() -> str:
-    """The measured tree's commit: its ``COMMIT`` file (an exported snapshot), else git HEAD."""
-    import subprocess
-
-    mark = H.REPO / 'COMMIT'
-    if mark.is_file():
-        return mark.read_text().strip()
-    try:
-        return subprocess.run(['git', '-C', str(H.REPO), 'rev-parse', '--short', 'HEAD'],
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ''
-
-
 def main(argv: 'list[str] | None' = None) -> int:
     """``python bench/breakdown.py --parts-only --out X.json [--quick]``."""
     import argparse
@@ -449,7 +435,7 @@ def main(argv: 'list[str] | None' = None) -> int:
 
     res = bench_parts(settings(a.quick), a.device, perf.ENV_DIMS)
     res['command'] = ' '.join([sys.executable, *sys.argv])
-    res['commit'] = _commit()
+    res['commit'] = H.code_commit()
     pathlib.Path(a.out).write_text(json.dumps(res, indent=2, default=float) + '\n')
     H.log(f'wrote {a.out}')
     return 0

@@ -142,7 +142,8 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     out = pathlib.Path(args.out) if args.out else \
         H.REPO / 'results' / 'bench' / f'learning_{tag}.json'
     res: dict[str, Any] = {'command': shlex.join(command or sys.argv), 'host_tag': tag,
-                           'machine': H.machine_info(args.device), 'mode': mode,
+                           'machine': H.machine_info(args.device), 'code_commit': H.code_commit(),
+                           'mode': mode,
                            'learning_starts': LEARNING_STARTS, 'seeds': seeds,
                            'load_start': H.loadavg(), 'envs': {}}
     t0 = time.monotonic()

@@ -647,7 +647,8 @@ def run(args: argparse.Namespace, command: list[str] | None = None) -> int:
     res: dict[str, Any] = {
         'command': shlex.join(command or sys.argv),
         'host_tag': tag, 'machine': H.machine_info(args.device), 'settings': s,
-        'executor': args.executor, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+        'executor': args.executor, 'code_commit': H.code_commit(),
+        'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
         'load_start': H.loadavg()}
     t0 = time.monotonic()
 

@@ -36,6 +36,7 @@ wall-clock rates) is in [bench/README.md](../bench/README.md).
 .venv/bin/ued-ros bench --quick                # minutes
 .venv/bin/ued-ros bench --only breakdown       # where a training step's time goes
 .venv/bin/python bench/study_e2e.py --before /path/to/old/worktree --steps 50000
+.venv/bin/python bench/update_threads.py        # 1 vs 2 update threads beside a light load
 .venv/bin/python bench/perf_doc.py             # regenerate this page
 ```
 """
@@ -48,13 +49,14 @@ WHAT = """## What changed for speed (issue 18)
   "policy: acting" before and after show the difference at 16 slots.
 - **One-sample normaliser updates** skip `np.mean`/`np.var` (exact same statistics).
 - **`sac.update_threads`**: torch threads for an update phase of several updates (the `cpu`
-  and `paper` schedules), for a machine where the simulator's core idles during the phase.
-  Default 0 (= `torch_threads`): with two runs per two cores (the study's `--jobs 2`) no core
-  idles, and on a shared machine a second thread only adds contention.
+  and `paper` schedules). Default 0 (= `torch_threads`, 1). A second thread is faster only
+  on a core nothing else wakes on (the section "Two update threads on two cores" above); in
+  the graph the simulator, executors and DDS wake on it, and the update waits at every
+  parallel region's barrier for the preempted thread.
 - **Breakdown section** (`bench/breakdown.py`): the update split by network and phase, the
   real node code of one lockstep round split by part, and the graph's measured round minus
   both (executor, DDS transport, wake-ups); `--parts-only` measures the in-process parts of
-  any code version (the before/after table above).
+  any code version (compare two versions measured side by side, on a quiet machine).
 - **Not silent**: a fused Adam that is configured but unavailable, or a missing threadpoolctl,
   is logged and listed in `SACAgent.fallbacks` (counted as `fallbacks` in `policy_stats`).
 - **Bench hygiene**: ROS domains 10-19 by default (80-89 lay inside the test suite's 20-99),
@@ -63,30 +65,34 @@ WHAT = """## What changed for speed (issue 18)
 
 ## Not reached, and why (read with the tables above)
 
-- **Update / roofline.** The matmuls alone, timed with the update's own shapes and layouts,
-  already take most of the roofline budget (column "GEMMs alone"), and the same update code
-  on 8-unit networks (the framework floor: Python, dispatch, replay sampling, normalisers,
-  Adam) costs more than the remaining headroom by itself. Closing the gap needs fewer
-  kernels rather than faster ones: e.g. one compiled graph of the whole update with the
-  optimiser steps (inductor's C++ backend), which was not built in this change; the
-  hand-written fused update stays the default and the autograd update the reference.
-- **Graph / in-process, graph / SB3, collection / SyncVectorEnv.** Only the per CPU-second
-  ratios say anything on a machine this loaded, and of them only graph / in-process reaches
-  its target, and that one is optimistic: the in-process learner of the committed run (bench
-  of 415ab98) computed value scores at every episode end, which the DR graph's policy node
-  does not (fixed in the bench since; not re-measured). The graph residual row (graph round
-  minus the parts timed in one process) is noise under this load: parts timed in-process
-  under preemption can exceed the graph's measured round, so it goes negative. None of the
-  node hot paths was rewritten here (the policy node's stream logic is being moved into
-  `core/lockstep.py` in parallel work).
+- **Update / roofline.** On one thread, the matmuls alone, timed with the update's own
+  shapes and layouts (column "GEMMs alone"), already take nearly all of the roofline budget
+  that the target allows, and the same update code on 8-unit networks (the framework floor:
+  Python, dispatch, replay sampling, normalisers, Adam) costs several times the headroom
+  left. The target would need GEMMs faster than this CPU's own square-matmul rate, or
+  fewer kernels than the update has GEMMs. A `torch.compile` of the update (inductor, CPU)
+  was measured two sessions ago at 0.78-0.89 of eager autograd, against the fused update's
+  ratio in the table, with about a minute of compile: not pursued. The hand-written fused
+  update stays the default and the autograd update the reference.
+- **Graph / SB3.** The graph's training rate is at the in-process learner's (the graph /
+  in-process row), so the remaining gap to SB3 is the learner itself, mostly the update
+  above: a 2x needs an update at about half of SB3's cost per step, environment included.
+- **Graph residual row.** Wall clock, the graph's round is shorter than the sum of its parts
+  timed in one process (negative residual): with one update per step the policy node
+  updates while the simulator steps the next state on the other core, so the two overlap.
+  The CPU column (all processes summed) is the overhead: executor, DDS, wake-ups.
+- **Collection at one slot.** One env per lockstep round pays a DDS round trip (see the
+  round-trip table) per MuJoCo step, which SyncVectorEnv does not; at 16 slots the round's
+  cost is shared and the target is met.
 """
 
 
 def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
     paths = sorted(BENCH.glob(pattern), key=lambda p: p.stat().st_mtime, reverse=True)
     for p in paths:
-        if p.name.startswith(('learning_', 'simulators_', 'study_e2e_')) and \
-                not pattern.startswith('study_e2e_'):
+        other = [x for x in ('learning_', 'simulators_', 'study_e2e_', 'update_threads_',
+                             'parts_') if p.name.startswith(x) and not pattern.startswith(x)]
+        if other:
             continue
         if not need or need in json.loads(p.read_text()):
             return p
@@ -95,6 +101,39 @@ def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
 
 def _f(x: Any, nd: int = 2) -> str:
     return perf._fmt(x, nd)
+
+
+def _max_load(res: dict[str, Any]) -> float:
+    """The highest 1-minute load average at the start or end of a run (or of its parts)."""
+    loads = [x for part in res.get('parts', [res]) for key in ('load_start', 'load_end')
+             for x in (part.get(key) or [])[:1]]
+    return max(loads, default=0.0)
+
+
+def update_threads(res: dict[str, Any]) -> str:
+    """bench/update_threads.py: ms per update at 1 and 2 threads, alone and beside a waker."""
+    m, conds = res['machine'], res['conditions']
+    lines = [f'`bench/update_threads.py` on {m["cpu"]} ({m["cores"]} cores), code '
+             f'`{res.get("code_commit", "?")}`, started {res["started"]}, load '
+             f'{res.get("load_start")} to {res.get("load_end")}: blocks of {res["block"]} fused '
+             f'updates (Hopper dimensions, batch 256, 2x256), medians of {res["rounds"]} '
+             'rotated rounds, beside a second process that wakes periodically and computes '
+             '(the pattern of the graph\'s other processes: the simulator, executors, DDS).', '',
+             '| condition | 1 thread: ms per update (wall) | 2 threads: ms per update (wall) | '
+             '2 threads / 1 thread (wall) | CPU-ms per update, 1 / 2 threads |',
+             '|---|---|---|---|---|']
+    for where in dict.fromkeys(k.split(' ', 1)[1] for k in conds):
+        one, two = conds[f'threads=1 {where}'], conds[f'threads=2 {where}']
+        lines.append(f'| {where} | {_f(one["wall_ms_median"])} | {_f(two["wall_ms_median"])} | '
+                     f'{_f(two["wall_ms_median"] / one["wall_ms_median"])} | '
+                     f'{_f(one["cpu_ms_median"])} / {_f(two["cpu_ms_median"])} |')
+    lines += ['', 'A parallel region ends with its slowest thread: when the other process takes '
+              'the core of one of the two threads, the other thread waits at the barrier, '
+              'spinning (its CPU time counts). One thread has no barrier to wait at. So the '
+              'second thread\'s gain holds only on a core that nothing else wakes on, which a '
+              'ROS graph on 2 cores never has, and two runs per two cores (the study\'s '
+              '`--jobs 2`) even less: `sac.update_threads` stays 0 (= `torch_threads`, 1).']
+    return '\n'.join(lines)
 
 
 def targets(res: dict[str, Any]) -> str:
@@ -114,11 +153,9 @@ def targets(res: dict[str, Any]) -> str:
         lines.append(f'| {label} | {_f(t.get("value"))} | {_f(c.get("value"))} | '
                      f'{t.get("target", "")} | {met(t)} / {met(c)} |')
     cores = res.get('machine', {}).get('cores') or 1
-    loads = [x for part in res.get('parts', [res]) for key in ('load_start', 'load_end')
-             for x in (part.get(key) or [])[:1]]
-    if loads and max(loads) > cores:
+    if _max_load(res) > cores:
         lines += ['', f'**The wall-clock ratios of this run are not valid comparisons.** The '
-                  f'1-minute load average reached {max(loads):.0f} on {cores} cores (other '
+                  f'1-minute load average reached {_max_load(res):.0f} on {cores} cores (other '
                   'work on the machine). Under such a load the scheduler gives each runnable '
                   'process about one share, so the graph (four processes) gets several times '
                   'the CPU of Stable-Baselines3 or the in-process learner (one process each) '
@@ -201,7 +238,8 @@ def parts_of(res: dict[str, Any]) -> dict[str, Any]:
 
 def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            e2e_path: 'pathlib.Path | None', before: 'dict | None',
-           before_path: 'pathlib.Path | None') -> str:
+           before_path: 'pathlib.Path | None',
+           threads_path: 'pathlib.Path | None' = None) -> str:
     """The page."""
     m = res['machine']
 
@@ -209,11 +247,16 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
         p = p.resolve()
         return p.relative_to(H.REPO) if p.is_relative_to(H.REPO) else p
 
+    shared = _max_load(res) > (m.get('cores') or 1)
+    commit = res.get('code_commit')
     out = [INTRO, f'## Targets of issue 18 (one `bench` run: [{rel(path)}](../{rel(path)}))', '',
            f'Measured on {m["cpu"]}, {m["cores"]} cores, torch {m["torch"]}, started '
            f'{res["started"]}, load average at start {res.get("load_start")} and end '
-           f'{res.get("load_end")} (the machine was shared with other work), command '
-           f'`{res["command"]}`.', '', targets(res), '', '### All rows of that run', '',
+           f'{res.get("load_end")} ('
+           + ('the machine was shared with other work' if shared else
+              'nothing else ran on the machine') + '), '
+           + (f'code `{commit}`, ' if commit else '') + f'command `{res["command"]}`.', '',
+           targets(res), '', '### All rows of that run', '',
            perf.table(res), '', '### The update and its roofline', '', roofline(res), '']
     if res.get('breakdown'):
         out += ['## Where a training step goes (after)', '',
@@ -237,6 +280,10 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
                 BD.parts_table(parts_of(res), before), '']
     if e2e_res:
         out += [f'## End to end ([{rel(e2e_path)}](../{rel(e2e_path)}))', '', e2e(e2e_res), '']
+    if threads_path:
+        out += [f'## Two update threads on two cores ([{rel(threads_path)}]'
+                f'(../{rel(threads_path)}))', '',
+                update_threads(json.loads(threads_path.read_text())), '']
     out += [WHAT]
     return '\n'.join(out)
 
@@ -256,7 +303,8 @@ def main(argv: 'list[str] | None' = None) -> int:
     before_path = pathlib.Path(a.before) if a.before else None
     res = json.loads(path.read_text())
     page = render(res, path, json.loads(e2e_path.read_text()) if e2e_path else None, e2e_path,
-                  json.loads(before_path.read_text()) if before_path else None, before_path)
+                  json.loads(before_path.read_text()) if before_path else None, before_path,
+                  _newest('update_threads_*.json'))
     pathlib.Path(a.out).write_text(page)
     print(f'wrote {a.out}')
     return 0

@@ -150,7 +150,7 @@ def main(args: list[str] | None = None) -> int:
         'command': shlex.join([sys.executable, *sys.argv]),
         'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'load_start': H.loadavg(),
         **{k: str(t) for k, t in trees.items()},
-        **{f'{k}_commit': _commit(t) for k, t in trees.items()},
+        **{f'{k}_commit': H.code_commit(t) for k, t in trees.items()},
         **{f'{k}_imports': check_import(t) for k, t in trees.items()}, 'batches': []}
     out = pathlib.Path(a.out) if a.out else (H.REPO / 'results' / 'bench' /
                                              f'study_e2e_{H.host_tag("cpu")}.json')
@@ -202,17 +202,6 @@ def summary(res: dict[str, Any]) -> dict[str, Any]:
             a, b = by['after']['mean_steps_per_cpu_s'], by['before']['mean_steps_per_cpu_s']
             by['after_vs_before_steps_per_cpu_s'] = a / b if a and b else None
     return s
-
-
-def _commit(tree: pathlib.Path) -> str:
-    """HEAD of ``tree``, or the content of its ``COMMIT`` file (an exported snapshot)."""
-    if (tree / 'COMMIT').is_file():
-        return (tree / 'COMMIT').read_text().strip()
-    try:
-        return subprocess.run(['git', '-C', str(tree), 'rev-parse', '--short', 'HEAD'],
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ''
 
 
 if __name__ == '__main__':
