@@ -347,3 +347,5 @@ def test_a_result_is_current_only_for_the_checkpoint_it_was_computed_from(tmp_pa
     ckpt.write_bytes(b'not a checkpoint')
     os.utime(ckpt, (made + 5.0, made + 5.0))
     assert not computed_from(result, ckpt)
+    # nor for a result that recorded no step (-1, the unreadable reading)
+    assert not computed_from({'created': made + 1.0, 'checkpoint_steps': -1}, ckpt)

@@ -270,11 +270,8 @@ def computed_from(data: Mapping[str, Any], ckpt: pathlib.Path) -> bool:
         return True
     from ued_ros.core import checkpoint
 
-    try:
-        steps = int(checkpoint.load(ckpt).get('steps', -1))
-    except CheckpointError:
-        return False
-    return steps == int(data.get('checkpoint_steps', -2))
+    steps = checkpoint.policy_steps(ckpt)  # -1: unreadable
+    return steps >= 0 and steps == int(data.get('checkpoint_steps', -2))
 
 
 def read_result_file(path: pathlib.Path, what: str, fmt: str) -> dict[str, Any]:
