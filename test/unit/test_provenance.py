@@ -120,3 +120,35 @@ def test_train_run_json_records_provenance_and_params(tmp_path, monkeypatch):
     info2 = json.loads((run / 'run.json').read_text())
     assert info2['provenance'] == info['provenance'] and len(info2['resume_provenance']) == 1
     assert info2['resumes'] == 1
+
+
+def test_training_seconds_sum_over_attempts_a_killed_one_to_its_last_record(tmp_path):
+    # Started 10:00:00, killed (no status.json), resumed 11:00:00, finished in 500 s. The first
+    # attempt logged its last episode at 10:40:00 and evaluated at 10:41:40 (2,500 s after its
+    # start), so it trained 2,500 s; the resume logged from 11:00:10: 2,500 + 500 = 3,000 s.
+    run = tmp_path / 'Hopper-v5_dr_s0'
+    logs = run / 'logs' / 'protagonist'
+    logs.mkdir(parents=True)
+    start, resume = '2026-12-24T10:00:00+0000', '2026-12-24T11:00:00+0000'
+    t0 = 1798106400.0  # 2026-12-24T10:00:00Z
+    info = {'env': 'Hopper-v5', 'algo': 'dr', 'seed': 0, 'steps': 10, 'roles': ['protagonist'],
+            'provenance': {'created': start, 'git': {'commit': 'a' * 40, 'dirty': False}}}
+    (run / 'run.json').write_text(json.dumps(info))
+    (logs / 'episodes.csv').write_text(
+        'step,time,return\n'
+        f'10,{t0 + 30},1.0\n20,{t0 + 2400},2.0\n'
+        f'15,{t0 + 3610},1.5\n25,{t0 + 3900},2.5\n')
+    (logs / 'eval.csv').write_text(f'step,time,mean_return\n20,{t0 + 2500},3.0\n')
+    first = RU.load_run(run)
+    assert first.attempt_starts == (t0,)
+    assert first.training_seconds == 3900.0  # one attempt, still running: to its last record
+    info['resume_provenance'] = [{'created': resume, 'git': {'commit': 'a' * 40}}]
+    (run / 'run.json').write_text(json.dumps(info))
+    (run / 'status.json').write_text(json.dumps({'exit_code': 0, 'seconds': 500.0}))
+    r = RU.load_run(run)
+    assert r.attempt_starts == (t0, t0 + 3600)
+    assert r.training_seconds == 2500.0 + 500.0
+    # a run from before provenance stamps: status.json alone
+    del info['provenance'], info['resume_provenance']
+    (run / 'run.json').write_text(json.dumps(info))
+    assert RU.load_run(run).training_seconds == 500.0

@@ -262,7 +262,7 @@ def _copy_configs(runs: Sequence[RunRecord], out: pathlib.Path) -> list[dict[str
         entries.append({'name': r.name, 'path': str(r.path), 'env': r.env, 'algo': r.algo,
                         'seed': r.seed, 'steps': r.steps, 'scale': r.scale,
                         'num_envs': r.num_envs, 'roles': list(r.roles), 'state': r.state,
-                        'seconds': (r.status or {}).get('seconds'),
+                        'seconds': r.training_seconds, 'attempts': len(r.attempt_starts) or 1,
                         'provenance': r.provenance, 'commits': list(r.commits),
                         'resume_provenance': r.info.get('resume_provenance', []),
                         'copies': copied})
@@ -365,7 +365,8 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
             'mean', '')
         run_rows.append({'name': r.name, 'env': r.env, 'algo': r.algo, 'seed': r.seed,
                          'steps': r.steps, 'scale': r.scale, 'state': r.state,
-                         'seconds': (r.status or {}).get('seconds', ''),
+                         'seconds': '' if r.training_seconds is None else r.training_seconds,
+                         'attempts': len(r.attempt_starts) or 1,
                          'final_eval_return': _final_eval(r, role),
                          'transfer_default_mean': t_default, 'path': str(r.path)})
     files.append(_write_rows(out / 'runs.csv', run_rows, tuple(run_rows[0]) if run_rows
@@ -474,12 +475,16 @@ def _report_markdown(title: str, tables: ScoreTables, used: Sequence[RunRecord],
     lines += ['## Runs', '', 'Exact configuration of every run: `configs/<run>.run.json` and '
               '`configs/<run>.params.yaml` (copies), `manifest.json` (paths).', '']
     rows = [[r['name'], r['state'], f'{r["steps"]}',
-             _fmt(float(r['seconds']), 0) if r['seconds'] != '' else '',
+             _fmt(float(r['seconds']), 0) if r['seconds'] != '' else '', f'{r["attempts"]}',
              _fmt(r['final_eval_return'], 1),
              _fmt(float(r['transfer_default_mean']), 1) if r['transfer_default_mean'] != ''
              else '—'] for r in run_rows]
-    lines += _markdown_table(['run', 'state', 'steps', 'seconds', 'final eval return',
-                              'transfer default mean'], rows) + ['']
+    lines += _markdown_table(['run', 'state', 'steps', 'training s', 'attempts',
+                              'final eval return', 'transfer default mean'], rows) + ['']
+    if any(r['attempts'] > 1 for r in run_rows):
+        lines += ['Training s: wall seconds summed over a run\'s attempts (its start and every '
+                  'resume); an attempt stopped without a status.json counts to its last logged '
+                  'record.', '']
     if skipped:
         lines += ['Left out of tables / figures:', '']
         lines += [f'- `{r.name}`: {why}' for r, why in skipped] + ['']

@@ -78,6 +78,68 @@ class RunRecord:
                                    for p in every))
 
 
+    @property
+    def attempt_starts(self) -> tuple[float, ...]:
+        """Epoch seconds at which the run was started and each resume began (run.json
+        ``provenance.created`` and ``resume_provenance[*].created``); unreadable ones left out."""
+        resumes = self.info.get('resume_provenance')
+        every = [self.provenance] + (list(resumes) if isinstance(resumes, list) else [])
+        return tuple(t for t in (_epoch((p or {}).get('created') if isinstance(p, dict)
+                                        else None) for p in every) if t is not None)
+
+    @property
+    def training_seconds(self) -> 'float | None':
+        """Wall seconds the run trained, summed over its attempts (start and resumes).
+
+        status.json ``seconds`` is the last attempt's alone. An attempt that was stopped
+        without writing one (killed, or the machine went away) lasted from its start to the
+        last record it logged before the next attempt began (the protagonist's episodes.csv and
+        eval.csv ``time``): short by the time after that record, at most an episode. None when
+        nothing is known (no start time, or a run that has not logged yet).
+        """
+        starts = sorted(self.attempt_starts)
+        last = (self.status or {}).get('seconds')
+        if not starts:
+            return float(last) if isinstance(last, (int, float)) else None
+        times = _logged_times(self.path / 'logs' / self.roles[0])
+        total = 0.0
+        for i, start in enumerate(starts[:-1]):
+            inside = [t for t in times if start <= t < starts[i + 1]]
+            total += max(inside) - start if inside else 0.0
+        if isinstance(last, (int, float)):
+            return total + float(last)
+        after = [t for t in times if t >= starts[-1]]
+        return total + (max(after) - starts[-1]) if after or total else None
+
+
+def _epoch(text: Any) -> 'float | None':
+    """Epoch seconds of a provenance ``created`` stamp (``%Y-%m-%dT%H:%M:%S%z``); None if not one."""
+    import datetime
+
+    try:
+        return datetime.datetime.strptime(str(text), '%Y-%m-%dT%H:%M:%S%z').timestamp()
+    except ValueError:
+        return None
+
+
+def _logged_times(logs: pathlib.Path) -> list[float]:
+    """The ``time`` column of a role's episodes.csv and eval.csv (unparsable cells skipped)."""
+    out = []
+    for name in ('episodes.csv', 'eval.csv'):
+        path = logs / name
+        if not path.is_file():
+            continue
+        with open(path, newline='') as f:
+            for row in csv.DictReader(f):
+                try:
+                    t = float(row.get('time') or 'nan')
+                except ValueError:
+                    continue
+                if math.isfinite(t):
+                    out.append(t)
+    return out
+
+
 def provenance_lines(runs: Sequence[RunRecord]) -> tuple[list[str], list[str]]:
     """One line per run (commit, packages, CPU) and the warnings about mixed provenance.
 

@@ -544,8 +544,7 @@ def _study_manifest(runs: Sequence[Any], transfer_of: Mapping[Any, Mapping[str, 
         path = r.path.parent.parent / 'sweep.json'
         if path.is_file() and str(path) not in sweeps:
             sweeps[str(path)] = read_sweep_invocations(path)
-    train_s = [float((r.status or {}).get('seconds')) for r in runs
-               if isinstance((r.status or {}).get('seconds'), (int, float))]
+    train_s = [r.training_seconds for r in runs if r.training_seconds is not None]
     eval_s = [float(t['seconds']) for t in transfer_of.values()
               if isinstance(t.get('seconds'), (int, float))]
     walls = [w for invs in sweeps.values() for w in map(_wall, invs) if math.isfinite(w)]
@@ -575,7 +574,8 @@ def _study_manifest(runs: Sequence[Any], transfer_of: Mapping[Any, Mapping[str, 
 def _manifest_markdown(m: Mapping[str, Any]) -> list[str]:
     lines = ['## Manifest (study)', '',
              f'- Training time: {_f(m["train_seconds_sum"] / 3600, 2)} h summed over '
-             f'{m["train_seconds_runs"]} of {m["runs"]} runs (status.json `seconds`); transfer '
+             f'{m["train_seconds_runs"]} of {m["runs"]} runs (each over its attempts: start and '
+             f'resumes); transfer '
              f'evaluation {_f(m["transfer_eval_seconds_sum"] / 60, 1)} min (transfer.json).']
     if m['sweeps']:
         for path, invs in m['sweeps'].items():
