@@ -598,8 +598,9 @@ def _manifest_markdown(m: Mapping[str, Any]) -> list[str]:
     lines.append(f'- Package versions of the runs: {pk or "not recorded"}.')
     cmds = [c for c in m['commands'].values() if c]
     lines.append(f'- Commands: {len(cmds)} of {m["runs"]} runs have command.txt (all in '
-                 '`manifest.json`, key `study.commands`)' + (f'; e.g. `{cmds[0]}`' if cmds else '')
-                 + '.')
+                 '`manifest.json`, key `study.commands`)'
+                 # command.txt has a line per attempt (start, resumes): the first is the run's
+                 + (f'; e.g. `{cmds[0].splitlines()[0]}`' if cmds else '') + '.')
     return lines + ['']
 
 
