@@ -254,7 +254,7 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            f'{res["started"]}, load average at start {res.get("load_start")} and end '
            f'{res.get("load_end")} ('
            + ('the machine was shared with other work' if shared else
-              'nothing else ran on the machine') + '), '
+              'load below the core count: a quiet machine') + '), '
            + (f'code `{commit}`, ' if commit else '') + f'command `{res["command"]}`.', '',
            targets(res), '', '### All rows of that run', '',
            perf.table(res), '', '### The update and its roofline', '', roofline(res), '']

@@ -148,6 +148,13 @@ def test_training_seconds_sum_over_attempts_a_killed_one_to_its_last_record(tmp_
     r = RU.load_run(run)
     assert r.attempt_starts == (t0, t0 + 3600)
     assert r.training_seconds == 2500.0 + 500.0
+    # killed again during a second resume that has logged nothing yet: the two attempts
+    info['resume_provenance'].append({'created': '2026-12-24T12:00:00+0000'})
+    (run / 'run.json').write_text(json.dumps(info))
+    (run / 'status.json').unlink()
+    assert RU.load_run(run).training_seconds == 2500.0 + 300.0
+    (run / 'status.json').write_text(json.dumps({'exit_code': 0, 'seconds': 500.0}))
+    del info['resume_provenance'][1]
     # a run from before provenance stamps: status.json alone
     del info['provenance'], info['resume_provenance']
     (run / 'run.json').write_text(json.dumps(info))

@@ -4,6 +4,7 @@ figures read, and the JSON/CSV writers the result files share."""
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import pathlib
@@ -87,7 +88,7 @@ class RunRecord:
         return tuple(t for t in (_epoch((p or {}).get('created') if isinstance(p, dict)
                                         else None) for p in every) if t is not None)
 
-    @property
+    @functools.cached_property
     def training_seconds(self) -> 'float | None':
         """Wall seconds the run trained, summed over its attempts (start and resumes).
 
@@ -109,7 +110,9 @@ class RunRecord:
         if isinstance(last, (int, float)):
             return total + float(last)
         after = [t for t in times if t >= starts[-1]]
-        return total + (max(after) - starts[-1]) if after or total else None
+        if after:
+            total += max(after) - starts[-1]
+        return total if after or total else None
 
 
 def _epoch(text: Any) -> 'float | None':
