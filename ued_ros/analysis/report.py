@@ -262,7 +262,7 @@ def _copy_configs(runs: Sequence[RunRecord], out: pathlib.Path) -> list[dict[str
         entries.append({'name': r.name, 'path': str(r.path), 'env': r.env, 'algo': r.algo,
                         'seed': r.seed, 'steps': r.steps, 'scale': r.scale,
                         'num_envs': r.num_envs, 'roles': list(r.roles), 'state': r.state,
-                        'seconds': r.training_seconds, 'attempts': len(r.attempt_starts) or 1,
+                        'seconds': r.training_seconds, 'attempts': r.attempts,
                         'provenance': r.provenance, 'commits': list(r.commits),
                         'resume_provenance': r.info.get('resume_provenance', []),
                         'copies': copied})
@@ -366,7 +366,7 @@ def build_report(runs: Sequence[RunRecord], out_dir: 'str | pathlib.Path',
         run_rows.append({'name': r.name, 'env': r.env, 'algo': r.algo, 'seed': r.seed,
                          'steps': r.steps, 'scale': r.scale, 'state': r.state,
                          'seconds': '' if r.training_seconds is None else r.training_seconds,
-                         'attempts': len(r.attempt_starts) or 1,
+                         'attempts': r.attempts,
                          'final_eval_return': _final_eval(r, role),
                          'transfer_default_mean': t_default, 'path': str(r.path)})
     files.append(_write_rows(out / 'runs.csv', run_rows, tuple(run_rows[0]) if run_rows

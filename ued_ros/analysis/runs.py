@@ -88,6 +88,11 @@ class RunRecord:
         return tuple(t for t in (_epoch((p or {}).get('created') if isinstance(p, dict)
                                         else None) for p in every) if t is not None)
 
+    @property
+    def attempts(self) -> int:
+        """How many times the run was started (its start and every resume; 1 when unrecorded)."""
+        return len(self.attempt_starts) or 1
+
     @functools.cached_property
     def training_seconds(self) -> 'float | None':
         """Wall seconds the run trained, summed over its attempts (start and resumes).
