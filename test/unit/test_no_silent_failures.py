@@ -185,3 +185,29 @@ def test_bench_refuses_an_unknown_section(capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "unknown section(s) 'bogus'" in err and 'allowed: replay, roofline' in err
+
+
+def test_a_node_process_hung_in_finalization_still_exits_with_its_code():
+    """After ``exit_after`` the process ends with its own code, never in finalization.
+
+    A global whose finalizer never returns stands in for the Fast DDS handle that once hung
+    after the timer thread was gone (CI: a bad-input exit, code 2, ended by faulthandler's 1;
+    without the ``atexit`` exit this script ends so, with 1, at 32 s).
+    """
+    script = textwrap.dedent('''
+        import time
+        from ued_ros.ros.common import exit_after
+
+        class Hangs:
+            def __del__(self, sleep=time.sleep):  # module globals are gone by then
+                sleep(60)
+
+        KEEP = Hangs()
+        exit_after(30.0, 2)
+        raise SystemExit(2)
+    ''')
+    t = __import__('time').monotonic()
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=25, cwd=pathlib.Path(ued_ros.cli.__file__).parents[2])
+    assert proc.returncode == 2, proc.stderr
+    assert __import__('time').monotonic() - t < 20

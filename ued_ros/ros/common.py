@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
+import gc
 import math
 import os
 import sys
@@ -558,6 +560,26 @@ def exit_after(seconds: float, code: int) -> None:
     timer.daemon = True
     timer.start()
     faulthandler.dump_traceback_later(seconds + 2.0, exit=True)
+    atexit.register(_exit_before_finalization, code)
+
+
+def _exit_before_finalization(code: int) -> None:
+    """The last step of a node process: flush, then ``os._exit(code)``, skipping finalization.
+
+    Every node, the executor and the context were destroyed under :func:`exit_after`'s timer;
+    what the interpreter's finalization would still free (module globals holding rclpy
+    handles) is where Fast DDS once hung with no Python frame, after the timer thread was
+    gone, and faulthandler then ended a bad-input exit (code 2) with code 1.
+    """
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def init_ros(argv: Sequence[str], **kwargs) -> 'str | None':
@@ -618,7 +640,7 @@ def spin_nodes(make_nodes: Callable[[], list[Node]], argv: Sequence[str], overri
         print(f'error: {error}', file=sys.stderr)
         return 2
     nodes: list[Node] = []
-    main = None
+    main = executor = None
     code = 0
     try:
         nodes = list(make_nodes())
@@ -651,5 +673,11 @@ def spin_nodes(make_nodes: Callable[[], list[Node]], argv: Sequence[str], overri
         exit_after(SHUTDOWN_GRACE_S, code)
         for node in nodes:
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        nodes = main = executor = None
+        gc.collect()  # a node whose constructor raised is freed now, while the context lives
+        context = rclpy.get_default_context()
         rclpy.try_shutdown()
+        context.destroy()  # the DDS participant goes now, not in the interpreter's finalization
     return code
