@@ -279,6 +279,7 @@ def test_report_writes_the_study_sections(tmp_path):
     assert study['sweep_wall_s_sum'] == pytest.approx(250.0)
     assert study['commands']['Hopper-v5_dr_s0'] == 'ued-ros train --algo dr --seed 0'
     assert 'mean 4.0 / max 5.0 over 4 samples' in md
+    assert '2 invocation(s), wall time 0.07 h\n' in md
     assert rep.tables.cell('level2', 'Hopper-v5', 'accel').run_iqm > \
         rep.tables.cell('level2', 'Hopper-v5', 'dr').run_iqm
 
@@ -343,3 +344,16 @@ def test_unreadable_episode_lengths_are_counted_and_warned(tmp_path):
     with pytest.warns(UserWarning, match=r'1 learn = 1 episode row\(s\) with an unreadable'):
         assert S._episodes_learn_steps(tmp_path, 'protagonist') == (120, 1)
     assert S._episodes_learn_steps(tmp_path, 'antagonist') == (None, 0)
+
+
+def test_manifest_never_sums_unrecorded_sweep_walls_to_zero():
+    """A sweep stopped from outside records no end: its wall time is unknown, not 0 h."""
+    base = {'train_seconds_sum': 3600.0, 'train_seconds_runs': 1, 'runs': 1,
+            'transfer_eval_seconds_sum': 60.0, 'commits': ['abc'], 'packages': {},
+            'commands': {}, 'report_load': {'loadavg': None, 'cpus': 2}}
+    killed = {'started': 'A', 'note': 'no end recorded'}
+    md = '\n'.join(S._manifest_markdown({**base, 'sweeps': {'s.json': [killed, killed]}}))
+    assert '2 invocation(s), wall time not recorded (no invocation recorded its end)' in md
+    md = '\n'.join(S._manifest_markdown({**base, 'sweeps': {'s.json': [
+        killed, {'started': 'B', 'wall_s': 7200.0}]}}))
+    assert '2 invocation(s), wall time 2.00 h over the 1 that recorded their end' in md

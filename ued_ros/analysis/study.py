@@ -580,8 +580,14 @@ def _manifest_markdown(m: Mapping[str, Any]) -> list[str]:
     if m['sweeps']:
         for path, invs in m['sweeps'].items():
             walls = [_wall(i) for i in invs]
-            lines.append(f'- `{path}`: {len(invs)} invocation(s), wall time '
-                         f'{_f(np.nansum(walls) / 3600, 2)} h')
+            ended = [w for w in walls if not math.isnan(w)]
+            if not ended:  # every invocation stopped from outside (e.g. at a session's end)
+                total = 'wall time not recorded (no invocation recorded its end)'
+            else:
+                total = (f'wall time {_f(sum(ended) / 3600, 2)} h' + (
+                    '' if len(ended) == len(walls) else
+                    f' over the {len(ended)} that recorded their end'))
+            lines.append(f'- `{path}`: {len(invs)} invocation(s), {total}')
             for i, wall in zip(invs, walls):
                 lines.append(f'  - started {i.get("started")}: wall {_f(wall, 0)} s'
                              f'{", " + i["note"] if i.get("note") else ""}; machine load: '
