@@ -211,3 +211,21 @@ def test_a_node_process_hung_in_finalization_still_exits_with_its_code():
                           timeout=25, cwd=pathlib.Path(ued_ros.cli.__file__).parents[2])
     assert proc.returncode == 2, proc.stderr
     assert __import__('time').monotonic() - t < 20
+
+
+def test_a_node_that_crashes_still_exits_with_1_and_its_traceback(tmp_path):
+    """The exit before finalization keeps a crash a crash: code 1 (the supervisor restarts)."""
+    script = textwrap.dedent('''
+        from ued_ros.ros.common import spin_nodes
+
+        def make_nodes():
+            raise RuntimeError('boom in a constructor')
+
+        raise SystemExit(spin_nodes(make_nodes, ['node'], '-p arguments'))
+    ''')
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '93',
+           'ROS_LOG_DIR': str(tmp_path)}
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=60, env=env, cwd=pathlib.Path(ued_ros.cli.__file__).parents[2])
+    assert proc.returncode == 1, proc.stderr
+    assert 'RuntimeError: boom in a constructor' in proc.stderr

@@ -660,6 +660,7 @@ def spin_nodes(make_nodes: Callable[[], list[Node]], argv: Sequence[str], overri
         code = 2
     except Exception:  # noqa: BLE001 - a callback racing a SIGTERM publishes on a dead context
         if rclpy.ok():
+            code = 1  # a crash: the traceback is printed, and the atexit exit keeps this code
             raise
         code = 130 if main is None or not getattr(main, 'done', True) else 0
     finally:
