@@ -102,3 +102,34 @@ def test_smoke_sweep_trains_evaluates_reports_and_resumes(tmp_path):
     assert proc.returncode == 2
     assert 'another configuration' in proc.stderr and 'steps is 600, requested 700' in \
         proc.stderr
+
+
+def test_a_sweep_trains_and_evaluates_on_the_users_own_model(tmp_path):
+    """``--env-option xml_file=...``: every run trains on a copy of the user's model (the
+    two-actuator hopper of ued_test_helpers), records it, and the transfer evaluation runs
+    it; the same command again finds the run finished, an edited model is refused as another
+    configuration."""
+    from ued_test_helpers import HOPPER2, write_hopper2
+
+    xml = write_hopper2(tmp_path)
+    out = tmp_path / 'own'
+    own = ('--algos', 'dr', '--envs', 'Hopper-v5', '--steps', '300',
+           '--env-option', f'xml_file={xml}')
+    proc = _sweep(tmp_path, out, *own)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-4000:]
+    run = out / 'runs' / 'Hopper-v5_dr_s0'
+    info = json.loads((run / 'run.json').read_text())
+    assert info['env_options'] == [f'xml_file={run / "model" / "hopper2.xml"}']
+    assert (run / 'model' / 'hopper2.xml').read_text() == HOPPER2
+    assert info['model']['source'] == str(xml) and not info['model']['gymnasium_default']
+    transfer = json.loads((run / 'transfer.json').read_text())
+    assert transfer['model']['sha256'] == info['model']['sha256']
+    assert all(len(v['returns']) == 3 for v in transfer['levels'].values())
+    proc = _sweep(tmp_path, out, *own)
+    assert proc.returncode == 0 and '(1 already finished)' in proc.stdout, proc.stdout[-2000:]
+    xml.write_text(HOPPER2.replace('gear="150"', 'gear="160"'))
+    proc = _sweep(tmp_path, out, *own)
+    assert proc.returncode == 2
+    assert 'another configuration' in proc.stderr and 'model is hopper2.xml sha256' in \
+        proc.stderr, proc.stderr

@@ -290,3 +290,76 @@ def test_ray_runs_not_trained_to_the_end_are_not_checked(tmp_path):
         'node_dir': _node_run(tmp_path / 'node_c', repeat_episode=False)})
     assert plan.status == 'failed'
     assert plan.note == 'evaluation failed: x; check: records agree (1 notes)'  # 'no bag'
+
+
+def test_sweep_env_options_reach_every_run_and_a_changed_model_is_another_run(tmp_path,
+                                                                               monkeypatch):
+    """``ued-ros sweep --env-option``: checked against the sweep's envs before anything runs,
+    passed to every run's ``ued-ros train`` (the model path made absolute), dropped from a
+    resume (the run keeps its recorded options and model copy), and part of the configuration
+    a finished or interrupted run is compared with: the options by value, the user's model by
+    content, the env's own model whatever Gymnasium release ships it."""
+    pytest.importorskip('gymnasium')
+    pytest.importorskip('mujoco')
+    from ued_ros.cli import sweep as S
+    from ued_ros.core.env_options import copy_model, model_record, parse_env_options
+    from ued_ros.core.errors import UnknownNameError
+    from ued_test_helpers import HOPPER2, write_hopper2
+
+    xml = write_hopper2(tmp_path).resolve()
+    monkeypatch.chdir(tmp_path)
+    parser = argparse.ArgumentParser()
+    S.add_parser(parser.add_subparsers())
+
+    def scale_of(*options):
+        argv = ['sweep', '--scale', 'smoke', '--envs', 'Hopper-v5']
+        for o in options:
+            argv += ['--env-option', o]
+        return S.resolve_scale(parser.parse_args(argv))
+
+    scale = scale_of('xml_file=robots/hopper2.xml', 'frame_skip=2')
+    assert scale.env_options == ('frame_skip=2', f'xml_file={xml}')
+    run = tmp_path / 'runs' / 'Hopper-v5_dr_s0'
+    argv = S.train_argv(scale, 'Hopper-v5', 'dr', 0, run)
+    i = argv.index('--env-option')
+    assert argv[i:i + 4] == ['--env-option', 'frame_skip=2', '--env-option', f'xml_file={xml}']
+    assert '--env-option' not in sb.resume_argv(argv)
+    with pytest.raises(UnknownNameError, match="env option of Hopper-v5.*'gear'"):
+        scale_of('gear=2')
+    with pytest.raises(ConfigError, match='robots/nope.xml'):
+        scale_of('xml_file=robots/nope.xml')
+
+    # run.json as ued-ros train writes it: the options pointing at the run's copy of the model.
+    copied = copy_model('Hopper-v5', parse_env_options('Hopper-v5', list(scale.env_options)),
+                        run / 'model')
+    info = {'env': 'Hopper-v5', 'algo': 'dr', 'seed': 0, 'steps': scale.steps,
+            'num_envs': 1, 'scale': 'smoke', 'overrides': list(scale.overrides),
+            'params_files': [], 'env_options': ['frame_skip=2',
+                                                f'xml_file={run / "model" / "hopper2.xml"}'],
+            'model': {**model_record('Hopper-v5', copied), 'source': str(xml)}}
+    (run / 'run.json').write_text(json.dumps(info))
+    assert sb._mismatch(run, scale, 'Hopper-v5', 'dr', 0, argv) == []
+    other = scale_of('xml_file=robots/hopper2.xml', 'frame_skip=3')
+    diff = sb._mismatch(run, other, 'Hopper-v5', 'dr', 0,
+                        S.train_argv(other, 'Hopper-v5', 'dr', 0, run))
+    assert diff == ["env_options is ['frame_skip=2'], requested ['frame_skip=3']"]
+    xml.write_text(HOPPER2.replace('gear="150"', 'gear="160"'))  # the user edits the model
+    diff = sb._mismatch(run, scale, 'Hopper-v5', 'dr', 0, argv)
+    assert len(diff) == 1 and diff[0].startswith('model is hopper2.xml sha256 ')
+    assert 'requested hopper2.xml sha256' in diff[0]
+    # The env's own model: a finished run of it matches a sweep without options even when
+    # its recorded hash is another Gymnasium release's, and differs from an own model.
+    plain = scale_of()
+    info.update(env_options=[], model={'name': 'hopper.xml', 'tree_sha256': '0' * 64,
+                                       'sha256': '0' * 64, 'gymnasium_default': True})
+    (run / 'run.json').write_text(json.dumps(info))
+    plain_argv = S.train_argv(plain, 'Hopper-v5', 'dr', 0, run)
+    assert sb._mismatch(run, plain, 'Hopper-v5', 'dr', 0, plain_argv) == []
+    del info['model']  # a run from before models were recorded: the env's own model
+    (run / 'run.json').write_text(json.dumps(info))
+    assert sb._mismatch(run, plain, 'Hopper-v5', 'dr', 0, plain_argv) == []
+    own = scale_of('xml_file=robots/hopper2.xml')
+    own_argv = S.train_argv(own, 'Hopper-v5', 'dr', 0, run)
+    diff = sb._mismatch(run, own, 'Hopper-v5', 'dr', 0, own_argv)
+    assert len(diff) == 1 and diff[0].startswith("model is the env's default, requested "
+                                                 'hopper2.xml sha256')

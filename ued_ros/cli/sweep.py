@@ -86,6 +86,10 @@ class Scale:
     """Record a bag per run."""
     overrides: tuple[str, ...] = ()
     """``--set node.param=value`` overrides passed to every run."""
+    env_options: tuple[str, ...] = ()
+    """Env constructor options of every run, ``NAME=VALUE`` each (``--env-option``: the robot
+    model ``xml_file``, made absolute, or a reward / termination option; ``ued-ros train
+    --env-option``); each env of the sweep must accept them."""
     eval_episodes: int = 10
     """Transfer-evaluation rollouts per model and level (paper: 10)."""
     robustness_points: int = 0
@@ -190,6 +194,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                         'whose algorithm has X (e.g. capacity: the level-buffer curricula)')
     p.add_argument('--params-file', action='append', default=[], dest='params_files',
                    help='extra params file for every run')
+    p.add_argument('--env-option', action='append', default=[], dest='env_options',
+                   metavar='NAME=VALUE',
+                   help="an option of the env's constructor for every run (repeatable), as "
+                        'ued-ros train --env-option: the robot model xml_file=robots/my.xml '
+                        '(copied into each run directory) or a reward / termination option '
+                        '(docs/DEPLOY.md, section 4)')
     p.add_argument('--jobs', type=int, default=0,
                    help='runs in parallel (default: cores // 2 = '
                         f'{default_jobs(False)}; cores = {default_jobs(True)} for composed '
@@ -258,11 +268,15 @@ def resolve_scale(args: argparse.Namespace) -> Scale:
         changes['overrides'] = s.overrides + tuple(args.overrides)
     if args.eval_episodes:
         changes['eval_episodes'] = args.eval_episodes
+    if getattr(args, 'env_options', None):
+        changes['env_options'] = tuple(args.env_options)
     if args.robustness is not None:
         changes['robustness_points'] = args.robustness
     if args.robustness_episodes:
         changes['robustness_episodes'] = args.robustness_episodes
     s = replace(s, **changes)
+    if s.env_options:
+        s = replace(s, env_options=_checked_env_options(s.envs, s.env_options))
     if s.robustness_points == 1 or s.robustness_points < 0 or s.robustness_episodes < 1:
         raise ConfigError(f'--robustness {s.robustness_points}, --robustness-episodes '
                           f'{s.robustness_episodes}; allowed: --robustness 0 (off) or >= 2 '
@@ -273,6 +287,15 @@ def resolve_scale(args: argparse.Namespace) -> Scale:
     if any(x < 0 for x in s.seeds) or not s.seeds:
         raise ConfigError(f'seeds {s.seeds}; allowed: one or more integers >= 0')
     return s
+
+
+def _checked_env_options(envs: Sequence[str], options: Sequence[str]) -> tuple[str, ...]:
+    """``options`` checked against every env of the sweep (``parse_env_options``: a bad one
+    names the env, the option and what is allowed), ``xml_file`` made absolute."""
+    from ued_ros.core.env_options import option_strings, parse_env_options
+
+    checked = [tuple(option_strings(parse_env_options(env, list(options)))) for env in envs]
+    return checked[0] if checked else tuple(options)
 
 
 def _algos(text: str) -> tuple[str, ...]:
@@ -300,6 +323,8 @@ def train_argv(scale: Scale, env: str, algo: str, seed: int, run_dir: pathlib.Pa
         argv.append('--composed')
     if not scale.record:
         argv.append('--no-record')
+    for o in scale.env_options:
+        argv += ['--env-option', o]
     for o in overrides_for(scale.overrides, algo):
         argv += ['--set', o]
     for f in params_files:
@@ -356,10 +381,16 @@ def run(args: argparse.Namespace, out=None) -> int:
     backend = sweep_backend.options_from_args(args)
     algos = _algos(args.algos)
     check_algo_overrides(scale.overrides, algos)
+    from ued_ros.core.env_options import parse_env_options
     from ued_ros.core.levels import level_space
 
     for env in scale.envs:
-        level_space(env)
+        level_space(env, env_options=parse_env_options(env, list(scale.env_options)))
+    model = [o for o in scale.env_options if o.startswith('xml_file=')]
+    if model and backend.storage == 'none':
+        raise ConfigError(f'--env-option {model[0]!r} with --storage none: the model file is not sent to the Ray nodes; '
+                          'allowed: --storage shared with the model in a folder every node sees '
+                          '(at the same path), or the local backend')
     if args.jobs < 0:
         raise ConfigError(f'--jobs {args.jobs}; allowed: >= 1 (0: automatic)')
     wanted = args.jobs or default_jobs(scale.composed)

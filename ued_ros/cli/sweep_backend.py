@@ -202,7 +202,39 @@ def _mismatch(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
             'num_envs': scale.num_envs, 'scale': scale.preset,
             'overrides': overrides_for(scale.overrides, algo), 'params_files': files}
     return [f'{k} is {info.get(k)!r}, requested {v!r}' for k, v in want.items()
-            if info.get(k) != v]
+            if info.get(k) != v] + _model_mismatch(info, env, [
+                argv[i + 1] for i, a in enumerate(argv) if a == '--env-option'])
+
+
+def _model_mismatch(info: dict, env: str, options: Sequence[str]) -> list[str]:
+    """How the env options and model of a run (its run.json ``info``) differ from the
+    requested ``options``: the options other than ``xml_file`` by value, the user's own model
+    by content (a run holds a copy of it, so paths never match)."""
+    from ued_ros.core.env_options import (describe_model, model_record, option_strings,
+                                          parse_env_options)
+    from ued_ros.core.errors import ConfigError
+
+    def rules(texts: Sequence[str]) -> list[str]:
+        return option_strings(parse_env_options(
+            env, [t for t in texts if t.split('=', 1)[0].strip() != 'xml_file']))
+
+    try:
+        had, asked = rules(info.get('env_options') or ()), rules(options)
+        here = model_record(env, parse_env_options(env, list(options)))
+    except ConfigError as exc:
+        return [f'env options: {exc}']
+    out = [f'env_options is {had!r}, requested {asked!r}'] if had != asked else []
+    trained = info.get('model')
+    if not isinstance(trained, dict) or trained.get('gymnasium_default'):
+        # The env's own model (or a run from before models were recorded): the same whatever
+        # Gymnasium release ships it, so an upgrade never restarts a study's runs.
+        same = bool(here['gymnasium_default'])
+    else:
+        same = trained.get('tree_sha256') == here['tree_sha256']
+    if not same:
+        was = describe_model(trained) if isinstance(trained, dict) else "the env's default"
+        out.append(f'model is {was}, requested {describe_model(here)}')
+    return out
 
 
 def resume_or_restart(run_dir: pathlib.Path, scale: Any, env: str, algo: str, seed: int,
@@ -464,15 +496,16 @@ def lock_domain(base: int, span: int = DOMAIN_SPAN, start: int = 0,
 
 
 def resume_argv(argv: Sequence[str]) -> list[str]:
-    """``argv`` of a ``ued-ros train`` run as its ``--resume`` (``--set`` / ``--params-file``
-    dropped: a resumed run keeps its own params.yaml)."""
+    """``argv`` of a ``ued-ros train`` run as its ``--resume`` (``--set``, ``--params-file``
+    and ``--env-option`` dropped: a resumed run keeps its own params.yaml and the options and
+    model copy its run.json records)."""
     out: list[str] = []
     skip = False
     for a in argv:
         if skip:
             skip = False
             continue
-        if a in ('--set', '--params-file'):
+        if a in ('--set', '--params-file', '--env-option'):
             skip = True
             continue
         out.append(a)
