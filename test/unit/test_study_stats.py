@@ -356,4 +356,10 @@ def test_manifest_never_sums_unrecorded_sweep_walls_to_zero():
     assert '2 invocation(s), wall time not recorded (no invocation recorded its end)' in md
     md = '\n'.join(S._manifest_markdown({**base, 'sweeps': {'s.json': [
         killed, {'started': 'B', 'wall_s': 7200.0}]}}))
-    assert '2 invocation(s), wall time 2.00 h over the 1 that recorded their end' in md
+    assert '2 invocation(s), wall time 2.00 h over the 1 that recorded a wall time' in md
+    # One recorded up to its last progress summary (interrupted None): counted, and said.
+    stopped = {'started': 'C', 'wall_s': 1800.0, 'interrupted': None, 'note': 'to its last'}
+    md = '\n'.join(S._manifest_markdown({**base, 'sweeps': {'s.json': [
+        {'started': 'B', 'wall_s': 7200.0, 'interrupted': False}, stopped]}}))
+    assert ('2 invocation(s), wall time 2.50 h (1 of them to their last progress summary: '
+            'stopped from outside)') in md

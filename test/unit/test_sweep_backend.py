@@ -363,3 +363,51 @@ def test_sweep_env_options_reach_every_run_and_a_changed_model_is_another_run(tm
     diff = sb._mismatch(run, own, 'Hopper-v5', 'dr', 0, own_argv)
     assert len(diff) == 1 and diff[0].startswith("model is the env's default, requested "
                                                  'hopper2.xml sha256')
+
+
+def test_a_sweep_records_its_wall_time_at_every_progress_summary(tmp_path, monkeypatch):
+    """sweep.json holds the running invocation after each summary (wall time and load so far,
+    ``interrupted`` None), so a sweep killed from outside keeps them; its end replaces that
+    record with the final one."""
+    from ued_ros.analysis.study import read_sweep_invocations
+    from ued_ros.cli import sweep as S
+
+    seen = []
+
+    class Runner:  # the runner boundary: what a backend does with the plans is not tested here
+        def __init__(self, *a):
+            import time
+
+            self.started, self.load_samples = time.time() - 5.0, [[1.0, 1.0, 1.0]]
+            self.on_summary = None
+
+        def execute(self, period):
+            self.load_samples.append([3.0, 2.0, 2.0])
+            self.on_summary()
+            seen.append(read_sweep_invocations(out / 'sweep.json'))
+
+        def describe(self):
+            return {'name': 'local'}
+
+        def summary(self):
+            return 'summary'
+
+    out = tmp_path / 'sw'
+    (out).mkdir()
+    (out / 'sweep.json').write_text(json.dumps({'started': 'EARLIER', 'invocations': [
+        {'started': 'EARLIER', 'wall_s': 100.0, 'interrupted': False}]}))
+    monkeypatch.setattr(sb, 'make_runner', Runner)
+    parser = argparse.ArgumentParser()
+    S.add_parser(parser.add_subparsers())
+    args = parser.parse_args(['sweep', '--scale', 'smoke', '--algos', 'dr', '--envs',
+                              'Hopper-v5', '--out', str(out), '--no-report'])
+    assert S.run(args, out=open(os.devnull, 'w')) == 0
+    (earlier, running), = seen
+    assert earlier['wall_s'] == 100.0
+    assert running['interrupted'] is None and running['wall_s'] >= 5.0
+    assert running['load']['samples'] == 2 and running['load']['max'] == 3.0
+    assert 'last progress summary' in running['note']
+    final = read_sweep_invocations(out / 'sweep.json')
+    assert [i['started'] for i in final] == ['EARLIER', running['started']]
+    assert final[1]['interrupted'] is False and 'note' not in final[1]
+    assert not (out / 'sweep.json.tmp').exists()

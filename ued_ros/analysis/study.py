@@ -584,9 +584,14 @@ def _manifest_markdown(m: Mapping[str, Any]) -> list[str]:
             if not ended:  # every invocation stopped from outside (e.g. at a session's end)
                 total = 'wall time not recorded (no invocation recorded its end)'
             else:
+                partial = sum(1 for i, w in zip(invs, walls)
+                              if not math.isnan(w) and 'interrupted' in i
+                              and i['interrupted'] is None)
                 total = (f'wall time {_f(sum(ended) / 3600, 2)} h' + (
                     '' if len(ended) == len(walls) else
-                    f' over the {len(ended)} that recorded their end'))
+                    f' over the {len(ended)} that recorded a wall time') + (
+                    f' ({partial} of them to their last progress summary: stopped from '
+                    'outside)' if partial else ''))
             lines.append(f'- `{path}`: {len(invs)} invocation(s), {total}')
             for i, wall in zip(invs, walls):
                 lines.append(f'  - started {i.get("started")}: wall {_f(wall, 0)} s'

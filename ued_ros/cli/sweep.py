@@ -18,7 +18,9 @@ run whose run.json disagrees with the requested configuration stops the sweep be
 starts (choose another ``--out``). ``sweep.json`` keeps every invocation (``invocations``: its
 start, wall time, runs trained, and the machine load: ``os.getloadavg()`` at the start, at every
 summary and at the end, with the min / mean / max of the 1-minute value), which ``ued-ros
-report`` sums into the study's wall time.
+report`` sums into the study's wall time. The running invocation is written at every progress
+summary too (``interrupted`` null), so a sweep killed from outside keeps its wall time to its
+last summary.
 
 Scales (see :data:`SCALES`; ``--list-scales`` prints them):
 
@@ -422,9 +424,29 @@ def run(args: argparse.Namespace, out=None) -> int:
               'backend': {'name': backend.backend}, 'storage': backend.storage,
               'argv': sys.argv, 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
               'provenance': provenance.collect(), 'invocations': previous}
-    (out_dir / 'sweep.json').write_text(json.dumps(config, indent=2, default=str))
+    _write_json(out_dir / 'sweep.json', config)
     sweep = sweep_backend.make_runner(backend, plans, scale, out_dir, jobs, args.domain_base,
                                       args.run_timeout, stream)
+
+    def invocation(interrupted: 'bool | None') -> dict[str, Any]:
+        """This invocation as sweep.json records it (``interrupted`` None: still running)."""
+        record = {'started': config['started'], 'wall_s': time.time() - sweep.started,
+                  'argv': sys.argv,
+                  'trained': sum(p.status in ('done', 'failed', 'stopped') for p in plans),
+                  'interrupted': interrupted,
+                  'load': _load_summary(sweep.load_samples, args.summary_period)}
+        if interrupted is None:
+            record['note'] = ('recorded to its last progress summary (it was stopped from '
+                              'outside, e.g. at a session\'s end, or is still running)')
+        return record
+
+    def progress() -> None:
+        # A sweep killed from outside (SIGKILL, a session's end) writes no end: sweep.json
+        # keeps its wall time and load up to its last progress summary.
+        _write_json(out_dir / 'sweep.json',
+                    {**config, 'invocations': previous + [invocation(None)]})
+
+    sweep.on_summary = progress
     # Explicit handlers: a sweep started in the background of a script inherits an ignored
     # SIGINT, and SIGTERM (CI timeouts) should stop the runs cleanly too.
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -441,16 +463,12 @@ def run(args: argparse.Namespace, out=None) -> int:
     failed = [p for p in plans if p.status == 'failed']
     print(sweep.summary(), file=stream)
     sweep.load_samples.append(_loadavg())
-    config['invocations'] = previous + [{
-        'started': config['started'], 'wall_s': wall, 'argv': sys.argv,
-        'trained': sum(p.status in ('done', 'failed', 'stopped') for p in plans),
-        'interrupted': interrupted, 'load': _load_summary(sweep.load_samples,
-                                                          args.summary_period)}]
+    config['invocations'] = previous + [{**invocation(interrupted), 'wall_s': wall}]
     config.update(wall_s=wall, runs=[{'name': p.name, 'status': p.status, 'seconds': p.seconds,
                                       'domain': p.domain, 'returncode': p.returncode,
                                       'note': p.note, 'run_dir': str(p.run_dir),
                                       'argv': p.argv} for p in plans])
-    (out_dir / 'sweep.json').write_text(json.dumps(config, indent=2, default=str))
+    _write_json(out_dir / 'sweep.json', config)
     if interrupted:
         print(f'interrupted after {wall:.0f} s; run the same command again to resume',
               file=stream)
@@ -461,6 +479,13 @@ def run(args: argparse.Namespace, out=None) -> int:
           f'{len(plans)} runs ok' + (f'; failed: {", ".join(p.name for p in failed)} (logs in '
                                      f'{out_dir / "logs"})' if failed else ''), file=stream)
     return 1 if failed else 0
+
+
+def _write_json(path: pathlib.Path, data: dict[str, Any]) -> None:
+    """Write ``path`` whole or not at all (a sweep killed while writing keeps the old file)."""
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    os.replace(tmp, path)
 
 
 def _load_summary(samples: Sequence['list[float] | None'],

@@ -6,7 +6,8 @@ runner's :meth:`execute` trains, evaluates and checks (``ued-ros check``) every 
 and sets its ``status`` ('done', 'failed', 'stopped'), ``seconds``, ``returncode``, ``domain``
 and ``note``; the sweep then writes sweep.json and the report the same way for every backend.
 ``sweep.py`` imports this module, never the other way round. A runner has
-``started``, ``load_samples``, :meth:`summary` (one progress line) and :meth:`describe` (what
+``started``, ``load_samples``, :meth:`summary` (one progress line), ``on_summary`` (called
+after each: the sweep records its progress in sweep.json) and :meth:`describe` (what
 sweep.json records under ``backend``). A Slurm backend would be one more class here.
 
 - ``local`` (default): :class:`LocalRunner`, a pool on this machine, ``--jobs`` runs at a time
@@ -55,7 +56,7 @@ import sys
 import tarfile
 import threading
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from ued_ros.core.procs import stop_groups
 
@@ -317,6 +318,7 @@ class LocalRunner:
         self.procs: dict[str, subprocess.Popen] = {}
         self.started = time.time()
         self.load_samples = [_loadavg()]  # at the start, every summary and the end
+        self.on_summary: Callable[[], None] = lambda: None  # after every summary line
         self.total = sum(p.status == 'todo' for p in plans)
         self.finished = 0
 
@@ -447,6 +449,7 @@ class LocalRunner:
                         last = time.time()
                         self.say(self.summary())
                         self.load_samples.append(_loadavg())
+                        self.on_summary()
             except KeyboardInterrupt:
                 self.stopping.set()
                 self.say('interrupted: stopping the running runs (they restart on resume) ...')
@@ -853,6 +856,7 @@ class RayRunner:
         self.domain_base, self.run_timeout, self.stream = domain_base, run_timeout, stream
         self.started = time.time()
         self.load_samples = [_loadavg()]
+        self.on_summary: Callable[[], None] = lambda: None  # after every summary line
         self.total = sum(p.status == 'todo' for p in plans)
         self.finished = 0
         self.placement: dict[str, dict[str, Any]] = {}
@@ -959,6 +963,7 @@ class RayRunner:
                     last = time.time()
                     self.say(self.summary())
                     self.load_samples.append(_loadavg())
+                    self.on_summary()
         except KeyboardInterrupt:
             self.say(f'interrupted: cancelling {len(pending)} Ray task(s) (a rerun resumes '
                      'them) ...')
