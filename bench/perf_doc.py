@@ -221,6 +221,16 @@ def e2e(res: dict[str, Any]) -> str:
                          f'{_f(by["before"]["mean_steps_per_s"], 1)}, after '
                          f'{_f(by["after"]["mean_steps_per_s"], 1)}); per CPU-second '
                          f'{_f(by.get("after_vs_before_steps_per_cpu_s"))}')
+    loads = [b['load1_during']['mean'] for b in res['batches']
+             if (b.get('load1_during') or {}).get('mean') is not None]
+    cores = m.get('cores') or 1
+    if loads and max(loads) > cores:
+        lines += ['', f'**A shared machine:** the 1-minute load averaged {_f(min(loads), 1)} to '
+                  f'{_f(max(loads), 1)} over the batches on {cores} cores, so every batch '
+                  'waited for other work, and by different amounts (each batch ran at another '
+                  'time). Its wall-clock and steps/s ratios measure that load as much as the '
+                  'code; the per-CPU-second ratios are the ones to read, and the comparison '
+                  'needs a rerun on a quiet machine.']
     return '\n'.join(lines)
 
 
