@@ -208,11 +208,13 @@ def test_launch_file_starts_every_role_of_the_algorithm(monkeypatch, tmp_path, a
 
 def test_launch_file_arguments(monkeypatch, tmp_path):
     run = tmp_path / 'r2'
+    mine = tmp_path / 'mine.yaml'
+    mine.write_text('/**/policy:\n  ros__parameters:\n    sac: {batch_size: 64}\n')
     args, made = _run_launch_file(monkeypatch, algo='paired', env='Ant-v5', record='false',
-                                  params_file='/tmp/mine.yaml', run_id='r2', run_dir=str(run),
+                                  params_file=str(mine), run_id='r2', run_dir=str(run),
                                   respawns='1')
     assert made == launch_nodes('paired', 'Ant-v5', str(REPO / 'params'),
-                                user_files=['/tmp/mine.yaml'], record=False, run_id='r2',
+                                user_files=[str(mine)], record=False, run_id='r2',
                                 run_dir=str(run), respawns=1)
     assert {n['namespace'] for n in made} == {'/ued/r2', '/ued/r2/protagonist',
                                               '/ued/r2/antagonist'}
@@ -476,3 +478,47 @@ def test_train_only_starts_one_side_of_the_graph(monkeypatch, tmp_path):
         assert set(started) == names
         for argv in started.values():
             assert argv[argv.index('-r') + 1].startswith('__ns:=/ued/r9')
+
+
+def test_launch_copies_the_users_model_into_the_run_and_points_every_env_node_at_it(tmp_path):
+    """A params file giving ``env_options: [xml_file=...]``: the launch copies the model
+    (and its include) into ``RUN_DIR/model/`` as ``ued-ros train`` does, and simulator, policy
+    and teacher get the copy; a resumed launch keeps the copy and refuses a model whose content
+    changed; different values for different nodes are refused naming them."""
+    pytest.importorskip('mujoco')
+    from ued_ros.core.errors import ConfigError
+    from ued_test_helpers import FLOOR, HOPPER2, write_hopper2
+
+    xml = write_hopper2(tmp_path)
+    mine = tmp_path / 'mine.yaml'
+    body = (f"    env_options: ['xml_file={xml}']\n")
+    mine.write_text(''.join(f'/**/{n}:\n  ros__parameters:\n{body}'
+                            for n in ('simulator', 'policy', 'teacher')))
+    run = tmp_path / 'run'
+
+    def nodes():
+        return launch_nodes('dr', 'Hopper-v5', PARAMS, user_files=[str(mine)], record=True,
+                            run_id='m1', run_dir=str(run))
+
+    made = nodes()
+    copy = run / 'model' / 'hopper2.xml'
+    assert copy.read_text() == HOPPER2
+    assert (run / 'model' / 'parts' / 'floor.xml').read_text() == FLOOR
+    given = {n['executable']: n['parameters'][-1].get('env_options') for n in made}
+    assert given == {'simulator': [f'xml_file={copy}'], 'policy': [f'xml_file={copy}'],
+                     'teacher': [f'xml_file={copy}'], 'curriculum': None, 'recorder': None}
+    assert nodes() == made  # resumed: the copy is kept
+    xml.write_text(HOPPER2.replace('gear="150"', 'gear="160"'))
+    with pytest.raises(ConfigError, match=r"run directory .*run' holds model hopper2.xml "
+                                          r'sha256 \w{12}.*; the params give hopper2.xml'):
+        nodes()
+    other = tmp_path / 'other.yaml'
+    other.write_text(f"/**/simulator:\n  ros__parameters:\n{body}"
+                     "/**/policy:\n  ros__parameters:\n    env_options: ['frame_skip=2']\n")
+    with pytest.raises(ConfigError, match=r'env_options differ between nodes \(/\*\*/simulator: '
+                                          r"\['xml_file=.*'\]; /\*\*/policy: \['frame_skip=2'\]\)"):
+        launch_nodes('dr', 'Hopper-v5', PARAMS, user_files=[str(other)], run_id='m2',
+                     run_dir=str(tmp_path / 'run2'))
+    # Without a run directory (the graph tests' nodes) nothing is copied or changed.
+    plain = launch_nodes('dr', 'Hopper-v5', PARAMS, user_files=[str(mine)], run_id='m3')
+    assert all('env_options' not in n['parameters'][-1] for n in plain)

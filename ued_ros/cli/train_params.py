@@ -8,13 +8,12 @@ from typing import Any
 
 from ued_ros.cli.run_spec import NODES, RunSpec, node_key, params_dir
 from ued_ros.core.algo_graph import algo_graph
+from ued_ros.core.env_options import ENV_NODES
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.params_files import NodeParams, load_params_file, merge, parse_value
 
 __all__ = ['build_params', 'ENV_NODES', 'run_env_options']
 
-ENV_NODES = ('simulator', 'policy', 'teacher')
-"""Nodes that build the env (or its level schema) and so take ``env_options``."""
 
 def _parse_override(text: str) -> tuple[str, str, Any]:
     if '=' not in text or '.' not in text.split('=', 1)[0]:
@@ -111,22 +110,15 @@ def run_env_options(spec: RunSpec, params: NodeParams, flags: 'tuple | None' = N
     them: every node of a run loads the same model. ``spec.env_options`` becomes the checked
     texts (``xml_file`` absolute).
     """
-    from ued_ros.core.env_options import option_strings, parse_env_options
+    from ued_ros.core.env_options import (node_env_options, one_env_options, option_strings,
+                                          parse_env_options)
 
-    given = {}
-    for key, values in params.items():
-        last = key.rstrip('/').rsplit('/', 1)[-1]
-        if 'env_options' in values and (last in ENV_NODES or last in ('*', '**')):
-            given[key] = parse_env_options(spec.env, [str(v) for v in values['env_options']])
+    given = node_env_options(spec.env, params)
     if flags is None:
         flags = parse_env_options(spec.env, spec.env_options)
     chosen = flags if spec.env_options else next(iter(given.values()), ())
-    differ = [k for k, v in given.items() if v != chosen]
-    if differ:
-        where = '; '.join(f'{k}: {option_strings(v)}' for k, v in given.items())
-        first = f'--env-option {option_strings(flags)}; ' if spec.env_options else ''
-        raise ConfigError(f'env_options differ between nodes ({first}{where}); allowed: one '
-                          f'value for {", ".join(ENV_NODES)} (--env-option sets them all)')
+    one_env_options(given, chosen,
+                    f'--env-option {option_strings(flags)}; ' if spec.env_options else '')
     spec.env_options = option_strings(chosen)
     return chosen
 

@@ -184,6 +184,9 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
         files.append(overlay)
     user = list(user_files)
     scoring = {'score_episodes': graph.score_episodes}
+    # The user's own model (env_options xml_file in their params file) is copied into the run
+    # directory and every env node pointed at the copy, as ued-ros train does.
+    model = {} if run_dir is None else launch_model(env, user, run_dir)
 
     def run_files(kind: str, role: str = '') -> dict[str, Any]:
         """Where ued-ros train puts a node's logs, checkpoints and bag in its run directory."""
@@ -208,18 +211,18 @@ def launch_nodes(algo: str, env: str, params_dir: str | os.PathLike,
             sim = {'package': 'ued_ros', 'executable': 'simulator',
                    'namespace': f'{ns}/{sub}' if sub else ns,
                    'parameters': [*files, *user, {'env': env, **rid, **index, **sim_size,
-                                                  **graph.simulator_params(role)}]}
+                                                  **graph.simulator_params(role), **model}]}
             if k:
                 sim['remappings'] = shared_remaps(ns, k)
             nodes.append(sim)
         nodes.append({'package': 'ued_ros', 'executable': 'policy', 'namespace': ns,
                       'parameters': [*files, scoring, *user,
                                      {'env': env, **rid, **graph.policy_params(role),
-                                      **policy_size, **run_files('policy', role)}]})
+                                      **policy_size, **run_files('policy', role), **model}]})
     ns = graph.namespace()
     nodes.append({'package': 'ued_ros', 'executable': 'teacher', 'namespace': ns,
                   'parameters': [*files, *user, {'env': env, 'algo': algo, **rid,
-                                                 **run_files('teacher')}]})
+                                                 **run_files('teacher'), **model}]})
     nodes.append({'package': 'ued_ros', 'executable': 'curriculum', 'namespace': ns,
                   'parameters': [*files, *user, {'roles': list(graph.roles), **rid,
                                                  **curriculum_size}]})
@@ -266,6 +269,24 @@ LAUNCH_EXITS = {2: 'rejected its input', 3: 'hit a numerical fault (its last goo
 
 LAUNCH_ACTIONS = ('done', 'stop', 'respawn')
 """What :func:`launch_exit` tells ``train.launch.py`` to do about a node's exit."""
+
+
+def launch_model(env: str, user_files: 'list[str] | tuple[str, ...]',
+                 run_dir: 'str | os.PathLike') -> dict[str, Any]:
+    """``{'env_options': [...]}`` for the env nodes of a launch whose params files give the
+    user's own model (``env_options: [xml_file=...]``): the model copied into
+    ``RUN_DIR/model/`` and the options pointing there (a resumed run keeps its copy and
+    refuses a model of other content); ``{}`` without an own model. Different ``env_options``
+    for different nodes are refused naming them, as ``ued-ros train`` does."""
+    from ued_ros.core.env_options import (node_env_options, one_env_options, option_strings,
+                                          run_model_options)
+    from ued_ros.core.params_files import load_params_file, merge
+
+    given = node_env_options(env, merge(*[load_params_file(f) for f in user_files]))
+    options = one_env_options(given, next(iter(given.values()), ()))
+    if 'xml_file' not in dict(options):
+        return {}
+    return {'env_options': option_strings(run_model_options(env, options, run_dir))}
 
 
 def launch_run_dir(run_dir: str, run_id: str, resume: bool = False) -> str:

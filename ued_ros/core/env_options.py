@@ -38,7 +38,8 @@ from ued_ros.core.errors import ConfigError, UnknownNameError
 __all__ = ['EnvOptions', 'MODEL_DIR', 'NOT_OPTIONS', 'OBS_MODE_OPTIONS', 'check_env_id',
            'check_same_model', 'checkpoint_model', 'copy_model', 'describe_model', 'make_env',
            'model_files', 'model_path', 'model_record', 'option_defaults', 'option_strings',
-           'options_kwargs', 'parse_env_options', 'record_of']
+           'options_kwargs', 'parse_env_options', 'record_of', 'ENV_NODES', 'node_env_options',
+           'one_env_options', 'run_model_options']
 
 EnvOptions = tuple
 """A checked set of env options: ``((name, value), ...)`` sorted by name; ``()`` = defaults."""
@@ -54,6 +55,35 @@ options so that one setting says what the policy observes."""
 MODEL_DIR = 'model'
 """Folder of a run directory that holds the copy of the model (:func:`copy_model`)."""
 _ASSET_DIRS = {'mesh': 'meshdir', 'hfield': 'meshdir', 'skin': 'meshdir', 'texture': 'texturedir'}
+
+
+ENV_NODES = ('simulator', 'policy', 'teacher')
+"""Nodes of a training graph that build the env (or its level schema) and so take
+``env_options``."""
+
+
+def node_env_options(env_id: str, params: Mapping[str, Mapping[str, Any]]
+                     ) -> dict[str, EnvOptions]:
+    """The checked ``env_options`` that each key of merged params files (``/**/simulator``,
+    ``/**``, ...) gives a node of :data:`ENV_NODES`."""
+    given = {}
+    for key, values in params.items():
+        last = key.rstrip('/').rsplit('/', 1)[-1]
+        if 'env_options' in values and (last in ENV_NODES or last in ('*', '**')):
+            given[key] = parse_env_options(env_id, [str(v) for v in values['env_options']])
+    return given
+
+
+def one_env_options(given: Mapping[str, EnvOptions], chosen: EnvOptions,
+                    first: str = '') -> EnvOptions:
+    """``chosen``, when every value of ``given`` (:func:`node_env_options`) is the same;
+    otherwise a :class:`ConfigError` naming each node's value (``first``: a text to put before
+    them, e.g. the flag that chose)."""
+    if any(v != chosen for v in given.values()):
+        where = '; '.join(f'{k}: {option_strings(v)}' for k, v in given.items())
+        raise ConfigError(f'env_options differ between nodes ({first}{where}); allowed: one '
+                          f'value for {", ".join(ENV_NODES)} (--env-option sets them all)')
+    return chosen
 
 
 def check_env_id(env_id: str) -> None:
@@ -443,3 +473,23 @@ def checkpoint_model(state: Mapping[str, Any], path: str, env_id: str,
     now = model_record(env_id, options)
     check_same_model(recorded, now, f'checkpoint {path!r} trained on', 'its model file now holds')
     return options, now
+
+
+def run_model_options(env_id: str, options: EnvOptions,
+                      run_dir: 'str | os.PathLike[str]') -> EnvOptions:
+    """``options`` with the user's model (``xml_file``) copied into ``RUN_DIR/model/`` and
+    pointing there, as ``ued-ros train`` runs (:func:`copy_model`); a run directory that
+    already holds the copy (a resumed run) keeps it, and a model whose content differs from
+    the copy is refused naming both. Options without ``xml_file`` are returned unchanged."""
+    if 'xml_file' not in dict(options):
+        return options
+    dest = pathlib.Path(run_dir).resolve() / MODEL_DIR
+    files = model_files(model_path(env_id, options))
+    kept = dest / files[0].relative_to(_common_root(files))
+    if kept.is_file():
+        here = tuple(sorted({**dict(options), 'xml_file': str(kept)}.items()))
+        check_same_model(model_record(env_id, here), model_record(env_id, options),
+                         f'run directory {str(run_dir)!r} holds', 'the params give')
+        return here
+    return copy_model(env_id, options, dest)
+
