@@ -411,3 +411,25 @@ def test_a_sweep_records_its_wall_time_at_every_progress_summary(tmp_path, monke
     assert [i['started'] for i in final] == ['EARLIER', running['started']]
     assert final[1]['interrupted'] is False and 'note' not in final[1]
     assert not (out / 'sweep.json.tmp').exists()
+
+
+def test_an_own_model_with_ray_storage_none_is_refused_before_any_run(tmp_path, monkeypatch):
+    """The model file is not sent to Ray nodes with --storage none: one error naming the
+    option and what is allowed, before a cluster is contacted or anything is written."""
+    pytest.importorskip('ray')
+    pytest.importorskip('mujoco')
+    from ued_ros.cli import sweep as S
+    from ued_test_helpers import write_hopper2
+
+    xml = write_hopper2(tmp_path)
+    parser = argparse.ArgumentParser()
+    S.add_parser(parser.add_subparsers())
+    out = tmp_path / 'sw'
+    args = parser.parse_args(['sweep', '--scale', 'smoke', '--algos', 'dr', '--envs',
+                              'Hopper-v5', '--out', str(out), '--backend', 'ray', '--storage',
+                              'none', '--env-option', f'xml_file={xml}'])
+    monkeypatch.setattr(sb, 'make_runner', lambda *a: pytest.fail('a runner was made'))
+    with pytest.raises(ConfigError, match=f"--env-option 'xml_file={xml}' with --storage none"
+                                          '.*allowed: --storage shared'):
+        S.run(args, out=open(os.devnull, 'w'))
+    assert not out.exists()
