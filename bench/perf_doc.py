@@ -221,6 +221,13 @@ def e2e(res: dict[str, Any]) -> str:
                          f'{_f(by["before"]["mean_steps_per_s"], 1)}, after '
                          f'{_f(by["after"]["mean_steps_per_s"], 1)}); per CPU-second '
                          f'{_f(by.get("after_vs_before_steps_per_cpu_s"))}')
+    walls = [r['wall_s'] for b in res['batches'] for r in b['runs'] if r.get('wall_s')]
+    if walls and res['steps'] < 50_000:
+        lines += ['', f'**A short run:** {res["steps"]} steps (the issue\'s figure is at 50,000), '
+                  'so start-up and evaluations are a larger share of each run, and the driver '
+                  f'reads each wall time to within 5 s (of {_f(min(walls), 0)}-'
+                  f'{_f(max(walls), 0)} s), so ratios of two runs within about {_f(1000 / min(walls), 0)} % of '
+                  '1 are not a difference.']
     loads = [b['load1_during']['mean'] for b in res['batches']
              if (b.get('load1_during') or {}).get('mean') is not None]
     cores = m.get('cores') or 1
