@@ -226,8 +226,8 @@ def e2e(res: dict[str, Any]) -> str:
         lines += ['', f'**A short run:** {res["steps"]} steps (the issue\'s figure is at 50,000), '
                   'so start-up and evaluations are a larger share of each run, and the driver '
                   f'reads each wall time to within 5 s (of {_f(min(walls), 0)}-'
-                  f'{_f(max(walls), 0)} s), so ratios of two runs within about {_f(1000 / min(walls), 0)} % of '
-                  '1 are not a difference.']
+                  f'{_f(max(walls), 0)} s), so ratios of two runs within about '
+                  f'{_f(1000 / min(walls), 0)} % of 1 are not a difference.']
     loads = [b['load1_during']['mean'] for b in res['batches']
              if (b.get('load1_during') or {}).get('mean') is not None]
     cores = m.get('cores') or 1

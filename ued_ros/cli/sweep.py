@@ -390,9 +390,10 @@ def run(args: argparse.Namespace, out=None) -> int:
         level_space(env, env_options=parse_env_options(env, list(scale.env_options)))
     model = [o for o in scale.env_options if o.startswith('xml_file=')]
     if model and backend.storage == 'none':
-        raise ConfigError(f'--env-option {model[0]!r} with --storage none: the model file is not sent to the Ray nodes; '
-                          'allowed: --storage shared with the model in a folder every node sees '
-                          '(at the same path), or the local backend')
+        raise ConfigError(f'--env-option {model[0]!r} with --storage none: the model file '
+                          'is not sent to the Ray nodes; allowed: --storage shared with the '
+                          'model in a folder every node sees (at the same path), or the local '
+                          'backend')
     if args.jobs < 0:
         raise ConfigError(f'--jobs {args.jobs}; allowed: >= 1 (0: automatic)')
     wanted = args.jobs or default_jobs(scale.composed)
