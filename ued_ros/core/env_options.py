@@ -392,21 +392,29 @@ def describe_model(record: Mapping[str, Any]) -> str:
     return text
 
 
+def _model_copy(env_id: str, options: EnvOptions, dest: 'str | os.PathLike[str]'
+                ) -> 'tuple[list[pathlib.Path], pathlib.Path, EnvOptions]':
+    """The model's files, their common root, and ``options`` pointing at their copy under
+    ``dest`` (the layout kept); nothing is copied."""
+    files = model_files(model_path(env_id, options))
+    root = _common_root(files)
+    copied = pathlib.Path(dest).resolve() / files[0].relative_to(root)
+    return files, root, tuple(sorted({**dict(options), 'xml_file': str(copied)}.items()))
+
+
 def copy_model(env_id: str, options: EnvOptions, dest: 'str | os.PathLike[str]') -> EnvOptions:
     """Copy the model's files into ``dest`` (their layout kept) and return ``options`` with
     ``xml_file`` pointing at the copy. Options without ``xml_file`` (Gymnasium's own model)
     are returned unchanged and nothing is copied."""
     if 'xml_file' not in dict(options):
         return options
-    files = model_files(model_path(env_id, options))
-    root = _common_root(files)
+    files, root, copied = _model_copy(env_id, options, dest)
     dest = pathlib.Path(dest).resolve()
     for f in files:
         target = dest / f.relative_to(root)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(f, target)
-    copied = dest / files[0].relative_to(root)
-    return tuple(sorted({**dict(options), 'xml_file': str(copied)}.items()))
+    return copied
 
 
 def record_of(state: Mapping[str, Any], env_id: str) -> 'tuple[EnvOptions, dict[str, Any] | None]':
@@ -484,10 +492,8 @@ def run_model_options(env_id: str, options: EnvOptions,
     if 'xml_file' not in dict(options):
         return options
     dest = pathlib.Path(run_dir).resolve() / MODEL_DIR
-    files = model_files(model_path(env_id, options))
-    kept = dest / files[0].relative_to(_common_root(files))
-    if kept.is_file():
-        here = tuple(sorted({**dict(options), 'xml_file': str(kept)}.items()))
+    here = _model_copy(env_id, options, dest)[2]
+    if pathlib.Path(dict(here)['xml_file']).is_file():
         check_same_model(model_record(env_id, here), model_record(env_id, options),
                          f'run directory {str(run_dir)!r} holds', 'the params give')
         return here
