@@ -4,7 +4,8 @@
 
 Defaults: the newest ``results/bench/<host>.json`` perf result that has a ``breakdown``
 section, the newest ``results/bench/study_e2e_*.json`` and, when given, a ``--before`` perf or
-breakdown result of the starting code (its breakdown is printed beside the new one).
+breakdown result of the starting code (its breakdown is printed beside the new one; default: the
+newest ``results/bench/parts_before_*.json``). "Newest" is the run's own ``started`` time.
 """
 
 from __future__ import annotations
@@ -88,15 +89,18 @@ WHAT = """## What changed for speed (issue 18)
 
 
 def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
-    paths = sorted(BENCH.glob(pattern), key=lambda p: p.stat().st_mtime, reverse=True)
-    for p in paths:
+    """The result file matching ``pattern`` whose run started last (its own ``started`` field,
+    not the file's mtime, so that a fresh clone renders the same page)."""
+    found = []
+    for p in BENCH.glob(pattern):
         other = [x for x in ('learning_', 'simulators_', 'study_e2e_', 'update_threads_',
                              'parts_') if p.name.startswith(x) and not pattern.startswith(x)]
         if other:
             continue
-        if not need or need in json.loads(p.read_text()):
-            return p
-    return None
+        res = json.loads(p.read_text())
+        if not need or need in res:
+            found.append((str(res.get('started') or ''), p.name, p))
+    return max(found)[2] if found else None
 
 
 def _f(x: Any, nd: int = 2) -> str:
@@ -297,6 +301,13 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
                 BD.parts_table(parts_of(res), before), '']
     if e2e_res:
         out += [f'## End to end ([{rel(e2e_path)}](../{rel(e2e_path)}))', '', e2e(e2e_res), '']
+        earlier = sorted(((json.loads(q.read_text()), q) for q in BENCH.glob('study_e2e_*.json')
+                          if q.resolve() != e2e_path.resolve()),
+                         key=lambda t: str(t[0].get('started') or ''))
+        if earlier:
+            out += ['Other end-to-end results: ' + '; '.join(
+                f'[{rel(q)}](../{rel(q)}) ({r["steps"]} steps, {r.get("plan", "")} plan, '
+                f'started {r["started"]})' for r, q in earlier) + '.', '']
     if threads_path:
         out += [f'## Two update threads on two cores ([{rel(threads_path)}]'
                 f'(../{rel(threads_path)}))', '',
@@ -317,7 +328,7 @@ def main(argv: 'list[str] | None' = None) -> int:
     if path is None:
         raise SystemExit('no perf result with a breakdown section under results/bench/')
     e2e_path = pathlib.Path(a.e2e) if a.e2e else _newest('study_e2e_*.json')
-    before_path = pathlib.Path(a.before) if a.before else None
+    before_path = pathlib.Path(a.before) if a.before else _newest('parts_before_*.json')
     res = json.loads(path.read_text())
     page = render(res, path, json.loads(e2e_path.read_text()) if e2e_path else None, e2e_path,
                   json.loads(before_path.read_text()) if before_path else None, before_path,

@@ -5,6 +5,7 @@ index generated from the files under results/."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import pathlib
 import re
 
@@ -72,3 +73,16 @@ def test_results_index_is_generated_from_the_results_files():
     assert f'dr {mean:.1f}' in page
     with pytest.raises(ValueError, match='markers'):
         gen.render('no markers here')
+
+
+def test_performance_page_is_generated_from_the_bench_files(tmp_path):
+    spec = importlib.util.spec_from_file_location('perf_doc', REPO / 'bench' / 'perf_doc.py')
+    doc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(doc)
+    out = tmp_path / 'PERFORMANCE.md'
+    assert doc.main(['--out', str(out)]) == 0
+    assert out.read_text() == _read('docs/PERFORMANCE.md'), \
+        'docs/PERFORMANCE.md is stale: .venv/bin/python bench/perf_doc.py'
+    # The target rows are the bench JSON's figures (the example: update / roofline).
+    res = json.loads(doc._newest('*.json', 'breakdown').read_text())
+    assert f'| {res["targets"]["update_vs_roofline"]["value"]:.2f} |' in out.read_text()
