@@ -218,6 +218,11 @@ def e2e(res: dict[str, Any]) -> str:
                          f'{_f(per_cpu, 1)} | '
                          f'{_f(load, 1) if load is not None else b["load_before"]} |')
     lines.append('')
+    moved = sorted({f'{r["label"]} `{r["commit"]}`' for b in res['batches'] for r in b['runs']
+                    if r.get('commit') and r['commit'] != res[f'{r["label"]}_commit']})
+    if moved:
+        lines += [f'Runs whose tree had moved on since the start: {", ".join(moved)} '
+                  '(the code each run started with).', '']
     for kind, by in res['summary'].items():
         if 'after_vs_before_steps_per_s' in by:
             lines.append(f'- {kind.replace("_", " ")}: after / before mean steps/s '

@@ -97,25 +97,27 @@ def run_batch(jobs: list[tuple[str, pathlib.Path, int]], steps: int, domain: int
         env.update(python_and_env(tree)[1])
         cmd = argv(tree, steps, seed, work / 'run', nice)
         log = open(work / 'train.log', 'w')
+        commit = H.code_commit(tree)  # the tree's code as this run starts (it may have moved)
         procs.append((label, seed, cmd, subprocess.Popen(cmd, cwd=tree, env=env, stdout=log,
                                                          stderr=subprocess.STDOUT),
-                      time.monotonic(), log, work))
+                      time.monotonic(), log, work, commit))
     loads, walls = [], {}
     while len(walls) < len(procs):
         loads.append(os.getloadavg()[0])
-        for i, (_, _, _, proc, t0, _, _) in enumerate(procs):
+        for i, (_, _, _, proc, t0, _, _, _) in enumerate(procs):
             if i not in walls and proc.poll() is not None:
                 walls[i] = time.monotonic() - t0
         time.sleep(5.0)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     rows = []
-    for i, (label, seed, cmd, proc, _, log, work) in enumerate(procs):
+    for i, (label, seed, cmd, proc, _, log, work, commit) in enumerate(procs):
         log.close()
         if proc.returncode != 0:
             raise RuntimeError(f'{label} seed {seed} exited {proc.returncode}:\n'
                                + (work / 'train.log').read_text()[-3000:])
         rows.append({'label': label, 'seed': seed, 'steps': steps, 'wall_s': walls[i],
-                     'steps_per_s': steps / walls[i], 'command': shlex.join(cmd)})
+                     'steps_per_s': steps / walls[i], 'command': shlex.join(cmd),
+                     'commit': commit})
     cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     return {'runs': rows, 'batch_cpu_s': cpu, 'load1_during': {
         'mean': statistics.fmean(loads), 'min': min(loads), 'max': max(loads),
