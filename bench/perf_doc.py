@@ -218,6 +218,8 @@ def e2e(res: dict[str, Any]) -> str:
                          f'{_f(per_cpu, 1)} | '
                          f'{_f(load, 1) if load is not None else b["load_before"]} |')
     lines.append('')
+    if res.get('code_note'):
+        lines += [f'Note recorded with the result: {res["code_note"]}.', '']
     moved = sorted({f'{r["label"]} `{r["commit"]}`' for b in res['batches'] for r in b['runs']
                     if r.get('commit') and r['commit'] != res[f'{r["label"]}_commit']})
     if moved:
@@ -237,17 +239,54 @@ def e2e(res: dict[str, Any]) -> str:
                   f'reads each wall time to within 5 s (of {_f(min(walls), 0)}-'
                   f'{_f(max(walls), 0)} s), so ratios of two runs within about '
                   f'{_f(1000 / min(walls), 0)} % of 1 are not a difference.']
-    loads = [b['load1_during']['mean'] for b in res['batches']
-             if (b.get('load1_during') or {}).get('mean') is not None]
-    cores = m.get('cores') or 1
-    if loads and max(loads) > cores:
+    # A run keeps about one process runnable, so a batch's own load is its number of runs;
+    # only load above that is other work on the machine.
+    extra = [(b['load1_during']['mean'] - len(b['runs']), b['load1_during']['mean'])
+             for b in res['batches'] if (b.get('load1_during') or {}).get('mean') is not None]
+    if extra and max(x for x, _ in extra) > 0.5:
+        loads = [m for _, m in extra]
         lines += ['', f'**A shared machine:** the 1-minute load averaged {_f(min(loads), 1)} to '
-                  f'{_f(max(loads), 1)} over the batches on {cores} cores, so every batch '
-                  'waited for other work, and by different amounts (each batch ran at another '
-                  'time). Its wall-clock and steps/s ratios measure that load as much as the '
-                  'code; the per-CPU-second ratios are the ones to read, and the comparison '
-                  'needs a rerun on a quiet machine.']
+                  f'{_f(max(loads), 1)} over the batches, up to {_f(max(x for x, _ in extra), 1)} '
+                  'above what the batch\'s own runs make, so batches waited for other work, and '
+                  'by different amounts (each batch ran at another time). Its wall-clock and '
+                  'steps/s ratios measure that load as much as the code; the per-CPU-second '
+                  'ratios are the ones to read, and the comparison needs a rerun on a quiet '
+                  'machine.']
     return '\n'.join(lines)
+
+
+def parts_runs() -> str:
+    """One line per ``parts_*.json`` result (by start time): its code, load and totals, so
+    that the spread between runs of the same code is on the page beside the table."""
+    runs = [(json.loads(q.read_text()), q) for q in BENCH.glob("parts_*.json")]
+    rows = ['Every parts result under results/bench/ (ms CPU: the update, instrumented loop; '
+            'the node code of one round at 1 and 16 slots, uninstrumented):', '',
+            '| file | code | started | load before / after | env | update | round x1 | '
+            'round x16 |', '|---|---|---|---|---|---|---|---|']
+    for r, q in sorted(runs, key=lambda t: str(t[0].get('started'))):
+        for env, e in r['envs'].items():
+            rnd = {n: (e['step'].get(n) or {}).get('uninstrumented_cpu_ms') for n in ('1', '16')}
+            rows.append(f'| {q.name} | `{str(r.get("commit", "?"))[:7]}` | {r["started"]} | '
+                        f'{(r.get("load_before") or ["?"])[0]} / '
+                        f'{(r.get("load_after") or ["?"])[0]} | {env} | '
+                        f'{_f(e["update"].get("total_cpu_ms"), 2)} | {_f(rnd["1"], 3)} | '
+                        f'{_f(rnd["16"], 3)} |')
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for r, _ in runs:
+        for env, e in r['envs'].items():
+            vals = {'update': e['update'].get('total_cpu_ms'),
+                    **{f'round x{n}': (e['step'].get(n) or {}).get('uninstrumented_cpu_ms')
+                       for n in ('1', '16')}}
+            for k, v in vals.items():
+                if v:
+                    groups.setdefault((str(r.get('commit')), env, k), []).append(v)
+    spread = [(max(v) / min(v) - 1, g) for g, v in groups.items() if len(v) > 1]
+    if spread:
+        worst, (commit, env, k) = max(spread)
+        rows += ['', f'Runs of the same code differ by up to {worst * 100:.0f} % here ({env}, '
+                 f'{k}, code `{commit[:7]}`): a difference between before and after smaller '
+                 'than that is not one.']
+    return '\n'.join(rows)
 
 
 def parts_of(res: dict[str, Any]) -> dict[str, Any]:
@@ -265,8 +304,11 @@ def parts_of(res: dict[str, Any]) -> dict[str, Any]:
 def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            e2e_path: 'pathlib.Path | None', before: 'dict | None',
            before_path: 'pathlib.Path | None',
-           threads_path: 'pathlib.Path | None' = None) -> str:
-    """The page."""
+           threads_path: 'pathlib.Path | None' = None,
+           after_path: 'pathlib.Path | None' = None) -> str:
+    """The page. ``after_path``: a ``--parts-only`` result of the new code to set beside
+    ``before`` (measured with it, side by side); without it the after column is ``res``'s
+    breakdown section."""
     m = res['machine']
 
     def rel(p: pathlib.Path) -> pathlib.Path:
@@ -281,9 +323,12 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            f'{res.get("load_end")} ('
            + ('the machine was shared with other work' if shared else
               'load below the core count: a quiet machine') + '), '
-           + (f'code `{commit}`, ' if commit else '') + f'command `{res["command"]}`.', '',
+           + (f'code `{commit}`, ' if commit else '') + f'command `{res["command"]}`.'
+           + (f' Note recorded with the result: {res["code_note"]}.' if res.get('code_note')
+              else ''), '',
            targets(res), '', '### All rows of that run', '',
-           perf.table(res), '', '### The update and its roofline', '', roofline(res), '']
+           perf.table({k: v for k, v in res.items() if k != 'breakdown'}), '',
+           '### The update and its roofline', '', roofline(res), '']
     if res.get('breakdown'):
         out += ['## Where a training step goes (after)', '',
                 'Milliseconds per lockstep round (all slots; the update rows are per round: '
@@ -294,16 +339,21 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
         out += [f'## Where a training step went (before: [{rel(before_path)}]'
                 f'(../{rel(before_path)}), started {before["started"]}, load '
                 f'{before.get("load_start")})', '', BD.table(before['breakdown']), '']
-    elif before and before.get('envs') and res.get('breakdown'):
-        out += [f'## The parts before and after (before: [{rel(before_path)}]'
-                f'(../{rel(before_path)}), the code at `{before.get("commit", "?")}` measured by '
-                f'`bench/breakdown.py --parts-only`, started {before["started"]}, load '
-                f'{before.get("load_before")} to {before.get("load_after")}; after: the '
-                'breakdown section above)', '',
+    elif before and before.get('envs') and (res.get('breakdown') or after_path):
+        def which(r: dict[str, Any], path: pathlib.Path) -> str:
+            return (f'[{rel(path)}](../{rel(path)}), the code at `{r.get("commit", "?")}`, '
+                    f'started {r["started"]}, load {r.get("load_before")} to '
+                    f'{r.get("load_after")}')
+
+        after = json.loads(after_path.read_text()) if after_path else parts_of(res)
+        out += [f'## The parts before and after (`bench/breakdown.py --parts-only`; before: '
+                + which(before, before_path) + '; after: '
+                + (which(after, after_path) if after_path else 'the breakdown section above')
+                + ')', '',
                 'CPU milliseconds of the same instrumented calls (in-process: no graph, so '
-                'less of the shared machine\'s load is in them than in a graph run; still, '
+                'less of the machine\'s other load is in them than in a graph run; still, '
                 'compare differences of a few percent with care).',
-                BD.parts_table(parts_of(res), before), '']
+                BD.parts_table(after, before), '', parts_runs(), '']
     if e2e_res:
         out += [f'## End to end ([{rel(e2e_path)}](../{rel(e2e_path)}))', '', e2e(e2e_res), '']
         earlier = sorted(((json.loads(q.read_text()), q) for q in BENCH.glob('study_e2e_*.json')
@@ -326,6 +376,7 @@ def main(argv: 'list[str] | None' = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--perf', default='')
     p.add_argument('--before', default='')
+    p.add_argument('--after', default='', help='--parts-only result of the new code')
     p.add_argument('--e2e', default='')
     p.add_argument('--out', default=str(H.REPO / 'docs' / 'PERFORMANCE.md'))
     a = p.parse_args(argv)
@@ -337,7 +388,8 @@ def main(argv: 'list[str] | None' = None) -> int:
     res = json.loads(path.read_text())
     page = render(res, path, json.loads(e2e_path.read_text()) if e2e_path else None, e2e_path,
                   json.loads(before_path.read_text()) if before_path else None, before_path,
-                  _newest('update_threads_*.json'))
+                  _newest('update_threads_*.json'),
+                  pathlib.Path(a.after) if a.after else _newest('parts_after_*.json'))
     pathlib.Path(a.out).write_text(page)
     print(f'wrote {a.out}')
     return 0
