@@ -256,8 +256,9 @@ def e2e(res: dict[str, Any]) -> str:
 
 
 def parts_runs() -> str:
-    """One line per ``parts_*.json`` result (by start time): its code, load and totals, so
-    that the spread between runs of the same code is on the page beside the table."""
+    """A row per ``parts_*.json`` result and env (by start time): its code, load and totals,
+    and the largest spread between runs of the same recorded commit, so that the noise is on
+    the page beside the table."""
     runs = [(json.loads(q.read_text()), q) for q in BENCH.glob("parts_*.json")]
     rows = ['Every parts result under results/bench/ (ms CPU: the update, instrumented loop; '
             'the node code of one round at 1 and 16 slots, uninstrumented):', '',
