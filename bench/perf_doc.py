@@ -259,25 +259,22 @@ def parts_runs() -> str:
     """A row per ``parts_*.json`` result and env (by start time): its code, load and totals,
     and the largest spread between runs of the same recorded commit, so that the noise is on
     the page beside the table."""
-    runs = [(json.loads(q.read_text()), q) for q in BENCH.glob("parts_*.json")]
+    runs = [(json.loads(q.read_text()), q) for q in BENCH.glob('parts_*.json')]
     rows = ['Every parts result under results/bench/ (ms CPU: the update, instrumented loop; '
             'the node code of one round at 1 and 16 slots, uninstrumented):', '',
             '| file | code | started | load before / after | env | update | round x1 | '
             'round x16 |', '|---|---|---|---|---|---|---|---|']
-    for r, q in sorted(runs, key=lambda t: str(t[0].get('started'))):
-        for env, e in r['envs'].items():
-            rnd = {n: (e['step'].get(n) or {}).get('uninstrumented_cpu_ms') for n in ('1', '16')}
-            rows.append(f'| {q.name} | `{str(r.get("commit", "?"))[:7]}` | {r["started"]} | '
-                        f'{(r.get("load_before") or ["?"])[0]} / '
-                        f'{(r.get("load_after") or ["?"])[0]} | {env} | '
-                        f'{_f(e["update"].get("total_cpu_ms"), 2)} | {_f(rnd["1"], 3)} | '
-                        f'{_f(rnd["16"], 3)} |')
     groups: dict[tuple[str, str, str], list[float]] = {}
-    for r, _ in runs:
+    for r, q in sorted(runs, key=lambda t: str(t[0].get('started'))):
         for env, e in r['envs'].items():
             vals = {'update': e['update'].get('total_cpu_ms'),
                     **{f'round x{n}': (e['step'].get(n) or {}).get('uninstrumented_cpu_ms')
                        for n in ('1', '16')}}
+            rows.append(f'| {q.name} | `{str(r.get("commit", "?"))[:7]}` | {r["started"]} | '
+                        f'{(r.get("load_before") or ["?"])[0]} / '
+                        f'{(r.get("load_after") or ["?"])[0]} | {env} | '
+                        f'{_f(vals["update"], 2)} | {_f(vals["round x1"], 3)} | '
+                        f'{_f(vals["round x16"], 3)} |')
             for k, v in vals.items():
                 if v:
                     groups.setdefault((str(r.get('commit')), env, k), []).append(v)
