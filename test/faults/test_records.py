@@ -91,19 +91,29 @@ def _report_keys(run, what: str) -> dict:
     return counts
 
 
-def _set_manual_level(run, simulator_ns='protagonist', timeout=30.0):
-    """``env_0.gravity`` set on the simulator from outside, as ``ros2 param set`` does."""
+def _set_manual_level(run, simulator_ns='protagonist', timeout=60.0, when=None):
+    """``env_0.gravity`` set on the simulator from outside, as ``ros2 param set`` does.
+
+    The client discovers the simulator's parameter services first and only then waits for
+    ``when()`` (if given) to send the set: discovery of a new participant takes seconds on a
+    loaded machine (3.8 s seen with 4 busy processes on 2 cores, while a smoke InvertedPendulum
+    run trains about 150 steps/s), the set itself a round trip. Returns ``_max_step(run)`` just
+    after the simulator accepted the set.
+    """
     import rclpy
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
     from ued_test_helpers import run_ns
 
+    wait_for(lambda: (run / 'run.json').exists(), timeout, what=f'{run}/run.json')
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
         node = rclpy.create_node('outsider', context=context)
         client = AsyncParameterClient(node, f'{run_ns(run)}/{simulator_ns}/simulator')
-        assert client.wait_for_services(timeout_sec=timeout)
+        assert client.wait_for_services(timeout_sec=timeout), 'no simulator parameter services'
+        if when is not None:
+            wait_for(when, 300, what='the moment to set the level')
         fut = client.set_parameters([Parameter('env_0.gravity', value=MANUAL_GRAVITY)])
         deadline = time.monotonic() + timeout
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
@@ -117,6 +127,7 @@ def _set_manual_level(run, simulator_ns='protagonist', timeout=30.0):
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+    return _max_step(run)
 
 
 def _kill_and_wait(train, run, key):
@@ -226,17 +237,21 @@ def test_faulted_run_of_two_simulators_checks_clean(ros_env, tmp_path, procs, fa
 
 def test_manual_level_three_records_and_bag_agree(ros_env, tmp_path, procs):
     run = tmp_path / 'manual'
-    args = ['--env', 'InvertedPendulum-v5', '--algo', 'plr', '--steps', '900', '--scale',
+    args = ['--env', 'InvertedPendulum-v5', '--algo', 'plr', '--steps', '1500', '--scale',
             'smoke', '--run-dir', str(run), '--set', 'recorder.flush_every_s=0.5']
     train = procs.spawn(train_argv(*args), ros_env, 'train')
-    wait_for(lambda: train.poll() is None and _max_step(run) >= 200, 300,
-             what=lambda: f'step 200 (at {_max_step(run)}; {train.poll()})')
-    _set_manual_level(run)
+    # The client is connected before the run reaches step 200, so the set lands within a round
+    # trip of it; the 1,300 steps after it leave room for the slot's episode in progress and the
+    # manual one (each at most max_episode_steps = 200) even on a loaded machine. A client that
+    # began discovery at step 200 had its set accepted at step 841 of 900 here under load (4
+    # busy processes), and after the last episode in CI: no manual episode ran.
+    at = _set_manual_level(run, when=lambda: train.poll() is None and _max_step(run) >= 200)
     assert train.wait(400) == 0, train.log.read_text()[-3000:]
 
     eps = read_csv(run / 'logs/protagonist/episodes.csv')
     manual = [r for r in eps if r['origin'] == 'manual']
-    assert len(manual) == 1, [(r['episode_index'], r['origin']) for r in eps]
+    assert len(manual) == 1, (f'set accepted by step {at}', [
+        (r['episode_index'], r['step'], r['origin']) for r in eps])
     [m] = manual
     key = (m['slot'], m['generation'], m['episode_index'])
     mid = m['level_id']
