@@ -244,7 +244,7 @@ def e2e(res: dict[str, Any]) -> str:
     extra = [(b['load1_during']['mean'] - len(b['runs']), b['load1_during']['mean'])
              for b in res['batches'] if (b.get('load1_during') or {}).get('mean') is not None]
     if extra and max(x for x, _ in extra) > 0.5:
-        loads = [m for _, m in extra]
+        loads = [mean for _, mean in extra]
         lines += ['', f'**A shared machine:** the 1-minute load averaged {_f(min(loads), 1)} to '
                   f'{_f(max(loads), 1)} over the batches, up to {_f(max(x for x, _ in extra), 1)} '
                   'above what the batch\'s own runs make, so batches waited for other work, and '
