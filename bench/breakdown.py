@@ -106,28 +106,37 @@ def instrument_update(agent: Any, timer: Timer) -> None:
             if opt is not None:
                 timer.patch(opt, 'step', f'{name} Adam step')
         return
+    if agent.config.critic_threads != 1:
+        # The timer's call stack is one thread's: the twins' jobs must run on the caller.
+        raise ValueError(f'instrument_update: critic_threads = {agent.config.critic_threads}; '
+                         'allowed: 1 (the breakdown times one thread)')
     agent.update(1)  # builds the fused buffers, which are instrumented below
     f = agent._fused
-    phase = {'now': ''}
+    phase = {'now': '', 'samples': 0}
 
     def in_phase(name: str, fn: Callable) -> Callable:
         def run(*args, **kwargs):
-            phase['now'] = name
+            phase.update(now=name, samples=0)
             return fn(*args, **kwargs)
 
         return run
 
+    def policy_label(*args: Any) -> str:
+        # critic_loss samples twice: the target's s' first, then the actor loss's s.
+        phase['samples'] += 1
+        return ('actor forward (target, s\')' if phase['samples'] == 1
+                else 'actor forward (s)')
+
     for name in ('critic_loss', 'critic_step', 'actor_loss', 'actor_step'):
         setattr(f, name, in_phase(name, getattr(f, name)))
-    timer.patch(f, '_policy', lambda *a: 'actor forward (target, s\')'
-                if phase['now'] == 'critic_loss' else 'actor forward (s)')
+    timer.patch(f, '_policy', policy_label)
     for c in f.critics:
         c.forward = timer.wrap(c.forward, lambda x, weights=None: (
             'target critics forward' if weights is not None else
             'critics forward (critic loss)' if phase['now'] == 'critic_loss' else
             'critics forward (actor loss)'))
-        c.backward = timer.wrap(c.backward, lambda *a, **k: (
-            'critics backward (weights)' if phase['now'] == 'critic_step' else
+        c.backward = timer.wrap(c.backward, lambda *a, weight_grads, **k: (
+            'critics backward (weights)' if weight_grads else
             'critics backward (action input, actor loss)'))
     timer.patch(f.trunk, 'backward', 'actor backward (trunk)')
     timer.patch(f, 'critic_adam', 'critic Adam step')

@@ -117,6 +117,7 @@ def _max_load(res: dict[str, Any]) -> float:
 def update_threads(res: dict[str, Any]) -> str:
     """bench/update_threads.py: ms per update at 1 and 2 threads, alone and beside a waker."""
     m, conds = res['machine'], res['conditions']
+    twins = any(k.startswith('twins=2 ') for k in conds)  # results since sac.critic_threads
     lines = [f'`bench/update_threads.py` on {m["cpu"]} ({m["cores"]} cores), code '
              f'`{res.get("code_commit", "?")}`, started {res["started"]}, load '
              f'{res.get("load_start")} to {res.get("load_end")}: blocks of {res["block"]} fused '
@@ -124,13 +125,21 @@ def update_threads(res: dict[str, Any]) -> str:
              'rotated rounds, beside a second process that wakes periodically and computes '
              '(the pattern of the graph\'s other processes: the simulator, executors, DDS).', '',
              '| condition | 1 thread: ms per update (wall) | 2 threads: ms per update (wall) | '
-             '2 threads / 1 thread (wall) | CPU-ms per update, 1 / 2 threads |',
-             '|---|---|---|---|---|']
+             '2 threads / 1 thread (wall) | CPU-ms per update, 1 / 2 threads |'
+             + (' twin critics on 2 threads: ms (wall) | twins / 1 thread (wall) | twins: '
+                'CPU-ms |' if twins else ''),
+             '|---|---|---|---|---|' + ('---|---|---|' if twins else '')]
     for where in dict.fromkeys(k.split(' ', 1)[1] for k in conds):
         one, two = conds[f'threads=1 {where}'], conds[f'threads=2 {where}']
-        lines.append(f'| {where} | {_f(one["wall_ms_median"])} | {_f(two["wall_ms_median"])} | '
-                     f'{_f(two["wall_ms_median"] / one["wall_ms_median"])} | '
-                     f'{_f(one["cpu_ms_median"])} / {_f(two["cpu_ms_median"])} |')
+        row = (f'| {where} | {_f(one["wall_ms_median"])} | {_f(two["wall_ms_median"])} | '
+               f'{_f(two["wall_ms_median"] / one["wall_ms_median"])} | '
+               f'{_f(one["cpu_ms_median"])} / {_f(two["cpu_ms_median"])} |')
+        if twins:
+            tw = conds[f'twins=2 {where}']
+            row += (f' {_f(tw["wall_ms_median"])} | '
+                    f'{_f(tw["wall_ms_median"] / one["wall_ms_median"])} | '
+                    f'{_f(tw["cpu_ms_median"])} |')
+        lines.append(row)
     lines += ['', 'A parallel region ends with its slowest thread: when the other process takes '
               'the core of one of the two threads, the other thread waits at the barrier, '
               'spinning (its CPU time counts). One thread has no barrier to wait at. So the '

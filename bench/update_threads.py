@@ -3,15 +3,17 @@
     .venv/bin/python bench/update_threads.py [--out results/bench/update_threads_<tag>.json]
 
 One process times blocks of SAC updates (batch 256, 2x256, the fused update, Hopper's
-dimensions) at 1 and 2 torch threads, first alone and then beside a second process that wakes
-every ``period`` ms and computes for ``busy`` ms: the pattern of a ROS graph's other processes
-(executors, DDS threads, the simulator), which on a 2-core machine take a core's time slice
-from one of the update's two OpenMP threads. Conditions rotate over rounds; medians of the
+dimensions) at 1 and 2 torch threads and with the twin critics on two threads (one torch
+thread, ``sac.critic_threads: 2``; key ``twins=2``), first alone and then beside a second
+process that wakes every ``period`` ms and computes for ``busy`` ms: the pattern of a ROS
+graph's other processes (executors, DDS threads, the simulator), which on a 2-core machine
+take a core's time slice from one of the update's two OpenMP threads. Conditions rotate over rounds; medians of the
 wall-clock ms per update are written with the process CPU ms per update.
 
 A parallel region cannot end before its slowest thread: when one of two threads loses its core
 for a time slice, the other waits at the barrier (spinning under ``OMP_WAIT_POLICY=ACTIVE``).
 One thread has no barrier to wait at. The figures show how much of the 2-thread gain survives.
+The twin critics meet 4 times per update (not at every op) and wait by blocking, not spinning.
 """
 
 from __future__ import annotations
@@ -53,27 +55,29 @@ def run(rounds: int, block: int, loads: list[tuple[float, float]]) -> dict[str, 
     import torch
 
     agents = {}
-    for threads in (1, 2):
+    # variant -> (torch threads, sac.critic_threads)
+    variants = {'threads=1': (1, 1), 'threads=2': (2, 1), 'twins=2': (1, 2)}
+    for name, (threads, twins) in variants.items():
         torch.set_num_threads(threads)
-        agent = W._filled_agent(*HOPPER, {'threads': threads})
-        agent.update(block)  # warm: buffers, optimiser states, allocator
-        agents[threads] = agent
-    conditions = [(t, load) for load in [None, *loads] for t in (1, 2)]
+        agent = W._filled_agent(*HOPPER, {'threads': threads}, critic_threads=twins)
+        agent.update(block)  # warm: buffers, optimiser states, allocator, the twin thread
+        agents[name] = agent
+    conditions = [(v, load) for load in [None, *loads] for v in variants]
     samples: dict[str, dict[str, list[float]]] = {}
     ctx = mp.get_context('spawn')
     for r in range(rounds):
         order = conditions[r % len(conditions):] + conditions[:r % len(conditions)]
-        for threads, load in order:
-            key = f'threads={threads} ' + ('alone' if load is None else
-                                           f'beside {load[1] * 1e3:g} ms every {load[0] * 1e3:g} ms')
+        for variant, load in order:
+            key = f'{variant} ' + ('alone' if load is None else
+                                   f'beside {load[1] * 1e3:g} ms every {load[0] * 1e3:g} ms')
             stop = ctx.Event()
             proc = None
             if load is not None:
                 proc = ctx.Process(target=_waker, args=(load[0], load[1], stop), daemon=True)
                 proc.start()
                 time.sleep(0.5)
-            torch.set_num_threads(threads)
-            wall, cpu = _block_ms(agents[threads], block)
+            torch.set_num_threads(variants[variant][0])
+            wall, cpu = _block_ms(agents[variant], block)
             stop.set()
             if proc is not None:
                 proc.join(5)

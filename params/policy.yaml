@@ -42,6 +42,7 @@
       # process, but the graph slower: Hopper DR, scale cpu, 8k steps, AMD EPYC 2 cores: 100 s
       # at 0, 204 s at 2, 133 s at 2 with OMP_WAIT_POLICY=PASSIVE (session of 2026-12-23)
       update_threads: 0
+      critic_threads: 1
       device: cpu
       fused_adam: true
       update_impl: fused          # hand-written backward (sac/fused.py); autograd = the reference

@@ -1,6 +1,7 @@
 """update_impl='fused' (hand-written backward) against the autograd reference update."""
 
 import copy
+import threading
 
 import numpy as np
 import pytest
@@ -313,3 +314,54 @@ def test_update_threads_apply_to_an_update_phase_only():
     assert_same_weights(ref[1], more[1], atol=1e-5)
     with pytest.raises(ConfigError, match=r'update_threads = -1 is not allowed'):
         SACConfig(update_threads=-1).validate()
+
+
+def test_twin_critics_on_two_threads_give_bit_identical_updates():
+    # The two twins' passes are independent (own buffers, own gradients); run side by side
+    # they must give exactly the one-thread result, not just within rounding.
+    one, two = pair()[1], pair(critic_threads=2)[1]
+    seen = record_batches(two)
+    for _ in range(12):
+        assert one.update(1) == two.update(1)
+    one.update(8)
+    two.update(8)
+    for a, b in zip(all_params(one), all_params(two)):
+        assert torch.equal(a, b)
+    assert one.alpha == two.alpha
+    assert two._fused.twins._thread is not None and two._fused.twins._thread.is_alive()
+    assert one._fused.twins._thread is None  # critic_threads 1 starts no thread
+    term = torch.cat([b.terminated for b in seen])
+    assert 0 < int(term.sum()) < term.numel()
+
+
+def test_twin_runner_runs_the_second_job_on_a_helper_and_reraises_its_error():
+    runner = fused_module.TwinRunner(2)
+    where = {}
+    runner.run(lambda: where.setdefault('mine', threading.get_ident()),
+               lambda: where.update(theirs=threading.get_ident(),
+                                    grad=torch.is_grad_enabled()))
+    assert where['mine'] == threading.get_ident() != where['theirs']
+    assert where['grad'] is False and torch.is_grad_enabled()  # grad mode is per thread
+
+    def fail():
+        raise ValueError('twin 1 failed')
+
+    ran = []
+    with pytest.raises(ValueError, match='twin 1 failed'):
+        runner.run(lambda: ran.append('mine'), fail)
+    assert ran == ['mine']  # the caller's job finished before the helper's error was raised
+    runner.run(lambda: ran.append('again'), lambda: ran.append('helper'))  # still usable
+    assert sorted(ran) == ['again', 'helper', 'mine']
+    thread = runner._thread
+    runner.close()
+    thread.join(5)
+    assert not thread.is_alive()
+    runner.run(lambda: ran.append('after'), lambda: ran.append('close'))  # both on the caller
+    assert ran[-2:] == ['after', 'close']
+
+
+def test_critic_threads_is_validated():
+    for bad in (0, 3, 1.5, True):
+        with pytest.raises(ConfigError, match=rf'critic_threads = {bad!r} is not allowed.*'
+                                              r'allowed: 1 or 2'):
+            SACConfig(critic_threads=bad).validate()

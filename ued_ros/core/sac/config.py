@@ -67,6 +67,8 @@ class SACConfig:
     """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
     update_threads: int = 0
     """torch threads in an update phase of several updates (0: torch_threads; see policy.yaml)."""
+    critic_threads: int = 1
+    """Threads of the fused update's twin-critic passes: 1, or 2 (Q2 beside Q1; policy.yaml)."""
     device: str = 'cpu'
     """Torch device of the networks and the update (cpu or cuda[:N])."""
     fused_adam: bool = True
@@ -92,6 +94,8 @@ class SACConfig:
              FINITE_POSITIVE),
             (('batch_size', 'update_interval', 'value_samples', 'torch_threads'), POSITIVE_INT),
             (('learning_starts', 'updates_per_interval', 'update_threads'), NON_NEGATIVE_INT)])
+        if not is_int(self.critic_threads) or self.critic_threads not in (1, 2):
+            raise bad('critic_threads', 'allowed: 1 or 2')
         if not is_int(self.buffer_size) or self.buffer_size < 2:
             raise bad('buffer_size', 'allowed: an integer >= 2 (>= 2 rows per env slot)')
         if not is_number(self.gamma) or not 0.0 <= self.gamma < 1.0:

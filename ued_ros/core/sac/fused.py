@@ -39,8 +39,10 @@ them (a plain ``torch.optim.Adam(fused=False).step()``, ``Tensor.masked_fill_``,
 
 from __future__ import annotations
 
-import math
 import logging
+import math
+import threading
+import weakref
 from typing import Any, Callable, Protocol, Sequence
 
 import torch
@@ -49,8 +51,8 @@ from torch import nn
 from ued_ros.core.errors import ConfigError
 from ued_ros.core.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor, TwinQ
 
-__all__ = ['FusedUpdate', 'UpdateOwner', 'check_networks', 'has_foreach_lerp', 'has_fused_adam',
-           'lerp_all_', 'limit_blas_threads', 'make_adam', 'relu_backward_fn']
+__all__ = ['FusedUpdate', 'TwinRunner', 'UpdateOwner', 'check_networks', 'has_foreach_lerp',
+           'has_fused_adam', 'lerp_all_', 'limit_blas_threads', 'make_adam', 'relu_backward_fn']
 
 _log = logging.getLogger(__name__)
 
@@ -157,6 +159,77 @@ def relu_backward_fn() -> Callable[[torch.Tensor, torch.Tensor], None]:
         grad_input(grad, out, 0.0, grad_input=grad)
 
     return private
+
+
+# ------------------------------------------------------------- the twin critics on two threads
+class TwinRunner:
+    """Run two independent callables, one on the calling thread and one on a helper thread.
+
+    ``threads=1`` runs both on the caller, one after the other (no thread is started). With
+    ``threads=2`` the second runs on one helper thread (started on first use, a daemon) while
+    the first runs on the caller; :meth:`run` returns when both are done and re-raises the
+    helper's exception in the caller. torch releases the GIL inside every op, so the two
+    critics' matmuls run on two cores at once; the Python between ops takes turns. Each
+    callable must only write tensors the other does not read (the twin critics' own buffers).
+    """
+
+    def __init__(self, threads: int):
+        if threads not in (1, 2):
+            raise ConfigError(f'critic_threads = {threads!r} is not allowed; allowed: 1 or 2')
+        self.threads = threads
+        self._go = threading.Event()
+        self._done = threading.Event()
+        self._job: Callable[[], None] | None = None
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    def _loop(self) -> None:
+        torch.set_grad_enabled(False)  # grad mode is per thread; the update writes with out=
+        while True:
+            self._go.wait()
+            self._go.clear()
+            job, self._job = self._job, None
+            if job is None:  # close()
+                self._done.set()
+                return
+            try:
+                job()
+            except BaseException as exc:  # re-raised on the caller's thread by run()
+                self._error = exc
+            self._done.set()
+
+    def run(self, mine: Callable[[], None], theirs: Callable[[], None]) -> None:
+        """Run ``mine`` here and ``theirs`` on the helper (both here with one thread)."""
+        if self.threads == 1 or self._closed:
+            mine()
+            theirs()
+            return
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._loop, name='ued-twin-critic',
+                                            daemon=True)
+            self._thread.start()
+        self._error = None
+        self._done.clear()
+        self._job = theirs
+        self._go.set()
+        try:
+            mine()
+        finally:
+            self._done.wait()
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def close(self) -> None:
+        """Stop the helper thread (later :meth:`run` calls run both on the caller)."""
+        self._closed = True
+        if self._thread is not None and self._thread.is_alive():
+            self._job = None
+            self._done.clear()
+            self._go.set()
+            self._done.wait()
+        self._thread = None
 
 
 # ------------------------------------------------------------- what the backward passes assume
@@ -392,6 +465,11 @@ class FusedUpdate:
         self.critic_adam = _AdamStep(agent.critic_opt)
         self.actor_adam = _AdamStep(agent.actor_opt)
         self.alpha_adam = _AdamStep(agent.alpha_opt) if agent.alpha_opt is not None else None
+        self.twins = TwinRunner(int(getattr(agent.config, 'critic_threads', 1)))
+        weakref.finalize(self, self.twins.close)
+        self._loss = [0.0, 0.0]
+        self._q_mean = [0.0, 0.0]
+        self._q: list[torch.Tensor | None] = [None, None]
 
     def __deepcopy__(self, memo: dict) -> None:
         """A copied agent rebuilds its buffers (they are a cache bound to this agent)."""
@@ -433,61 +511,82 @@ class FusedUpdate:
     @torch.no_grad()
     def critic_loss(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
                     next_obs: torch.Tensor, terminated: torch.Tensor) -> tuple[float, float]:
-        """Forward pass of the critic loss; return (loss, mean of Q1 and Q2)."""
+        """Critic loss and its gradients (not yet stepped); return (loss, mean of Q1 and Q2).
+
+        Each twin's passes (target forward, forward, backward) are one job of
+        :attr:`twins`: Q2's run beside Q1's with ``critic_threads: 2``. The actor's action
+        sample for ``obs`` (the actor loss's; its weights do not change before the actor
+        step) is drawn beside Q2's passes too, after the next-state sample as before.
+        """
         a, cfg = self.agent, self.agent.config
         self._policy(next_obs, a.update_gen)
         x = self._critic_input(next_obs, self.u)
-        c1, c2 = self.critics
-        self.tq.copy_(c1.forward(x, self.targets[0]).view(-1))
-        torch.minimum(self.tq, c2.forward(x, self.targets[1]).view(-1), out=self.tq)
+        self.twins.run(lambda: self._target_q(0, x), lambda: self._target_q(1, x))
+        torch.minimum(self._q[0], self._q[1], out=self.tq)
         # y = r + gamma (1 - terminated) (min Q' - alpha log pi')
         self.tq.sub_(self.logp, alpha=a.alpha)
         torch.mul(terminated, -cfg.gamma, out=self.target).add_(cfg.gamma)
         self.target.mul_(self.tq).add_(rewards)
 
         x = self._critic_input(obs, actions)
-        loss = q_mean = 0.0
-        for c, dq in zip(self.critics, self.dq):
-            q = c.forward(x).view(-1)
-            torch.sub(q, self.target, out=dq.view(-1))
-            loss += float(dq.view(-1).dot(dq.view(-1))) / self.batch
-            q_mean += 0.5 * float(q.mean())
-        return loss, q_mean
+
+        def twin0_and_policy() -> None:
+            self._critic_grads(0, x)
+            self._policy(obs, a.update_gen)  # writes no buffer the twins' jobs read
+
+        self.twins.run(twin0_and_policy, lambda: self._critic_grads(1, x))
+        return self._loss[0] + self._loss[1], self._q_mean[0] + self._q_mean[1]
+
+    def _target_q(self, k: int, x: torch.Tensor) -> None:
+        self._q[k] = self.critics[k].forward(x, self.targets[k]).view(-1)
+
+    def _critic_grads(self, k: int, x: torch.Tensor) -> None:
+        """Twin k: forward, squared error to the target, gradients into its ``.grad``."""
+        c, dq = self.critics[k], self.dq[k]
+        q = c.forward(x).view(-1)
+        d = dq.view(-1)
+        torch.sub(q, self.target, out=d)
+        self._loss[k] = float(d.dot(d)) / self.batch
+        self._q_mean[k] = 0.5 * float(q.mean())
+        d.mul_(2.0 / self.batch)
+        c.backward(x, dq, weight_grads=True)
 
     @torch.no_grad()
     def critic_step(self) -> None:
-        """Backpropagate the loss of :meth:`critic_loss` into the critics and step them."""
-        for c, dq in zip(self.critics, self.dq):
-            dq.mul_(2.0 / self.batch)
-            c.backward(self.x_in, dq, weight_grads=True)
+        """Step the critics with the gradients :meth:`critic_loss` computed."""
         self.critic_adam()
 
     # ------------------------------------------------------------------ actor
     @torch.no_grad()
     def actor_loss(self, obs: torch.Tensor) -> tuple[float, float]:
-        """Sample actions for ``obs``; return (actor loss, mean log pi)."""
+        """Actor loss of the actions :meth:`critic_loss` sampled for ``obs`` under the stepped
+        critics; return (actor loss, mean log pi)."""
         a = self.agent
-        self._policy(obs, a.update_gen)
         x = self._critic_input(obs, self.u)
-        q1 = self.critics[0].forward(x).view(-1)
-        q2 = self.critics[1].forward(x).view(-1)
+        self.twins.run(lambda: self._online_q(0, x), lambda: self._online_q(1, x))
+        q1, q2 = self._q
         torch.le(q1, q2, out=self.q_sel)
         torch.where(self.q_sel, q1, q2, out=self.tq)
         torch.mul(self.logp, a.alpha, out=self.target).sub_(self.tq)
         return float(self.target.mean()), float(self.logp.mean())
+
+    def _online_q(self, k: int, x: torch.Tensor) -> None:
+        self._q[k] = self.critics[k].forward(x).view(-1)
+
+    def _action_grad(self, k: int) -> None:
+        """Twin k's share of dL/du: -1/B on the rows where Qk is the minimum (Q1 on ties)."""
+        sel = self.q_sel if k == 0 else torch.logical_not(self.q_sel, out=self.q_sel2)
+        torch.mul(sel, -1.0 / self.batch, out=self.dq[k].view(-1))
+        cols = slice(self.obs_dim, self.obs_dim + self.act_dim)
+        self.critics[k].backward(self.x_in, self.dq[k], weight_grads=False, input_cols=cols,
+                                 dinput=self.du[k])
 
     @torch.no_grad()
     def actor_step(self, obs: torch.Tensor) -> None:
         """Backpropagate the loss of :meth:`actor_loss` into the actor and step it."""
         a = self.agent
         B = self.batch
-        cols = slice(self.obs_dim, self.obs_dim + self.act_dim)
-        for k, c in enumerate(self.critics):
-            # dL/dQk = -1/B on the rows where Qk is the minimum (Q1 on ties), else 0.
-            sel = self.q_sel if k == 0 else torch.logical_not(self.q_sel, out=self.q_sel2)
-            torch.mul(sel, -1.0 / B, out=self.dq[k].view(-1))
-            c.backward(self.x_in, self.dq[k], weight_grads=False, input_cols=cols,
-                       dinput=self.du[k])
+        self.twins.run(lambda: self._action_grad(0), lambda: self._action_grad(1))
         du = self.du[0].add_(self.du[1])                              # dL/du
         dx, dls = self.dx, self.dls
         torch.mul(self.u, self.u, out=dx).neg_().add_(1.0).mul_(du)   # (1 - u^2) dL/du
