@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import statistics
 import sys
 from typing import Any
 
@@ -54,6 +55,11 @@ WHAT = """## What changed for speed (issue 18)
   on a core nothing else wakes on (the section "Two update threads on two cores" above); in
   the graph the simulator, executors and DDS wake on it, and the update waits at every
   parallel region's barrier for the preempted thread.
+- **`sac.critic_threads`**: 2 runs the twin critics' passes of the fused update on two
+  threads (Q2's on a helper thread; torch releases the GIL inside every op), bit-identical to
+  1. Default 1: the gain in the graph is small and varies from run to run (the section "The
+  twin critics on two threads in the graph"), and a study's `--jobs 2` puts a second run on
+  the core the helper would use. For one run on an otherwise idle machine, try 2.
 - **Breakdown section** (`bench/breakdown.py`): the update split by network and phase, the
   real node code of one lockstep round split by part, and the graph's measured round minus
   both (executor, DDS transport, wake-ups); `--parts-only` measures the in-process parts of
@@ -78,6 +84,9 @@ WHAT = """## What changed for speed (issue 18)
 - **Graph / SB3.** The graph's training rate is at the in-process learner's (the graph /
   in-process row), so the remaining gap to SB3 is the learner itself, mostly the update
   above: a 2x needs an update at about half of SB3's cost per step, environment included.
+  And the baseline of that row is SB3 on one torch thread: SB3 at torch's default (one
+  thread per core) uses the second core for its update and is faster (the note under the
+  targets table), so against it the graph is further from 2x than the row says.
 - **Graph residual row.** Wall clock, the graph's round is shorter than the sum of its parts
   timed in one process (negative residual): with one update per step the policy node
   updates while the simulator steps the next state on the other core, so the two overlap.
@@ -94,7 +103,7 @@ def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
     found = []
     for p in BENCH.glob(pattern):
         other = [x for x in ('learning_', 'simulators_', 'study_e2e_', 'update_threads_',
-                             'parts_') if p.name.startswith(x) and not pattern.startswith(x)]
+                             'parts_', 'critic_threads_') if p.name.startswith(x) and not pattern.startswith(x)]
         if other:
             continue
         res = json.loads(p.read_text())
@@ -146,11 +155,53 @@ def update_threads(res: dict[str, Any]) -> str:
               'second thread\'s gain holds only on a core that nothing else wakes on, which a '
               'ROS graph on 2 cores never has, and two runs per two cores (the study\'s '
               '`--jobs 2`) even less: `sac.update_threads` stays 0 (= `torch_threads`, 1).']
+    if twins:
+        lines += ['', 'The twin critics on two threads (`sac.critic_threads: 2`, one torch '
+                  'thread) meet 4 times per update and block rather than spin while they wait: '
+                  'they cost less CPU than the second OpenMP thread and lose less beside the '
+                  'load, but gain less alone (the Python between ops takes turns on the GIL, '
+                  'and about a third of the update, the actor and the elementwise steps, stays '
+                  'on one thread).']
     return '\n'.join(lines)
 
 
-def targets(res: dict[str, Any]) -> str:
-    """Issue 18's table: each headline ratio, its target and whether it is met."""
+def critic_threads(res: dict[str, Any]) -> str:
+    """bench/critic_threads.py: the graph at critic_threads 1 and 2, and SB3 at 1 and 2 threads."""
+    m, med, r = res['machine'], res['steps_per_s_median'], res['ratios']
+    n = {k: len(v) for k, v in res['samples'].items()}
+    phase = ' '.join(res['phase_args'])
+    lines = [f'`bench/critic_threads.py` on {m["cpu"]} ({m["cores"]} cores), code '
+             f'`{res.get("code_commit", "?")}`, started {res["started"]}, load '
+             f'{res.get("load_start")} to {res.get("load_end")}; medians of rotated rounds.'
+             + (f' Note recorded with the result: {res["code_note"]}.' if res.get('code_note')
+                else ''), '',
+             '| condition | steps/s (median) | rounds |', '|---|---|---|']
+    for k, v in med.items():
+        lines.append(f'| {k} | {_f(v, 1)} | {n[k]} |')
+    walls = {k: statistics.median(x['wall_s'] for x in v) for k, v in res['samples'].items()
+             if k.startswith('phases')}
+    lines += ['', f'Rows "graph": {res["rate_env"]} DR, `--scale small` (1 update per env step), '
+              f'{_f(res["window_s"], 0)} s windows after learning starts; rows "sb3": '
+              'Stable-Baselines3 SAC with the same hyperparameters in one process at 1 and 2 '
+              'torch threads (2 is torch\'s default on this machine); rows "phases": '
+              f'`ued-ros train {phase} --steps {res["phase_steps"]}` (1000 env steps, then 1000 '
+              'updates while the simulator idles), wall seconds '
+              + ', '.join(f'{_f(v, 1)} ({k})' for k, v in walls.items()) + '.', '',
+              '| ratio | value |', '|---|---|']
+    names = {'graph_twins_vs_one': 'graph, critic_threads 2 / 1 (1 update per step)',
+             'phases_twins_vs_one': 'update phases, critic_threads 2 / 1',
+             'sb3_two_vs_one_thread': 'SB3, 2 torch threads / 1',
+             'graph_vs_sb3_1thread': 'graph (critic_threads 1) / SB3 at 1 thread',
+             'graph_vs_sb3_2threads': 'graph (critic_threads 1) / SB3 at 2 threads',
+             'graph_twins_vs_sb3_2threads': 'graph (critic_threads 2) / SB3 at 2 threads'}
+    lines += [f'| {names.get(k, k)} | {_f(v)} |' for k, v in r.items()]
+    return '\n'.join(lines)
+
+
+def targets(res: dict[str, Any], twins: 'dict | None' = None,
+            twins_rel: str = '') -> str:
+    """Issue 18's table: each headline ratio, its target and whether it is met; with the
+    ``bench/critic_threads.py`` result ``twins``, what SB3 at 2 torch threads changes."""
     names = {
         'update_vs_roofline': 'SAC update (batch 256, 2x256) / FLOP roofline (CPU time)',
         'graph_vs_sb3': 'graph training steps/s / Stable-Baselines3 SAC',
@@ -176,6 +227,15 @@ def targets(res: dict[str, Any]) -> str:
                   'the per CPU-second column (all processes of each program summed); its '
                   'figures are affected far less, but cache and memory contention under the '
                   'load still inflate every CPU time.']
+    if twins:
+        r = twins['ratios']
+        lines += ['', f'The SB3 baseline above runs on 1 torch thread. At 2 threads (torch\'s '
+                  f'default on this {twins["machine"]["cores"]}-core machine) SB3 trains '
+                  f'{_f(r["sb3_two_vs_one_thread"])}x as fast, and graph / SB3 is '
+                  f'{_f(r["graph_vs_sb3_2threads"])} ({_f(r["graph_twins_vs_sb3_2threads"])} '
+                  f'with `sac.critic_threads: 2`), measured side by side in '
+                  f'[{twins_rel}](../{twins_rel}) (section "The twin critics on two threads in '
+                  'the graph").']
     return '\n'.join(lines)
 
 
@@ -312,7 +372,8 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            e2e_path: 'pathlib.Path | None', before: 'dict | None',
            before_path: 'pathlib.Path | None',
            threads_path: 'pathlib.Path | None' = None,
-           after_path: 'pathlib.Path | None' = None) -> str:
+           after_path: 'pathlib.Path | None' = None,
+           twins_path: 'pathlib.Path | None' = None) -> str:
     """The page. ``after_path``: a ``--parts-only`` result of the new code to set beside
     ``before`` (measured with it, side by side); without it the after column is ``res``'s
     breakdown section."""
@@ -333,7 +394,9 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            + (f'code `{commit}`, ' if commit else '') + f'command `{res["command"]}`.'
            + (f' Note recorded with the result: {res["code_note"]}.' if res.get('code_note')
               else ''), '',
-           targets(res), '', '### All rows of that run', '',
+           targets(res, json.loads(twins_path.read_text()) if twins_path else None,
+                   str(rel(twins_path)) if twins_path else ''), '',
+           '### All rows of that run', '',
            perf.table({k: v for k, v in res.items() if k != 'breakdown'}), '',
            '### The update and its roofline', '', roofline(res), '']
     if res.get('breakdown'):
@@ -374,6 +437,10 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
         out += [f'## Two update threads on two cores ([{rel(threads_path)}]'
                 f'(../{rel(threads_path)}))', '',
                 update_threads(json.loads(threads_path.read_text())), '']
+    if twins_path:
+        out += [f'## The twin critics on two threads in the graph ([{rel(twins_path)}]'
+                f'(../{rel(twins_path)}))', '',
+                critic_threads(json.loads(twins_path.read_text())), '']
     out += [WHAT]
     return '\n'.join(out)
 
@@ -396,7 +463,8 @@ def main(argv: 'list[str] | None' = None) -> int:
     page = render(res, path, json.loads(e2e_path.read_text()) if e2e_path else None, e2e_path,
                   json.loads(before_path.read_text()) if before_path else None, before_path,
                   _newest('update_threads_*.json'),
-                  pathlib.Path(a.after) if a.after else _newest('parts_after_*.json'))
+                  pathlib.Path(a.after) if a.after else _newest('parts_after_*.json'),
+                  _newest('critic_threads_*.json'))
     pathlib.Path(a.out).write_text(page)
     print(f'wrote {a.out}')
     return 0

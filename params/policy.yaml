@@ -42,6 +42,10 @@
       # process, but the graph slower: Hopper DR, scale cpu, 8k steps, AMD EPYC 2 cores: 100 s
       # at 0, 204 s at 2, 133 s at 2 with OMP_WAIT_POLICY=PASSIVE (session of 2026-12-23)
       update_threads: 0
+      # twin critics' passes of the fused update on 2 threads (bit-identical to 1): a small gain
+      # in the graph with a wide spread between runs (docs/PERFORMANCE.md, from
+      # results/bench/critic_threads_*.json); 1 because a study's --jobs 2 puts a second run on
+      # the core the helper thread would use. Try 2 for one run on an otherwise idle machine.
       critic_threads: 1
       device: cpu
       fused_adam: true

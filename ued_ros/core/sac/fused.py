@@ -12,6 +12,11 @@
   about a fifth (``bench/perf.py`` times both side by side: ``fused_vs_autograd``). The ops
   are device-generic torch ops, so it runs wherever the reference runs.
 
+The twin critics' passes are independent of each other (own weights, buffers, gradients), so
+each is one job of a :class:`TwinRunner`: with ``SACConfig.critic_threads: 2`` Q2's jobs run on
+a helper thread beside Q1's (torch releases the GIL inside every op), four meetings per update;
+the results are bit-identical to one thread (``test_sac_fused.py``).
+
 The parameters, optimisers, random streams and draw order are those of the agent, so one update
 of either implementation from the same state gives the same weights up to float rounding
 (``test/unit/test_sac_fused.py`` checks gradients and weights against the reference).
