@@ -39,6 +39,7 @@ wall-clock rates) is in [bench/README.md](../bench/README.md).
 .venv/bin/ued-ros bench --only breakdown       # where a training step's time goes
 .venv/bin/python bench/study_e2e.py --before /path/to/old/worktree --steps 50000
 .venv/bin/python bench/update_threads.py        # 1 vs 2 update threads beside a light load
+.venv/bin/python bench/critic_threads.py        # critic_threads 1 vs 2 in the graph; SB3 threads
 .venv/bin/python bench/perf_doc.py             # regenerate this page
 ```
 """
