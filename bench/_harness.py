@@ -127,6 +127,15 @@ def machine_info(device: str) -> dict[str, Any]:
     return info
 
 
+def write_result(res: dict[str, Any], out: str, stem: str) -> pathlib.Path:
+    """Write ``res`` as JSON to ``out``, or to ``results/bench/<stem>_<host tag>.json``."""
+    path = pathlib.Path(out) if out else (
+        REPO / 'results' / 'bench' / f'{stem}_{host_tag("cpu")}.json')
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2) + '\n')
+    return path
+
+
 def loadavg() -> list[float]:
     """1, 5 and 15 minute load averages (how busy the shared machine was)."""
     try:

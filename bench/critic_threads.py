@@ -22,7 +22,6 @@ The update alone, and beside a periodic load, is ``bench/update_threads.py``'s `
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import statistics
 import subprocess
@@ -120,10 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         'phase_steps': args.steps, 'rate_env': RATE_ENV, 'phase_args': PHASE_CMD}
     res.update(run(args.rounds, args.window, args.steps))
     res['load_end'] = H.loadavg()
-    out = pathlib.Path(args.out) if args.out else (
-        H.REPO / 'results' / 'bench' / f'critic_threads_{H.host_tag("cpu")}.json')
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2) + '\n')
+    out = H.write_result(res, args.out, 'critic_threads')
     print(f'{"condition":<28} {"steps/s (median)":>18}')
     for k, v in res['steps_per_s_median'].items():
         print(f'{k:<28} {v:18.1f}')

@@ -19,7 +19,6 @@ The twin critics meet 4 times per update (not at every op) and wait by blocking,
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
 import pathlib
@@ -106,10 +105,7 @@ def main(argv: list[str] | None = None) -> int:
            'rounds': args.rounds, 'block': args.block, 'dims': HOPPER}
     res.update(run(args.rounds, args.block, loads))
     res['load_end'] = H.loadavg()
-    out = pathlib.Path(args.out) if args.out else (
-        H.REPO / 'results' / 'bench' / f'update_threads_{H.host_tag("cpu")}.json')
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2) + '\n')
+    out = H.write_result(res, args.out, 'update_threads')
     print(f'{"condition":<40} {"wall ms":>8} {"CPU ms":>8}')
     for key, c in res['conditions'].items():
         print(f'{key:<40} {c["wall_ms_median"]:8.2f} {c["cpu_ms_median"]:8.2f}')
