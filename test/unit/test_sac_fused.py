@@ -360,8 +360,11 @@ def test_twin_runner_runs_the_second_job_on_a_helper_and_reraises_its_error():
     assert ran[-2:] == ['after', 'close']
 
 
-def test_critic_threads_is_validated():
+def test_critic_threads_is_validated_and_said_where_it_has_no_effect():
     for bad in (0, 3, 1.5, True):
         with pytest.raises(ConfigError, match=rf'critic_threads = {bad!r} is not allowed.*'
                                               r'allowed: 1 or 2'):
             SACConfig(critic_threads=bad).validate()
+    ref = _agent(update_impl='autograd', critic_threads=2)
+    assert any('critic_threads 2 has no effect' in n for n in ref.fallbacks), ref.fallbacks
+    assert not any('critic_threads' in n for n in _agent(critic_threads=2).fallbacks)

@@ -135,6 +135,11 @@ class SACAgent:
         self.fallbacks: list[str] = []
         """What this agent runs other than configured (no fused Adam kernel, ...), one per line."""
         limit_blas_threads(config.torch_threads, self.fallbacks)
+        if config.critic_threads != 1 and config.update_impl != 'fused':
+            self.fallbacks.append(
+                f'critic_threads {config.critic_threads} has no effect with update_impl '
+                f'{config.update_impl!r}: the twin critics run on two threads in the fused '
+                'update only; this update runs on one')
 
         # Initialise the weights from the config seed without touching torch's global RNG.
         with torch.random.fork_rng(devices=[]):
