@@ -136,6 +136,40 @@ def write_result(res: dict[str, Any], out: str, stem: str) -> pathlib.Path:
     return path
 
 
+def train_runs(args: list[str], work: pathlib.Path, copies: int = 1,
+               timeout: float = 1800) -> dict[str, Any]:
+    """Wall seconds of ``copies`` runs of ``ued-ros train ARGS`` started together.
+
+    Copy ``i`` trains with ``--seed i`` in ``work/copy_<i>/run``, in its own ROS domain and log
+    dir (as a sweep's ``--jobs N`` runs do). Raises with the log's tail when a run fails.
+    Returns ``wall_s`` (until the last run ended), each run's wall seconds and the commands.
+    """
+    procs, cmds, logs = [], [], []
+    t = time.monotonic()
+    for i in range(copies):
+        d = work / f'copy_{i}'
+        (d / 'ros_logs').mkdir(parents=True)
+        cmd = [PY, '-m', 'ued_ros.cli.main', 'train', *args, '--seed', str(i),
+               '--run-dir', str(d / 'run')]
+        logs.append(d / 'train.log')
+        with open(logs[-1], 'w') as fh:
+            procs.append(subprocess.Popen(cmd, env=ros_env(next_domain(), d / 'ros_logs'),
+                                          stdout=fh, stderr=subprocess.STDOUT, cwd=d))
+        cmds.append(' '.join(cmd))
+    walls = []
+    for p, cmd, log_path in zip(procs, cmds, logs):
+        try:
+            rc = p.wait(max(1.0, timeout - (time.monotonic() - t)))
+        except subprocess.TimeoutExpired:
+            for q in procs:
+                q.kill()
+            raise RuntimeError(f'{cmd} ran past {timeout:.0f} s')
+        walls.append(time.monotonic() - t)
+        if rc != 0:
+            raise RuntimeError(f'{cmd} exited {rc}:\n' + log_path.read_text()[-3000:])
+    return {'wall_s': max(walls), 'run_wall_s': walls, 'commands': cmds}
+
+
 def loadavg() -> list[float]:
     """1, 5 and 15 minute load averages (how busy the shared machine was)."""
     try:

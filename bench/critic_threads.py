@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import pathlib
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -60,19 +59,11 @@ def sb3_rate(threads: int, window_s: float) -> dict[str, Any]:
 
 def phase_run(threads: int, steps: int, tmp: pathlib.Path) -> dict[str, Any]:
     """Wall seconds of a ``--scale cpu`` Hopper DR run of ``steps`` with ``critic_threads``."""
-    work = tmp / f'phase_{threads}_{time.monotonic_ns()}'
-    (work / 'ros_logs').mkdir(parents=True)
-    cmd = [H.PY, '-m', 'ued_ros.cli.main', 'train', *PHASE_CMD, '--steps', str(steps),
-           '--run-dir', str(work / 'run'), '--set', f'policy.sac.critic_threads={threads}']
-    t = time.monotonic()
-    with open(work / 'train.log', 'w') as fh:
-        rc = subprocess.run(cmd, env=H.ros_env(H.next_domain(), work / 'ros_logs'), stdout=fh,
-                            stderr=subprocess.STDOUT, cwd=work, timeout=1800).returncode
-    wall = time.monotonic() - t
-    if rc != 0:
-        raise RuntimeError(f'{" ".join(cmd)} exited {rc}:\n'
-                           + (work / 'train.log').read_text()[-3000:])
-    return {'wall_s': wall, 'steps_per_s': steps / wall, 'command': ' '.join(cmd)}
+    res = H.train_runs([*PHASE_CMD, '--steps', str(steps),
+                        '--set', f'policy.sac.critic_threads={threads}'],
+                       tmp / f'phase_{threads}_{time.monotonic_ns()}')
+    return {'wall_s': res['wall_s'], 'steps_per_s': steps / res['wall_s'],
+            'command': res['commands'][0]}
 
 
 def run(rounds: int, window_s: float, steps: int) -> dict[str, Any]:

@@ -1,0 +1,92 @@
+"""``sac.update_threads: 2`` in update phases: one run, and two runs at once (``--jobs 2``).
+
+    .venv/bin/python bench/phase_threads.py [--rounds 3] [--steps 8000] [--out FILE]
+
+(default FILE: results/bench/phase_threads_<tag>.json)
+
+The ``cpu``, ``paper`` and ``hop`` schedules collect N env steps, then run N updates while the
+simulator idles. ``sac.update_threads`` sets torch's threads for such a phase. This measures,
+side by side and rotated over rounds, the wall seconds of ``ued-ros train --env Hopper-v5
+--algo dr --scale cpu --steps S`` (evaluation off, no bag) at ``update_threads`` 0 (=
+``torch_threads``, 1) and 2:
+
+- **one run** on the machine: what a user training one policy gets;
+- **two runs at once** (seeds 0 and 1, each its own ROS domain): what a study's
+  ``ued-ros sweep --jobs 2`` gets on 2 cores, where each run's second thread competes with
+  the other run. The pair's wall time is until both ended.
+
+The update alone, and beside a periodic load, is ``bench/update_threads.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import statistics
+import sys
+import tempfile
+import time
+from typing import Any
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+import _harness as H  # noqa: E402
+
+TRAIN_ARGS = ['--env', 'Hopper-v5', '--algo', 'dr', '--scale', 'cpu', '--no-record',
+              '--set', 'policy.eval_interval=0']
+
+
+def phases(threads: int, copies: int, steps: int, tmp: pathlib.Path) -> dict[str, Any]:
+    """``copies`` runs at once with ``update_threads``: wall seconds and env steps/s."""
+    res = H.train_runs([*TRAIN_ARGS, '--steps', str(steps),
+                        '--set', f'policy.sac.update_threads={threads}'],
+                       tmp / f'x{copies}_t{threads}_{time.monotonic_ns()}', copies=copies)
+    res['steps_per_s'] = copies * steps / res['wall_s']  # all runs' env steps per wall second
+    return res
+
+
+def run(rounds: int, steps: int) -> dict[str, Any]:
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix='ued_phase_threads_'))
+    kinds = {f'{"one run" if copies == 1 else "two runs at once"} update_threads={t}':
+             (t, copies) for copies in (1, 2) for t in (0, 2)}
+    names = list(kinds)
+    samples: dict[str, list[dict[str, Any]]] = {k: [] for k in names}
+    for r in range(rounds):
+        order = names[r % len(names):] + names[:r % len(names)]
+        for k in order:
+            res = phases(*kinds[k], steps, tmp)
+            res['load_after'] = H.loadavg()
+            samples[k].append(res)
+            H.log(f'round {r + 1}/{rounds} {k}: {res["wall_s"]:.1f} s '
+                  f'({res["steps_per_s"]:.1f} env steps/s)')
+    wall = {k: statistics.median(x['wall_s'] for x in v) for k, v in samples.items()}
+    ratios = {'one_run_2_vs_0': wall[names[1]] / wall[names[0]],
+              'two_runs_2_vs_0': wall[names[3]] / wall[names[2]]}
+    return {'samples': samples, 'wall_s_median': wall, 'wall_ratios': ratios}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--rounds', type=int, default=3)
+    p.add_argument('--steps', type=int, default=8000, help='env steps of each run')
+    p.add_argument('--out', default='')
+    args = p.parse_args(argv)
+    res: dict[str, Any] = {
+        'command': ' '.join([sys.executable, *sys.argv]), 'machine': H.machine_info('cpu'),
+        'code_commit': H.code_commit(), 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+        'load_start': H.loadavg(), 'rounds': args.rounds, 'steps': args.steps,
+        'train_args': TRAIN_ARGS}
+    res.update(run(args.rounds, args.steps))
+    res['load_end'] = H.loadavg()
+    out = H.write_result(res, args.out, 'phase_threads')
+    print(f'{"condition":<36} {"wall s (median)":>16}')
+    for k, v in res['wall_s_median'].items():
+        print(f'{k:<36} {v:16.1f}')
+    for k, v in res['wall_ratios'].items():
+        print(f'{k:<36} {v:16.2f}')
+    print(f'wrote {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
