@@ -158,6 +158,33 @@ def test_cpus_per_run_counts_the_processes_a_run_starts():
     assert sb.cpus_per_run('paired', composed=True) == 1
 
 
+def test_update_threads_that_outnumber_the_cores_are_warned_about_before_a_sweep(tmp_path):
+    import dataclasses
+
+    from ued_ros.cli.sweep import SCALES, update_threads_warning
+
+    study = SCALES['study']  # composed, two runs at a time on 2 cores
+    assert update_threads_warning(study, ('dr',), jobs=2, cores=2) is None  # the defaults
+    two = dataclasses.replace(study, overrides=study.overrides + (
+        'policy.sac.update_threads=2',))
+    # 2 runs x 1 student x 2 threads = 4 threads on 2 cores; 1 run fits (2 // 2 = 1).
+    text = update_threads_warning(two, ('dr',), jobs=2, cores=2)
+    assert text.startswith('warning: 2 parallel run(s) x 1 student(s) x 2 threads per update')
+    assert 'sac.update_threads 2' in text and '= 4 threads on 2 cores' in text
+    assert '--jobs 1, or one thread per update' in text
+    assert update_threads_warning(two, ('dr',), jobs=1, cores=2) is None  # 2 threads, 2 cores
+    assert update_threads_warning(two, ('dr',), jobs=2, cores=4) is None
+    # PAIRED has two students: 1 run x 2 x 2 = 4 on 2 cores, and no --jobs fits.
+    text = update_threads_warning(two, ('dr', 'paired'), jobs=1, cores=2)
+    assert 'x 2 student(s) x 2 threads' in text and '(paired:' in text
+    assert '--jobs' not in text.split('without oversubscription:')[1]
+    # critic_threads 2 adds its helper thread to the one torch thread; a params file counts.
+    f = tmp_path / 'twins.yaml'
+    f.write_text('/**/policy:\n  ros__parameters:\n    sac:\n      critic_threads: 2\n')
+    text = update_threads_warning(study, ('dr',), jobs=2, cores=2, params_files=[str(f)])
+    assert 'x 2 threads per update' in text and 'sac.critic_threads 2' in text
+
+
 def test_options_reject_ray_options_with_the_local_backend():
     assert sb.options_from_args(_args()).backend == 'local'
     with pytest.raises(ConfigError, match='--storage none .* allowed with --backend local'):

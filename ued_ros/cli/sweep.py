@@ -164,6 +164,55 @@ def default_jobs(composed: bool, cores: 'int | None' = None) -> int:
     return max(1, cores if composed else cores // 2)
 
 
+def update_threads_warning(scale: 'Scale', algos: Sequence[str], jobs: int,
+                           params_files: Sequence[str] = (),
+                           cores: 'int | None' = None) -> 'str | None':
+    """A warning when ``jobs`` parallel runs' torch threads in an update outnumber the cores.
+
+    Per policy process an update uses ``sac.update_threads`` (0: ``sac.torch_threads``)
+    threads, one more with ``sac.critic_threads: 2``; a run has one policy per student. Only
+    threads above one per policy count against the cores (one per policy is the default and
+    what ``default_jobs`` plans for): OpenMP threads wait at every parallel region's barrier,
+    spinning, so runs that share cores with more threads than cores slow each other down
+    (bench/phase_threads.py: two runs at once with ``update_threads: 2`` on 2 cores). None
+    when nothing is oversubscribed.
+    """
+    import tempfile
+
+    from ued_ros.cli.train import RunSpec, build_params, node_key
+    from ued_ros.core.algo_graph import algo_graph
+
+    cores = cores or os.cpu_count() or 1
+    worst = None
+    for algo in algos:
+        with tempfile.TemporaryDirectory() as tmp:
+            spec = RunSpec(env=scale.envs[0], algo=algo, scale=scale.preset, run_dir=tmp,
+                           overrides=list(overrides_for(scale.overrides, algo)),
+                           params_files=list(params_files))
+            roles = algo_graph(algo).roles
+            policy = build_params(spec, roles)[node_key('policy')]
+        torch_threads = int(policy.get('sac.torch_threads', 1))
+        update = int(policy.get('sac.update_threads', 0)) or torch_threads
+        per_policy = max(torch_threads, update) + int(policy.get('sac.critic_threads', 1)) - 1
+        total = jobs * len(roles) * per_policy
+        if per_policy > 1 and total > cores and (worst is None or total > worst[0]):
+            worst = (total, algo, len(roles), per_policy, torch_threads, update,
+                     policy.get('sac.critic_threads', 1))
+    if worst is None:
+        return None
+    total, algo, students, per_policy, torch_threads, update, critic = worst
+    fits = cores // (students * per_policy)
+    return (f'warning: {jobs} parallel run(s) x {students} student(s) x {per_policy} threads '
+            f'per update ({algo}: sac.torch_threads {torch_threads}, sac.update_threads '
+            f'{update}, sac.critic_threads {critic}) = {total} threads on {cores} cores: '
+            'threads that outnumber the cores wait for each other at every parallel region '
+            '(measured: two runs at once on 2 cores with update_threads 2 took several times '
+            'as long as with 0; docs/PERFORMANCE.md); without oversubscription: '
+            + (f'--jobs {fits}, or ' if 1 <= fits < jobs else '')
+            + 'one thread per update (--set policy.sac.torch_threads=1 --set '
+            'policy.sac.update_threads=0 --set policy.sac.critic_threads=1)')
+
+
 def _csv_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(',') if t.strip()]
 
@@ -412,6 +461,10 @@ def run(args: argparse.Namespace, out=None) -> int:
               f'{args.domain_base + jobs - 1}' if backend.backend == 'local' else
               f'on Ray ({backend.address}), ROS domains from {args.domain_base} per node')
           + f'; out {out_dir}', file=stream, flush=True)
+    if backend.backend == 'local':
+        warning = update_threads_warning(scale, algos, jobs, args.params_files)
+        if warning:
+            print(warning, file=stream, flush=True)
     if args.dry_run:
         for p in plans:
             print(f'  {p.status:<5} {p.name}: {" ".join(p.argv[1:])}', file=stream)
