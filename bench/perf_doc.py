@@ -40,6 +40,7 @@ wall-clock rates) is in [bench/README.md](../bench/README.md).
 .venv/bin/python bench/study_e2e.py --before /path/to/old/worktree --steps 50000
 .venv/bin/python bench/update_threads.py        # 1 vs 2 update threads beside a light load
 .venv/bin/python bench/critic_threads.py        # critic_threads 1 vs 2 in the graph; SB3 threads
+.venv/bin/python bench/phase_threads.py         # update_threads 0 vs 2: one run, two at once
 .venv/bin/python bench/perf_doc.py             # regenerate this page
 ```
 """
@@ -51,11 +52,14 @@ WHAT = """## What changed for speed (issue 18)
   (one spinning thread per core) against the simulator process; the parts rows
   "policy: acting" before and after show the difference at 16 slots.
 - **One-sample normaliser updates** skip `np.mean`/`np.var` (exact same statistics).
-- **`sac.update_threads`**: torch threads for an update phase of several updates (the `cpu`
-  and `paper` schedules). Default 0 (= `torch_threads`, 1). A second thread is faster only
-  on a core nothing else wakes on (the section "Two update threads on two cores" above); in
-  the graph the simulator, executors and DDS wake on it, and the update waits at every
-  parallel region's barrier for the preempted thread.
+- **`sac.update_threads`**: torch threads for an update phase of several updates (the `cpu`,
+  `hop` and `paper` schedules). Default 0 (= `torch_threads`, 1). A second thread is faster
+  only on a core nothing else wakes on (the section "Two update threads on two cores"). In
+  the update phase of one run the simulator idles and the other nodes hardly wake, and 2
+  threads shorten the run; two runs at once on two cores (a study's `--jobs 2`) compete for
+  every core and are several times slower (the section "Two update threads in update
+  phases"). `ued-ros sweep` warns, naming the values, when its parallel runs' update threads
+  outnumber the cores.
 - **`sac.critic_threads`**: 2 runs the twin critics' passes of the fused update on two
   threads (Q2's on a helper thread; torch releases the GIL inside every op), bit-identical to
   1. Default 1: the gain in the graph is small and varies from run to run (the section "The
@@ -104,7 +108,7 @@ def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
     found = []
     for p in BENCH.glob(pattern):
         other = [x for x in ('learning_', 'simulators_', 'study_e2e_', 'update_threads_',
-                             'parts_', 'critic_threads_') if p.name.startswith(x) and not pattern.startswith(x)]
+                             'parts_', 'critic_threads_', 'phase_threads_') if p.name.startswith(x) and not pattern.startswith(x)]
         if other:
             continue
         res = json.loads(p.read_text())
@@ -153,9 +157,10 @@ def update_threads(res: dict[str, Any]) -> str:
     lines += ['', 'A parallel region ends with its slowest thread: when the other process takes '
               'the core of one of the two threads, the other thread waits at the barrier, '
               'spinning (its CPU time counts). One thread has no barrier to wait at. So the '
-              'second thread\'s gain holds only on a core that nothing else wakes on, which a '
-              'ROS graph on 2 cores never has, and two runs per two cores (the study\'s '
-              '`--jobs 2`) even less: `sac.update_threads` stays 0 (= `torch_threads`, 1).']
+              'second thread\'s gain holds only on a core that nothing else wakes on: in the '
+              'update phase of one run, where the simulator idles (the section "Two update '
+              'threads in update phases"), but not for two runs on two cores (the study\'s '
+              '`--jobs 2`): `sac.update_threads` stays 0 (= `torch_threads`, 1) by default.']
     if twins:
         lines += ['', 'The twin critics on two threads (`sac.critic_threads: 2`, one torch '
                   'thread) meet 4 times per update and block rather than spin while they wait: '
@@ -196,6 +201,37 @@ def critic_threads(res: dict[str, Any]) -> str:
              'graph_vs_sb3_2threads': 'graph (critic_threads 1) / SB3 at 2 threads',
              'graph_twins_vs_sb3_2threads': 'graph (critic_threads 2) / SB3 at 2 threads'}
     lines += [f'| {names.get(k, k)} | {_f(v)} |' for k, v in r.items()]
+    return '\n'.join(lines)
+
+
+def phase_threads(res: dict[str, Any]) -> str:
+    """bench/phase_threads.py: update phases at update_threads 0 and 2, one run and two."""
+    m, wall, r = res['machine'], res['wall_s_median'], res['wall_ratios']
+    rate = {k: statistics.median(x['steps_per_s'] for x in v) for k, v in res['samples'].items()}
+    lines = [f'`bench/phase_threads.py` on {m["cpu"]} ({m["cores"]} cores), code '
+             f'`{res.get("code_commit", "?")}`, started {res["started"]}, load '
+             f'{res.get("load_start")} to {res.get("load_end")}: `ued-ros train '
+             f'{" ".join(res["train_args"])} --steps {res["steps"]}` (1000 env steps, then 1000 '
+             'updates while the simulator idles), medians of '
+             f'{res["rounds"]} rotated rounds; "two runs at once" are seeds 0 and 1 started '
+             'together, each in its own ROS domain (a sweep\'s `--jobs 2`), timed until both '
+             'ended.' + (f' Note recorded with the result: {res["code_note"]}.'
+                         if res.get('code_note') else ''), '',
+             '| condition | wall s (median) | env steps/s, all runs (median) | rounds |',
+             '|---|---|---|---|']
+    for k, v in wall.items():
+        lines.append(f'| {k} | {_f(v, 1)} | {_f(rate[k], 1)} | {len(res["samples"][k])} |')
+    lines += ['', '| wall-time ratio | value |', '|---|---|',
+              f'| one run, update_threads 2 / 0 | {_f(r["one_run_2_vs_0"])} |',
+              f'| two runs at once, update_threads 2 / 0 | {_f(r["two_runs_2_vs_0"])} |']
+    one, two = (rate[k] for k in wall if k.endswith('update_threads=0'))
+    best_one = max(v for k, v in rate.items() if k.startswith('one run'))
+    lines += ['', f'Env steps per second of all runs together: two runs at once at one thread '
+              f'train {_f(two / one)}x as many as one run at one thread and {_f(two / best_one)}x '
+              'as many as the faster single-run setting' + (
+                  ': for a study (many runs) two runs at once at one thread each use the cores '
+                  'best, and `update_threads: 2` is for one run that should end sooner.'
+                  if two > best_one else '.')]
     return '\n'.join(lines)
 
 
@@ -374,7 +410,8 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            before_path: 'pathlib.Path | None',
            threads_path: 'pathlib.Path | None' = None,
            after_path: 'pathlib.Path | None' = None,
-           twins_path: 'pathlib.Path | None' = None) -> str:
+           twins_path: 'pathlib.Path | None' = None,
+           phases_path: 'pathlib.Path | None' = None) -> str:
     """The page. ``after_path``: a ``--parts-only`` result of the new code to set beside
     ``before`` (measured with it, side by side); without it the after column is ``res``'s
     breakdown section."""
@@ -442,6 +479,10 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
         out += [f'## The twin critics on two threads in the graph ([{rel(twins_path)}]'
                 f'(../{rel(twins_path)}))', '',
                 critic_threads(json.loads(twins_path.read_text())), '']
+    if phases_path:
+        out += [f'## Two update threads in update phases ([{rel(phases_path)}]'
+                f'(../{rel(phases_path)}))', '',
+                phase_threads(json.loads(phases_path.read_text())), '']
     out += [WHAT]
     return '\n'.join(out)
 
@@ -465,7 +506,7 @@ def main(argv: 'list[str] | None' = None) -> int:
                   json.loads(before_path.read_text()) if before_path else None, before_path,
                   _newest('update_threads_*.json'),
                   pathlib.Path(a.after) if a.after else _newest('parts_after_*.json'),
-                  _newest('critic_threads_*.json'))
+                  _newest('critic_threads_*.json'), _newest('phase_threads_*.json'))
     pathlib.Path(a.out).write_text(page)
     print(f'wrote {a.out}')
     return 0

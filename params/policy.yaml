@@ -38,9 +38,10 @@
       value_samples: 4            # action samples of V(s) = E[min Q - alpha log pi]
       value_score_td: soft        # PLR TD error: soft (r - alpha log pi + gamma V' - V) or plain
       torch_threads: 1            # one thread per process: 2 threads collapse when cores are shared
-      # threads of an update phase (0: torch_threads). 2 makes one update 1.6x faster in one
-      # process, but the graph slower: Hopper DR, scale cpu, 8k steps, AMD EPYC 2 cores: 100 s
-      # at 0, 204 s at 2, 133 s at 2 with OMP_WAIT_POLICY=PASSIVE (session of 2026-12-23)
+      # threads of an update phase (0: torch_threads). 2 shortens one run alone on the machine
+      # (its simulator idles during the phase) and makes runs that share the cores several
+      # times slower (a sweep's parallel runs; ued-ros sweep warns): bench/phase_threads.py,
+      # docs/PERFORMANCE.md "Two update threads in update phases". 0 is right for studies.
       update_threads: 0
       # twin critics' passes of the fused update on 2 threads (bit-identical to 1): a small gain
       # in the graph with a wide spread between runs (docs/PERFORMANCE.md, from
