@@ -20,7 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
@@ -168,6 +168,30 @@ def train_runs(args: list[str], work: pathlib.Path, copies: int = 1,
         if rc != 0:
             raise RuntimeError(f'{cmd} exited {rc}:\n' + log_path.read_text()[-3000:])
     return {'wall_s': max(walls), 'run_wall_s': walls, 'commands': cmds}
+
+
+def result_header(**fields: Any) -> dict[str, Any]:
+    """The fields every bench script's result starts with: its command, the machine, the code
+    commit, the start time and load; then ``fields``."""
+    return {'command': ' '.join([PY, *sys.argv]), 'machine': machine_info('cpu'),
+            'code_commit': code_commit(), 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+            'load_start': loadavg(), **fields}
+
+
+def finish(res: dict[str, Any], out: str, stem: str, heading: tuple[str, str],
+           tables: Sequence[tuple[dict[str, Any], str]]) -> int:
+    """Close a bench script's result: the load at the end, the JSON (:func:`write_result`),
+    then the tables on stdout (``heading``: the two column titles; each table a mapping and
+    its values' format) and the path. Returns 0, the script's exit code."""
+    res['load_end'] = loadavg()
+    path = write_result(res, out, stem)
+    width = max([len(heading[0])] + [len(k) for rows, _ in tables for k in rows]) + 2
+    print(f'{heading[0]:<{width}} {heading[1]:>18}')
+    for rows, fmt in tables:
+        for k, v in rows.items():
+            print(f'{k:<{width}} {format(v, fmt):>18}')
+    print(f'wrote {path}')
+    return 0
 
 
 def loadavg() -> list[float]:

@@ -103,21 +103,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--steps', type=int, default=8000, help='env steps of each phase run')
     p.add_argument('--out', default='')
     args = p.parse_args(argv)
-    res: dict[str, Any] = {
-        'command': ' '.join([sys.executable, *sys.argv]), 'machine': H.machine_info('cpu'),
-        'code_commit': H.code_commit(), 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
-        'load_start': H.loadavg(), 'rounds': args.rounds, 'window_s': args.window,
-        'phase_steps': args.steps, 'rate_env': RATE_ENV, 'phase_args': PHASE_CMD}
+    res = H.result_header(rounds=args.rounds, window_s=args.window, phase_steps=args.steps,
+                          rate_env=RATE_ENV, phase_args=PHASE_CMD)
     res.update(run(args.rounds, args.window, args.steps))
-    res['load_end'] = H.loadavg()
-    out = H.write_result(res, args.out, 'critic_threads')
-    print(f'{"condition":<28} {"steps/s (median)":>18}')
-    for k, v in res['steps_per_s_median'].items():
-        print(f'{k:<28} {v:18.1f}')
-    for k, v in res['ratios'].items():
-        print(f'{k:<28} {v:18.2f}')
-    print(f'wrote {out}')
-    return 0
+    return H.finish(res, args.out, 'critic_threads', ('condition', 'steps/s (median)'),
+                    [(res['steps_per_s_median'], '.1f'), (res['ratios'], '.2f')])
 
 
 if __name__ == '__main__':

@@ -71,21 +71,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--steps', type=int, default=8000, help='env steps of each run')
     p.add_argument('--out', default='')
     args = p.parse_args(argv)
-    res: dict[str, Any] = {
-        'command': ' '.join([sys.executable, *sys.argv]), 'machine': H.machine_info('cpu'),
-        'code_commit': H.code_commit(), 'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
-        'load_start': H.loadavg(), 'rounds': args.rounds, 'steps': args.steps,
-        'train_args': TRAIN_ARGS}
+    res = H.result_header(rounds=args.rounds, steps=args.steps, train_args=TRAIN_ARGS)
     res.update(run(args.rounds, args.steps))
-    res['load_end'] = H.loadavg()
-    out = H.write_result(res, args.out, 'phase_threads')
-    print(f'{"condition":<36} {"wall s (median)":>16}')
-    for k, v in res['wall_s_median'].items():
-        print(f'{k:<36} {v:16.1f}')
-    for k, v in res['wall_ratios'].items():
-        print(f'{k:<36} {v:16.2f}')
-    print(f'wrote {out}')
-    return 0
+    return H.finish(res, args.out, 'phase_threads', ('condition', 'wall s (median)'),
+                    [(res['wall_s_median'], '.1f'), (res['wall_ratios'], '.2f')])
 
 
 if __name__ == '__main__':

@@ -98,19 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--out', default='')
     args = p.parse_args(argv)
     loads = [(0.010, 0.001), (0.004, 0.001), (0.002, 0.001)]
-    res = {'command': ' '.join([sys.executable, *sys.argv]), 'machine': H.machine_info('cpu'),
-           'code_commit': H.code_commit(),
-           'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'load_start': H.loadavg(),
-           'omp_wait_policy': os.environ.get('OMP_WAIT_POLICY', '(unset)'),
-           'rounds': args.rounds, 'block': args.block, 'dims': HOPPER}
+    res = H.result_header(omp_wait_policy=os.environ.get('OMP_WAIT_POLICY', '(unset)'),
+                          rounds=args.rounds, block=args.block, dims=HOPPER)
     res.update(run(args.rounds, args.block, loads))
-    res['load_end'] = H.loadavg()
-    out = H.write_result(res, args.out, 'update_threads')
-    print(f'{"condition":<40} {"wall ms":>8} {"CPU ms":>8}')
-    for key, c in res['conditions'].items():
-        print(f'{key:<40} {c["wall_ms_median"]:8.2f} {c["cpu_ms_median"]:8.2f}')
-    print(f'wrote {out}')
-    return 0
+    return H.finish(res, args.out, 'update_threads', ('condition', 'wall ms / CPU ms'), [(
+        {k: f'{c["wall_ms_median"]:.2f} / {c["cpu_ms_median"]:.2f}'
+         for k, c in res['conditions'].items()}, '')])
 
 
 if __name__ == '__main__':
