@@ -171,11 +171,11 @@ def update_threads_warning(scale: 'Scale', algos: Sequence[str], jobs: int,
 
     Per policy process an update uses ``sac.update_threads`` (0: ``sac.torch_threads``)
     threads, one more with ``sac.critic_threads: 2``; a run has one policy per student. Only
-    threads above one per policy count against the cores (one per policy is the default and
-    what ``default_jobs`` plans for): OpenMP threads wait at every parallel region's barrier,
-    spinning, so runs that share cores with more threads than cores slow each other down
-    (bench/phase_threads.py: two runs at once with ``update_threads: 2`` on 2 cores). None
-    when nothing is oversubscribed.
+    policies of more than one thread are warned about (one per policy is the default, and
+    ``default_jobs`` plans the processes of such runs): OpenMP threads wait at every parallel
+    region's barrier, spinning, so runs whose threads outnumber the cores they share slow each
+    other down (bench/phase_threads.py: two runs at once with ``update_threads: 2`` on 2
+    cores). None when nothing is oversubscribed.
     """
     import tempfile
 
@@ -193,11 +193,11 @@ def update_threads_warning(scale: 'Scale', algos: Sequence[str], jobs: int,
             policy = build_params(spec, roles)[node_key('policy')]
         torch_threads = int(policy.get('sac.torch_threads', 1))
         update = int(policy.get('sac.update_threads', 0)) or torch_threads
-        per_policy = max(torch_threads, update) + int(policy.get('sac.critic_threads', 1)) - 1
+        critic = int(policy.get('sac.critic_threads', 1))
+        per_policy = max(torch_threads, update) + critic - 1
         total = jobs * len(roles) * per_policy
         if per_policy > 1 and total > cores and (worst is None or total > worst[0]):
-            worst = (total, algo, len(roles), per_policy, torch_threads, update,
-                     policy.get('sac.critic_threads', 1))
+            worst = (total, algo, len(roles), per_policy, torch_threads, update, critic)
     if worst is None:
         return None
     total, algo, students, per_policy, torch_threads, update, critic = worst
