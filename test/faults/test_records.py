@@ -250,51 +250,63 @@ def test_manual_level_three_records_and_bag_agree(ros_env, tmp_path, procs):
 
     eps = read_csv(run / 'logs/protagonist/episodes.csv')
     manual = [r for r in eps if r['origin'] == 'manual']
-    assert len(manual) == 1, (f'set accepted by step {at}', [
+    # One set, one manual level: it runs at the slot's next reset, and again at each reset the
+    # curriculum's next level has not reached yet ("run the current one again": InvertedPendulum
+    # episodes of an untrained policy last a few steps, so under CI load 3 in a row were seen).
+    assert manual, (f'set accepted by step {at}', [
         (r['episode_index'], r['step'], r['origin']) for r in eps])
-    [m] = manual
-    key = (m['slot'], m['generation'], m['episode_index'])
-    mid = m['level_id']
-    assert int(mid) >= 2**61 and float(m['level.gravity']) == pytest.approx(MANUAL_GRAVITY)
-    levels = [r for r in read_csv(run / 'logs/teacher_levels.csv')
-              if (r['slot'], r['generation'], r['episode_index']) == key]
+    mid = manual[0]['level_id']
+    assert {m['level_id'] for m in manual} == {mid}
+    assert len({(m['slot'], m['generation']) for m in manual}) == 1
+    first = int(manual[0]['episode_index'])
+    assert [int(m['episode_index']) for m in manual] == list(range(first, first + len(manual)))
+    assert int(mid) >= 2**61
+    levels_csv = read_csv(run / 'logs/teacher_levels.csv')
     events = read_csv(run / 'logs/teacher_events.csv')
-    print('episodes.csv:', {k: m[k] for k in ('slot', 'generation', 'episode_index',
-                                              'level_id', 'origin', 'level.gravity', 'return')})
-    for r in levels:
-        print('teacher_levels.csv:', {k: r[k] for k in ('status', 'level_id', 'origin',
-                                                         'gravity', 'return', 'reason')})
-    mine = [e for e in events if f'generation {key[1]} episode {key[2]}' in e['detail']]
-    for e in mine:
-        print('teacher_events.csv:', {k: e[k] for k in ('kind', 'level_id', 'detail')})
-
-    # teacher_levels.csv: the teacher's level was assigned, dropped for the manual one, which
-    # ran with the physics episodes.csv has.
-    status = {r['status']: r for r in levels}
-    assert sorted(status) == ['assigned', 'dropped', 'ran'], levels
-    assert len(levels) == 3
-    teacher_id = status['assigned']['level_id']
-    assert int(teacher_id) < 2**61 and status['dropped']['level_id'] == teacher_id
-    assert status['dropped']['reason'] == f'displaced by manual level {mid} (set from outside ' \
-        'the curriculum)'
-    ran = status['ran']
-    assert (ran['level_id'], ran['origin']) == (mid, 'manual')
-    assert float(ran['gravity']) == pytest.approx(float(m['level.gravity']))
-    assert float(ran['return']) == pytest.approx(float(m['return']))
-    assert float(status['assigned']['gravity']) != pytest.approx(MANUAL_GRAVITY)
-    # teacher_events.csv: the manual episode ignored, the assignment's drop, nothing scored.
-    kinds = collections.Counter(e['kind'] for e in events if e['level_id'] == mid)
-    assert kinds == {'manual_ignored': 1}, kinds
-    name = f'protagonist slot {key[0]} generation {key[1]} episode {key[2]}'
+    bag_eps = _bag_episodes(run)
+    for m in manual:
+        key = (m['slot'], m['generation'], m['episode_index'])
+        assert float(m['level.gravity']) == pytest.approx(MANUAL_GRAVITY)
+        levels = [r for r in levels_csv
+                  if (r['slot'], r['generation'], r['episode_index']) == key]
+        print('episodes.csv:', {k: m[k] for k in ('slot', 'generation', 'episode_index',
+                                                  'level_id', 'origin', 'level.gravity',
+                                                  'return')})
+        for r in levels:
+            print('teacher_levels.csv:', {k: r[k] for k in ('status', 'level_id', 'origin',
+                                                             'gravity', 'return', 'reason')})
+        # teacher_levels.csv: the teacher's level for the episode was assigned, dropped for the
+        # manual one, which ran with the physics episodes.csv has.
+        status = {r['status']: r for r in levels}
+        assert sorted(status) == ['assigned', 'dropped', 'ran'], levels
+        assert len(levels) == 3
+        teacher_id = status['assigned']['level_id']
+        assert int(teacher_id) < 2**61 and status['dropped']['level_id'] == teacher_id
+        assert status['dropped']['reason'] == f'displaced by manual level {mid} (set from ' \
+            'outside the curriculum)'
+        ran = status['ran']
+        assert (ran['level_id'], ran['origin']) == (mid, 'manual')
+        assert float(ran['gravity']) == pytest.approx(float(m['level.gravity']))
+        assert float(ran['return']) == pytest.approx(float(m['return']))
+        assert float(status['assigned']['gravity']) != pytest.approx(MANUAL_GRAVITY)
+        # teacher_events.csv: the teacher's assignment for this episode dropped, once.
+        name = f'protagonist slot {key[0]} generation {key[1]} episode {key[2]}'
+        assert [e['kind'] for e in events if e['kind'] == 'dropped'
+                and e['level_id'] == teacher_id and e['detail'].startswith(f'{name}:')] == [
+                    'dropped']
+        # No episode ran the teacher's displaced level for that key; the bag says all of it too.
+        bag = [e for e in bag_eps if (str(e.slot), str(e.generation),
+                                      str(e.episode_index)) == key]
+        assert len(bag) == 1 and bag[0].level.origin == 'manual'
+        assert str(bag[0].level.level_id) == mid
+        assert bag[0].episode_return == pytest.approx(float(m['return']))
+    # teacher_events.csv: each manual episode ignored, once, nothing of it scored.
+    names = [f'protagonist slot {m["slot"]} generation {m["generation"]} episode '
+             f'{m["episode_index"]}' for m in manual]
     assert [e['detail'] for e in events if e['level_id'] == mid] == [
-        f'{name}: manual level (set from outside the curriculum), not scored']
-    assert [e['kind'] for e in events if e['kind'] == 'dropped'
-            and e['level_id'] == teacher_id and f'episode {key[2]}' in e['detail']] == ['dropped']
-    # No episode ran the teacher's displaced level for that key; the bag says all of it too.
-    bag = [e for e in _bag_episodes(run) if (str(e.slot), str(e.generation),
-                                              str(e.episode_index)) == key]
-    assert len(bag) == 1 and bag[0].level.origin == 'manual' and str(bag[0].level.level_id) == mid
-    assert bag[0].episode_return == pytest.approx(float(m['return']))
+        f'{n}: manual level (set from outside the curriculum), not scored' for n in names]
+    kinds = collections.Counter(e['kind'] for e in events if e['level_id'] == mid)
+    assert kinds == {'manual_ignored': len(manual)}, kinds
     bag_events = collections.Counter((e.kind, str(e.level_id), e.detail) for e in _bag_events(run))
     csv_events = collections.Counter((e['kind'], e['level_id'], e['detail']) for e in events)
     assert bag_events == csv_events, (bag_events - csv_events, csv_events - bag_events)

@@ -215,7 +215,11 @@ def test_deploy_node_commands_watchdog_and_diagnostics(ros_env, tmp_path, hopper
         t_missing = time.monotonic()
         robot.spin(0.3)
         assert all(is_zero(c) for c in robot.commands_since(t_missing))
-        assert int(robot.diags[-1][3]['safe_missing_joints']) > 0
+        # The count is of safe commands sent: a periodic message published between the state's
+        # arrival and the next command names the joint with a count of 0 (seen in CI), the next
+        # one (diagnostics_period_s 0.5 here) counts them.
+        robot.spin_until(lambda: int(robot.diags[-1][3]['safe_missing_joints']) > 0, 3.0,
+                         'diagnostics counting the missing-joint safe commands', proc)
 
         # 6. Reordered names (and an extra joint): the same command as in model order.
         order = [5, 2, 0, 4, 1, 3]
