@@ -144,29 +144,36 @@ def train_runs(args: list[str], work: pathlib.Path, copies: int = 1,
     dir (as a sweep's ``--jobs N`` runs do). Raises with the log's tail when a run fails.
     Returns ``wall_s`` (until the last run ended), each run's wall seconds and the commands.
     """
+    from ued_ros.core.procs import stop_groups
+
     procs, cmds, logs = [], [], []
     t = time.monotonic()
-    for i in range(copies):
-        d = work / f'copy_{i}'
-        (d / 'ros_logs').mkdir(parents=True)
-        cmd = [PY, '-m', 'ued_ros.cli.main', 'train', *args, '--seed', str(i),
-               '--run-dir', str(d / 'run')]
-        logs.append(d / 'train.log')
-        with open(logs[-1], 'w') as fh:
-            procs.append(subprocess.Popen(cmd, env=ros_env(next_domain(), d / 'ros_logs'),
-                                          stdout=fh, stderr=subprocess.STDOUT, cwd=d))
-        cmds.append(' '.join(cmd))
-    walls = []
-    for p, cmd, log_path in zip(procs, cmds, logs):
-        try:
-            rc = p.wait(max(1.0, timeout - (time.monotonic() - t)))
-        except subprocess.TimeoutExpired:
-            for q in procs:
-                q.kill()
-            raise RuntimeError(f'{cmd} ran past {timeout:.0f} s')
-        walls.append(time.monotonic() - t)
-        if rc != 0:
-            raise RuntimeError(f'{cmd} exited {rc}:\n' + log_path.read_text()[-3000:])
+    try:
+        for i in range(copies):
+            d = work / f'copy_{i}'
+            (d / 'ros_logs').mkdir(parents=True)
+            cmd = [PY, '-m', 'ued_ros.cli.main', 'train', *args, '--seed', str(i),
+                   '--run-dir', str(d / 'run')]
+            logs.append(d / 'train.log')
+            with open(logs[-1], 'w') as fh:
+                procs.append(subprocess.Popen(cmd, env=ros_env(next_domain(), d / 'ros_logs'),
+                                              stdout=fh, stderr=subprocess.STDOUT, cwd=d,
+                                              start_new_session=True))
+            cmds.append(' '.join(cmd))
+        walls = []
+        for p, cmd, log_path in zip(procs, cmds, logs):
+            try:
+                rc = p.wait(max(1.0, timeout - (time.monotonic() - t)))
+            except subprocess.TimeoutExpired:
+                raise RuntimeError(f'{cmd} ran past {timeout:.0f} s') from None
+            walls.append(time.monotonic() - t)
+            if rc != 0:
+                raise RuntimeError(f'{cmd} exited {rc}:\n' + log_path.read_text()[-3000:])
+    finally:
+        # A run past its time, a failed one's partner, an interrupted bench: no node outlives it.
+        running = [p for p in procs if p.poll() is None]
+        if running:
+            stop_groups(running, signal.SIGINT, timeout_s=20.0, kill_timeout_s=10.0)
     return {'wall_s': max(walls), 'run_wall_s': walls, 'commands': cmds}
 
 
