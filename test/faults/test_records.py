@@ -276,14 +276,18 @@ def test_manual_level_three_records_and_bag_agree(ros_env, tmp_path, procs):
             print('teacher_levels.csv:', {k: r[k] for k in ('status', 'level_id', 'origin',
                                                              'gravity', 'return', 'reason')})
         # teacher_levels.csv: the teacher's level for the episode was assigned, dropped for the
-        # manual one, which ran with the physics episodes.csv has.
+        # manual one (the reason below), which ran with the physics episodes.csv has.
         status = {r['status']: r for r in levels}
         assert sorted(status) == ['assigned', 'dropped', 'ran'], levels
         assert len(levels) == 3
         teacher_id = status['assigned']['level_id']
         assert int(teacher_id) < 2**61 and status['dropped']['level_id'] == teacher_id
-        assert status['dropped']['reason'] == f'displaced by manual level {mid} (set from ' \
-            'outside the curriculum)'
+        # The first manual episode displaced the teacher's level; in a repeat of it the
+        # teacher's next level had come after the reset.
+        assert status['dropped']['reason'] == (
+            f'displaced by manual level {mid} (set from outside the curriculum)' if m is manual[0]
+            else f'not applied: the episode ran level {mid} (manual) (the assignment came too '
+            'late or was not set; the slot repeated its level)')
         ran = status['ran']
         assert (ran['level_id'], ran['origin']) == (mid, 'manual')
         assert float(ran['gravity']) == pytest.approx(float(m['level.gravity']))

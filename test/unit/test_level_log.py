@@ -37,6 +37,44 @@ def test_manual_level_displaces_the_assignment():
     assert rows[1]['origin'] == 'manual' and rows[1]['reason'] == 'manual level: not scored'
 
 
+def test_manual_level_run_again_names_the_late_assignment():
+    """A slot runs a manual level again when the curriculum's next level came after the reset:
+    only the first manual episode displaced its assignment."""
+    log = _log()
+    manual = MANUAL_LEVEL_ID_BASE + 3
+    reasons = []
+    for episode, teacher_level in ((5, 70), (6, 71), (7, 72)):
+        log.assigned('protagonist', 1, G, episode, teacher_level, 'new', True, 0.0, V)
+        rows = log.ran('protagonist', 1, G, episode, manual, 'manual', True, V, 3.0)
+        assert [(r['status'], r['level_id']) for r in rows] == [
+            ('dropped', teacher_level), ('ran', manual)]
+        reasons.append(rows[0]['reason'])
+    assert reasons[0] == f'displaced by manual level {manual} (set from outside the curriculum)'
+    late = (f'not applied: the episode ran level {manual} (manual) (the assignment came too '
+            'late or was not set; the slot repeated its level)')
+    assert reasons[1:] == [late, late]
+    # Another slot's first episode of the same manual level was displaced by it, and a slot of
+    # a restarted simulator (new generation) starts afresh.
+    log.assigned('protagonist', 0, G, 9, 80, 'new', True, 0.0, V)
+    assert log.ran('protagonist', 0, G, 9, manual, 'manual', True, V, 1.0)[0]['reason'] == \
+        reasons[0]
+    log.assigned('protagonist', 1, G + 1, 0, 81, 'new', True, 0.0, V)
+    assert log.ran('protagonist', 1, G + 1, 0, manual, 'manual', True, V, 1.0)[0][
+        'reason'] == reasons[0]
+
+
+def test_restored_log_knows_the_manual_level_that_ran_last():
+    log = _log()
+    manual = MANUAL_LEVEL_ID_BASE + 4
+    rows = log.assigned('protagonist', 0, G, 1, 5, 'new', True, 0.0, V)
+    rows += log.ran('protagonist', 0, G, 1, manual, 'manual', True, V, 1.0)
+    again = _log()
+    again.restore([{k: str(v) for k, v in r.items()} for r in rows])
+    again.assigned('protagonist', 0, G, 2, 6, 'new', True, 0.0, V)
+    out = again.ran('protagonist', 0, G, 2, manual, 'manual', True, V, 1.0)
+    assert out[0]['reason'].startswith(f'not applied: the episode ran level {manual} (manual)')
+
+
 def test_late_assignment_and_restart_are_dropped_with_reasons():
     log = _log()
     log.assigned('protagonist', 0, G, 3, 10, 'new', True, 0.0, V)

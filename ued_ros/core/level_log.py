@@ -10,8 +10,8 @@ largest one in it). Every row names one episode by its key (role and
   teacher receives, manual and fault episodes included (``reason`` says why those are not
   scored);
 * ``dropped``: an assignment whose episode ran another level, with the ``reason``: displaced
-  by a manual level set from outside the curriculum, not applied in time (the slot repeated its
-  level), or its simulator restarted before the episode was reported (interrupted, or never
+  by a manual level set from outside the curriculum (the first episode that ran it), not
+  applied in time (the slot repeated its level, a manual one included), or its simulator restarted before the episode was reported (interrupted, or never
   started). An assignment made before the teacher itself restarted whose result never came
   stays ``assigned`` only: the result may have been published while the teacher was down, so
   the teacher cannot say it did not run (``ued-ros check`` compares with episodes.csv).
@@ -71,6 +71,8 @@ class LevelLog:
         self._restored: set[tuple] = set()
         # (role, slot) -> the latest (generation, episode_index) whose result came
         self._latest: dict[tuple[str, int], tuple[int, int]] = {}
+        # (role, slot) -> (generation, level_id) of the latest episode that ran
+        self._last_level: dict[tuple[str, int], tuple[int, int]] = {}
 
     def _row(self, status: str, role: str, slot: int, generation: int, episode_index: int,
              level_id: int, origin: str, learn: bool, values: Mapping[str, float],
@@ -114,7 +116,11 @@ class LevelLog:
                 'this episode was reported (interrupted or never started)')))
         mine = waiting.pop((generation, episode_index), None)
         if mine is not None and int(mine['level_id']) != int(level_id):
-            if origin == MANUAL_ORIGIN:
+            # A manual level id is new at every outside set: the first episode that runs it
+            # displaced the assignment; a slot that runs it again (its previous episode ran
+            # it too) repeated it because this assignment was late.
+            repeat = self._last_level.get((role, slot)) == (generation, int(level_id))
+            if origin == MANUAL_ORIGIN and not repeat:
                 why = (f'displaced by manual level {level_id} (set from outside the '
                        'curriculum)')
             else:
@@ -123,13 +129,15 @@ class LevelLog:
             out.append(dict(mine, time=self.clock(), status='dropped', reason=why))
         out.append(self._row('ran', role, slot, generation, episode_index, level_id, origin,
                              learn, values, ret=episode_return, reason=reason))
-        self._saw(role, slot, generation, episode_index)
+        self._saw(role, slot, generation, episode_index, level_id)
         return out
 
-    def _saw(self, role: str, slot: int, generation: int, episode_index: int) -> None:
+    def _saw(self, role: str, slot: int, generation: int, episode_index: int,
+             level_id: int) -> None:
         key = (int(generation), int(episode_index))
         if key > self._latest.get((role, int(slot)), (-1, -1)):
             self._latest[(role, int(slot))] = key
+            self._last_level[(role, int(slot))] = (int(generation), int(level_id))
 
     def reported(self, role: str, slot: int, generation: int, episode_index: int) -> bool:
         """Whether the episode's result (or a later one of its slot) already came.
@@ -158,7 +166,10 @@ class LevelLog:
             elif r.get('status') in ('ran', 'dropped'):
                 settled.add(key)
                 if r.get('status') == 'ran':
-                    self._saw(*key)
+                    try:
+                        self._saw(*key, int(r['level_id']))
+                    except (KeyError, TypeError, ValueError):
+                        self._saw(*key, -1)
         for key, row in assigned:
             if key not in settled:
                 waiting = self._pending.setdefault(key[:2], OrderedDict())
