@@ -1,14 +1,16 @@
-"""``sac.update_threads: 2`` in update phases: one run, and two runs at once (``--jobs 2``).
+"""``sac.update_threads`` in update phases: one run, and two runs at once (``--jobs 2``).
 
-    .venv/bin/python bench/phase_threads.py [--rounds 3] [--steps 8000] [--out FILE]
+    .venv/bin/python bench/phase_threads.py [--rounds 3] [--steps 8000] [--threads 0,2]
+                                            [--out FILE]
 
-(default FILE: results/bench/phase_threads_<tag>.json)
+(default FILE: results/bench/phase_threads_<tag>.json; with ``--threads 0,-1``:
+results/bench/phase_threads_auto_<tag>.json)
 
 The ``cpu``, ``paper`` and ``hop`` schedules collect N env steps, then run N updates while the
 simulator idles. ``sac.update_threads`` sets torch's threads for such a phase. This measures,
 side by side and rotated over rounds, the wall seconds of ``ued-ros train --env Hopper-v5
---algo dr --scale cpu --steps S`` (evaluation off, no bag) at ``update_threads`` 0 (=
-``torch_threads``, 1) and 2:
+--algo dr --scale cpu --steps S`` (evaluation off, no bag) at each ``update_threads`` of
+``--threads`` (0 = ``torch_threads``, 1; 2; -1 = auto, ``core/sac/phase_threads.py``):
 
 - **one run** on the machine: what a user training one policy gets;
 - **two runs at once** (seeds 0 and 1, each its own ROS domain): what a study's
@@ -45,10 +47,18 @@ def phases(threads: int, copies: int, steps: int, tmp: pathlib.Path) -> dict[str
     return res
 
 
-def run(rounds: int, steps: int) -> dict[str, Any]:
+def ratio_key(copies: int, threads: int) -> str:
+    """The key of ``wall_ratios`` for ``threads`` against 0: e.g. ``two_runs_auto_vs_0``."""
+    return f'{"one_run" if copies == 1 else "two_runs"}_{"auto" if threads == -1 else threads}_vs_0'
+
+
+def run(rounds: int, steps: int, threads: list[int]) -> dict[str, Any]:
+    if 0 not in threads or len(set(threads)) != len(threads) or any(t < -1 for t in threads):
+        raise SystemExit(f'--threads {threads}: allowed: distinct values >= -1, 0 among them '
+                         '(the baseline of the ratios)')
     tmp = pathlib.Path(tempfile.mkdtemp(prefix='ued_phase_threads_'))
     kinds = {f'{"one run" if copies == 1 else "two runs at once"} update_threads={t}':
-             (t, copies) for copies in (1, 2) for t in (0, 2)}
+             (t, copies) for copies in (1, 2) for t in threads}
     names = list(kinds)
     samples: dict[str, list[dict[str, Any]]] = {k: [] for k in names}
     for r in range(rounds):
@@ -60,8 +70,8 @@ def run(rounds: int, steps: int) -> dict[str, Any]:
             H.log(f'round {r + 1}/{rounds} {k}: {res["wall_s"]:.1f} s '
                   f'({res["steps_per_s"]:.1f} env steps/s)')
     wall = {k: statistics.median(x['wall_s'] for x in v) for k, v in samples.items()}
-    ratios = {'one_run_2_vs_0': wall[names[1]] / wall[names[0]],
-              'two_runs_2_vs_0': wall[names[3]] / wall[names[2]]}
+    base = {c: k for k, (t, c) in kinds.items() if t == 0}
+    ratios = {ratio_key(c, t): wall[k] / wall[base[c]] for k, (t, c) in kinds.items() if t != 0}
     return {'samples': samples, 'wall_s_median': wall, 'wall_ratios': ratios}
 
 
@@ -69,11 +79,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--rounds', type=int, default=3)
     p.add_argument('--steps', type=int, default=8000, help='env steps of each run')
+    p.add_argument('--threads', default='0,2', help='update_threads values, 0 among them')
     p.add_argument('--out', default='')
     args = p.parse_args(argv)
-    res = H.result_header(rounds=args.rounds, steps=args.steps, train_args=TRAIN_ARGS)
-    res.update(run(args.rounds, args.steps))
-    return H.finish(res, args.out, 'phase_threads', ('condition', 'wall s (median)'),
+    threads = [int(t) for t in args.threads.split(',')]
+    res = H.result_header(rounds=args.rounds, steps=args.steps, train_args=TRAIN_ARGS,
+                          threads=threads)
+    res.update(run(args.rounds, args.steps, threads))
+    name = 'phase_threads_auto' if -1 in threads else 'phase_threads'
+    return H.finish(res, args.out, name, ('condition', 'wall s (median)'),
                     [(res['wall_s_median'], '.1f'), (res['wall_ratios'], '.2f')])
 
 

@@ -42,6 +42,9 @@
       # (its simulator idles during the phase) and makes runs that share the cores several
       # times slower (a sweep's parallel runs; ued-ros sweep warns): bench/phase_threads.py,
       # docs/PERFORMANCE.md "Two update threads in update phases". 0 is right for studies.
+      # -1 (auto) times each phase's first updates at torch_threads and at up to 4 threads
+      # (the cores there are) and runs the rest at the faster, falling back when the cores
+      # become shared (core/sac/phase_threads.py; the policy logs each change).
       update_threads: 0
       # twin critics' passes of the fused update on 2 threads (bit-identical to 1): a small gain
       # in the graph with a wide spread between runs (docs/PERFORMANCE.md, from

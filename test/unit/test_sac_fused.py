@@ -312,8 +312,8 @@ def test_update_threads_apply_to_an_update_phase_only():
     more[1].update(4)
     assert torch.get_num_threads() == 1  # restored after the phase
     assert_same_weights(ref[1], more[1], atol=1e-5)
-    with pytest.raises(ConfigError, match=r'update_threads = -1 is not allowed'):
-        SACConfig(update_threads=-1).validate()
+    with pytest.raises(ConfigError, match=r'update_threads = -2 is not allowed.*-1 \(auto'):
+        SACConfig(update_threads=-2).validate()
 
 
 def test_twin_critics_on_two_threads_give_bit_identical_updates():

@@ -174,6 +174,9 @@ def test_update_threads_that_outnumber_the_cores_are_warned_about_before_a_sweep
     assert '--jobs 1, or one thread per update' in text
     assert update_threads_warning(two, ('dr',), jobs=1, cores=2) is None  # 2 threads, 2 cores
     assert update_threads_warning(two, ('dr',), jobs=2, cores=4) is None
+    auto = dataclasses.replace(study, overrides=study.overrides + (
+        'policy.sac.update_threads=-1',))
+    assert update_threads_warning(auto, ('dr',), jobs=2, cores=2) is None  # auto backs off
     # PAIRED has two students: 1 run x 2 x 2 = 4 on 2 cores, and no --jobs fits.
     text = update_threads_warning(two, ('dr', 'paired'), jobs=1, cores=2)
     assert 'x 2 student(s) x 2 threads' in text and '(paired:' in text

@@ -169,7 +169,8 @@ def update_threads_warning(scale: 'Scale', algos: Sequence[str], jobs: int,
                            cores: 'int | None' = None) -> 'str | None':
     """A warning when ``jobs`` parallel runs' torch threads in an update outnumber the cores.
 
-    Per policy process an update uses ``sac.update_threads`` (0: ``sac.torch_threads``)
+    Per policy process an update uses ``sac.update_threads`` (0: ``sac.torch_threads``;
+    -1, auto, counts as ``torch_threads``: it backs off from more on shared cores)
     threads, one more with ``sac.critic_threads: 2``; a run has one policy per student. Only
     policies of more than one thread are warned about (one per policy is the default, and
     ``default_jobs`` plans the processes of such runs): OpenMP threads wait at every parallel
@@ -192,7 +193,9 @@ def update_threads_warning(scale: 'Scale', algos: Sequence[str], jobs: int,
             roles = algo_graph(algo).roles
             policy = build_params(spec, roles)[node_key('policy')]
         torch_threads = int(policy.get('sac.torch_threads', 1))
-        update = int(policy.get('sac.update_threads', 0)) or torch_threads
+        update = int(policy.get('sac.update_threads', 0))
+        # 0: torch_threads; -1 (auto) runs at torch_threads whenever more threads are slower
+        update = torch_threads if update in (0, -1) else update
         critic = int(policy.get('sac.critic_threads', 1))
         per_policy = max(torch_threads, update) + critic - 1
         total = jobs * len(roles) * per_policy

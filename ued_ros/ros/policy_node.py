@@ -35,6 +35,7 @@ import array
 import collections
 import functools
 import json
+import math
 import os
 import time
 
@@ -51,6 +52,7 @@ from ued_ros.core.levels import level_space
 from ued_ros.core.lockstep import Arrival, PolicyStreams, Stream
 from ued_ros.core.sac import SACAgent, SACConfig
 from ued_ros.core.sac.agent import NonFiniteLossError
+from ued_ros.core.sac.phase_threads import AUTO as AUTO_THREADS
 from ued_ros.core.simulators import (check_simulators, simulator_namespace, simulator_topic,
                                      slot_range)
 from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config,
@@ -189,6 +191,7 @@ class PolicyNode(Node):
         self.streams, self.book = self.lockstep.streams, self.lockstep.book
         self.recent_returns: collections.deque = collections.deque(maxlen=20)
         self.last_metrics: dict[str, float] = {}
+        self._auto_said: int | None = None  # threads of the last auto phase logged
         self.done = False
         self.finished = False
         self.exit_code = 0
@@ -429,6 +432,26 @@ class PolicyNode(Node):
                 return
             self.last_metrics['train/update_s'] = (time.monotonic() - t) / due
             self.updates_run += due
+            if due > 1 and self.sac_config.update_threads == AUTO_THREADS:
+                self._say_auto_threads()
+
+    def _say_auto_threads(self) -> None:
+        """Log the threads ``update_threads: -1`` chose when they differ from the last phase's."""
+        last = self.agent.auto_threads.last
+        threads = round(last['threads'])
+        if threads == self._auto_said:
+            return
+        self._auto_said = threads
+        auto = self.agent.auto_threads
+        probes = [f'{auto.base} thread(s) {last["base_ms"]:.2f} ms per update']
+        if not math.isnan(last['screen']):
+            probes.append(f'matmul screen {auto.more} / {auto.base} threads '
+                          f'{last["screen"]:.2f}')
+        if not math.isnan(last['more_ms']):
+            probes.append(f'{auto.more} threads {last["more_ms"]:.2f} ms per update')
+        self.get_logger().info(
+            f'update phase at {threads} torch thread(s) (update_threads -1, auto; probed: '
+            f'{", ".join(probes)})')
 
     def _value_scores(self, ep, final_obs, terminated: bool) -> dict:
         """Value scores of a finished episode in raw reward units (``core.episodes``)."""

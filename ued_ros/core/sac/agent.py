@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from ued_ros.core.sac.config import SACConfig
 from ued_ros.core.sac.fused import FusedUpdate, lerp_all_, limit_blas_threads, make_adam
 from ued_ros.core.sac.networks import Actor, NumpyActor, TwinQ
 from ued_ros.core.sac.normalize import ObsNormalizer, RewardNormalizer
+from ued_ros.core.sac.phase_threads import AUTO, AutoThreads, usable_cores
 from ued_ros.core.sac.replay import Batch, ReplayBuffer
 
 __all__ = ['CHECKPOINT_FORMAT', 'METRIC_KEYS', 'NonFiniteLossError', 'SACAgent', 'UpdateSchedule',
@@ -35,8 +37,9 @@ CHECKPOINT_FORMAT = 'ued_ros.sac/1'
 """Value of ``state_dict()['format']``."""
 
 METRIC_KEYS = ('train/critic_loss', 'train/actor_loss', 'train/alpha_loss', 'train/alpha',
-               'train/entropy', 'train/q_mean')
-"""Keys of the dict returned by :meth:`SACAgent.update` (always all present)."""
+               'train/entropy', 'train/q_mean', 'train/update_threads')
+"""Keys of the dict returned by :meth:`SACAgent.update` (always all present;
+``train/update_threads``: the torch threads the updates ran on, averaged over them)."""
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -183,6 +186,10 @@ class SACAgent:
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
         self._fused: FusedUpdate | None = None  # buffers of update_impl='fused'
+        self._screen_mats: list[torch.Tensor] | None = None  # of update_threads -1's screen
+        self.auto_threads = AutoThreads(config.torch_threads, min(usable_cores(), 4),
+                                        screen=self._screen_matmul)
+        """The thread choice of ``update_threads: -1`` (its ``last`` phase: threads, probes)."""
         self.env_steps = 0  # env steps passed to observe(), stored or not
         self.num_updates = 0  # gradient updates run so far
 
@@ -337,16 +344,47 @@ class SACAgent:
             return sums
         step = self._fused_update if self.config.update_impl == 'fused' else self._autograd_update
         threads = self.config.update_threads
-        if num_updates > 1 and threads and threads != torch.get_num_threads():
-            before = torch.get_num_threads()
-            torch.set_num_threads(threads)
-            try:
-                return self._updates(num_updates, step, sums)
-            finally:
-                torch.set_num_threads(before)
-        return self._updates(num_updates, step, sums)
+        before = torch.get_num_threads()
 
-    def _updates(self, num_updates: int, step: Any, sums: dict[str, float]) -> dict[str, float]:
+        def run(n: int, k: int) -> None:
+            if k != torch.get_num_threads():
+                torch.set_num_threads(k)
+            self._updates(n, step, sums)
+            sums['train/update_threads'] += k * n
+
+        try:
+            if num_updates > 1 and threads == AUTO:
+                rest = num_updates
+                if self.num_updates == 0:  # the first update builds buffers: not a timing
+                    run(1, before)
+                    rest -= 1
+                self.auto_threads.run(rest, run)
+            else:
+                run(num_updates, threads if num_updates > 1 and threads > 0 else before)
+        finally:
+            if torch.get_num_threads() != before:
+                torch.set_num_threads(before)
+        self.numpy_actor.sync(self.actor)
+        return {k: v / num_updates for k, v in sums.items()}
+
+    def _screen_matmul(self, threads: int) -> float:
+        """Seconds of the update's main matmul (batch x hidden by hidden x hidden) at
+        ``threads``, the fastest of 3 (:class:`AutoThreads`' screen)."""
+        if self._screen_mats is None:
+            b, h = self.config.batch_size, self.config.hidden_sizes[0]
+            gen = torch.Generator().manual_seed(0)  # neither torch's global nor an update RNG
+            self._screen_mats = [torch.randn(b, h, generator=gen),
+                                 torch.randn(h, h, generator=gen), torch.empty(b, h)]
+        x, w, out = self._screen_mats
+        torch.set_num_threads(threads)
+        best = math.inf
+        for _ in range(3):
+            t = time.perf_counter()
+            torch.mm(x, w, out=out)
+            best = min(best, time.perf_counter() - t)
+        return best
+
+    def _updates(self, num_updates: int, step: Any, sums: dict[str, float]) -> None:
         for _ in range(num_updates):
             b = self._prepare(self.replay.sample(self.config.batch_size, self.sample_rng,
                                                  self.device))
@@ -356,8 +394,6 @@ class SACAgent:
                 lerp_all_(self._target_params, self._critic_params, self.config.tau)
             sums['train/alpha'] += self.alpha
             self.num_updates += 1
-        self.numpy_actor.sync(self.actor)
-        return {k: v / num_updates for k, v in sums.items()}
 
     def _autograd_update(self, b: Batch, sums: dict[str, float]) -> None:
         """One update with modules and ``loss.backward()`` (the readable reference)."""

@@ -66,7 +66,7 @@ class SACConfig:
     torch_threads: int = 1
     """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
     update_threads: int = 0
-    """torch threads in an update phase of several updates (0: torch_threads; see policy.yaml)."""
+    """torch threads in an update phase of several updates (0: torch_threads; -1: auto, timed)."""
     critic_threads: int = 1
     """Threads of the fused update's twin-critic passes: 1, or 2 (Q2 beside Q1; policy.yaml)."""
     device: str = 'cpu'
@@ -93,7 +93,10 @@ class SACConfig:
             (('actor_lr', 'critic_lr', 'alpha_lr', 'init_alpha', 'obs_clip', 'reward_clip'),
              FINITE_POSITIVE),
             (('batch_size', 'update_interval', 'value_samples', 'torch_threads'), POSITIVE_INT),
-            (('learning_starts', 'updates_per_interval', 'update_threads'), NON_NEGATIVE_INT)])
+            (('learning_starts', 'updates_per_interval'), NON_NEGATIVE_INT)])
+        if not is_int(self.update_threads) or self.update_threads < -1:
+            raise bad('update_threads', 'allowed: an integer >= 0 (0: torch_threads) or -1 '
+                      '(auto: timed in every update phase, sac/phase_threads.py)')
         if not is_int(self.critic_threads) or self.critic_threads not in (1, 2):
             raise bad('critic_threads', 'allowed: 1 or 2')
         if not is_int(self.buffer_size) or self.buffer_size < 2:

@@ -1,0 +1,176 @@
+"""sac.update_threads -1 (auto): the threads of an update phase chosen by timing (pure)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ued_ros.core.sac import SACAgent, SACConfig
+from ued_ros.core.sac.phase_threads import AutoThreads
+
+
+class FakeMachine:
+    """Updates that take ``ms(threads, updates done so far)`` each, on a fake clock."""
+
+    def __init__(self, ms):
+        self.ms, self.t, self.done, self.calls = ms, 0.0, 0, []
+
+    def clock(self):
+        return self.t
+
+    def updates(self, n, threads):
+        self.calls.append((n, threads))
+        for _ in range(n):
+            self.t += self.ms(threads, self.done) / 1e3
+            self.done += 1
+
+    def runs(self):
+        """The calls as (updates, threads) runs: consecutive calls at one thread count merged."""
+        out = []
+        for n, k in self.calls:
+            if out and out[-1][1] == k:
+                out[-1] = (out[-1][0] + n, k)
+            else:
+                out.append((n, k))
+        return out
+
+
+def auto(machine, **kw):
+    return AutoThreads(1, 2, probe=10, guard=25, clock=machine.clock, **kw)
+
+
+def test_free_cores_run_the_phase_at_more_threads_after_two_probes():
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 6.3)
+    a = auto(m)
+    a.run(100, m.updates)
+    assert m.runs() == [(10, 1), (90, 2)]
+    assert a.last['base_ms'] == pytest.approx(9.0) and a.last['more_ms'] == pytest.approx(6.3)
+    assert a.last['threads'] == pytest.approx((10 * 1 + 90 * 2) / 100)
+    assert (a.skip, a.backoff) == (0, 1)
+
+
+def test_a_probe_on_shared_cores_stops_once_it_cannot_win():
+    # 45 ms at 2 threads (another run's threads on the cores): the probe's budget is
+    # 0.9 x 9 ms x 10 = 81 ms, so it stops after 2 updates (90 ms).
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 45.0)
+    a = auto(m)
+    a.run(100, m.updates)
+    assert m.runs() == [(10, 1), (2, 2), (88, 1)]
+    assert a.last['more_ms'] == pytest.approx(45.0)
+    # One update far slower than the whole budget: the probe ends after it.
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 500.0)
+    auto(m).run(100, m.updates)
+    assert m.runs() == [(10, 1), (1, 2), (89, 1)]
+
+
+def test_shared_cores_keep_one_thread_and_probe_ever_more_rarely():
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 45.0)
+    a = auto(m)
+    probed = []
+    for phase in range(12):
+        m.calls.clear()
+        a.run(100, m.updates)
+        probed.append(not math.isnan(a.last['more_ms']))
+        assert sum(n for n, _ in m.calls) == 100
+        assert sum(n for n, k in m.calls if k == 2) == (2 if probed[-1] else 0)
+    # probes at phases 0, 2 (skipped 1), 5 (skipped 2), 10 (skipped 4)
+    assert [i for i, p in enumerate(probed) if p] == [0, 2, 5, 10]
+    a2 = auto(m, max_backoff=2)
+    seen = []
+    for phase in range(10):
+        a2.run(100, m.updates)
+        seen.append(not math.isnan(a2.last['more_ms']))
+    assert [i for i, p in enumerate(seen) if p] == [0, 2, 5, 8]  # backoff capped at 2
+
+
+def test_a_gain_below_the_threshold_is_not_taken():
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 8.5)  # 0.94 > gain 0.9: over budget at 10
+    a = auto(m)
+    a.run(100, m.updates)
+    assert m.runs() == [(10, 1), (10, 2), (80, 1)]
+    assert a.last['threads'] == pytest.approx(1.1)
+
+
+def test_a_run_that_starts_beside_falls_back_to_one_thread():
+    # Fast at 2 threads until update 60, then slower (the cores became shared): update 60
+    # takes 40 ms > 4 x 9 ms, and the rest of the phase runs at 1 thread.
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else (6.0 if i < 60 else 40.0))
+    a = auto(m)
+    a.run(200, m.updates)
+    assert m.runs() == [(10, 1), (51, 2), (139, 1)]
+    assert (a.skip, a.backoff) == (1, 2)  # the next phase does not probe
+    m.calls.clear()
+    a.run(200, m.updates)
+    assert m.runs() == [(200, 1)] and math.isnan(a.last['more_ms'])
+    # A slow-down of less than 2x per update is caught by the block of 25 it falls in:
+    # updates 20-44 at 6 ms; 45-69 average (15 x 6 + 10 x 12) / 25 = 8.4 ms < 9: kept;
+    # 70-94 at 12 ms > 9: back to 1 thread after update 94.
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else (6.0 if i < 60 else 12.0))
+    a = auto(m)
+    a.run(200, m.updates)
+    assert m.runs() == [(10, 1), (85, 2), (105, 1)]
+
+
+def test_a_screen_slower_at_more_threads_spares_the_probe_of_whole_updates():
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 6.0)
+    screens = []
+
+    def screen(threads):
+        screens.append(threads)
+        return {1: 0.4e-3, 2: 12e-3}[threads] if len(screens) <= 2 else {1: 0.4e-3,
+                                                                         2: 0.25e-3}[threads]
+
+    a = auto(m, screen=screen)
+    a.run(100, m.updates)
+    assert m.runs() == [(100, 1)] and a.last['screen'] == pytest.approx(30.0)
+    assert math.isnan(a.last['more_ms']) and (a.skip, a.backoff) == (1, 2)
+    m.calls.clear()
+    a.run(100, m.updates)  # skipped: no screen
+    a.run(100, m.updates)  # the screen is faster at 2 now: the updates are probed, and win
+    assert screens == [2, 1, 2, 1] and a.last['screen'] == pytest.approx(0.625)
+    assert m.runs() == [(100 + 10, 1), (90, 2)]
+
+
+def test_short_phases_and_one_core_run_at_the_base_threads():
+    m = FakeMachine(lambda k, i: 1.0)
+    auto(m).run(29, m.updates)
+    AutoThreads(1, 1, clock=m.clock).run(500, m.updates)
+    assert m.calls == [(29, 1), (500, 1)]
+    with pytest.raises(ValueError, match='gain=1.5'):
+        AutoThreads(1, 2, gain=1.5)
+
+
+def _agent(**overrides):
+    cfg = SACConfig(hidden_sizes=(64, 64), batch_size=64, buffer_size=4000, learning_starts=0,
+                    update_interval=1, updates_per_interval=1, seed=5, **overrides)
+    agent = SACAgent(11, -np.ones(3), np.ones(3), cfg)
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((1, 11))
+    for t in range(600):
+        nxt = rng.standard_normal((1, 11))
+        agent.observe(obs, rng.uniform(-1, 1, (1, 3)), rng.standard_normal(1), nxt, [False],
+                      [(t + 1) % 200 == 0])
+        obs = nxt
+    return agent
+
+
+def _weights(agent):
+    return torch.cat([p.detach().flatten() for p in
+                      list(agent.actor.parameters()) + list(agent.critic.parameters())])
+
+
+def test_auto_threads_give_the_updates_of_one_thread_and_say_which_ran():
+    torch.set_num_threads(1)
+    one, two, chosen = _agent(), _agent(update_threads=2), _agent(update_threads=-1)
+    m1, m2, m_auto = one.update(40), two.update(40), chosen.update(40)
+    assert torch.get_num_threads() == 1  # restored after every phase
+    assert m1['train/update_threads'] == 1.0 and m2['train/update_threads'] == 2.0
+    more = chosen.auto_threads.more
+    assert 1.0 <= m_auto['train/update_threads'] <= more
+    assert m_auto['train/update_threads'] == pytest.approx(chosen.auto_threads.last['threads'])
+    # The threads change the wall time only: the same weights, bit for bit (this torch's
+    # kernels split no reduction of these shapes across threads).
+    assert torch.equal(_weights(one), _weights(two))
+    assert torch.equal(_weights(one), _weights(chosen))
+    assert one.update(1)['train/update_threads'] == 1.0  # one update: torch_threads
