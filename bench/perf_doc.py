@@ -108,7 +108,9 @@ def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
     found = []
     for p in BENCH.glob(pattern):
         other = [x for x in ('learning_', 'simulators_', 'study_e2e_', 'update_threads_',
-                             'parts_', 'critic_threads_', 'phase_threads_') if p.name.startswith(x) and not pattern.startswith(x)]
+                             'parts_', 'critic_threads_', 'phase_threads_auto_',
+                             'phase_threads_') if p.name.startswith(x)
+                 and not pattern.startswith(x)]
         if other:
             continue
         res = json.loads(p.read_text())
@@ -205,7 +207,7 @@ def critic_threads(res: dict[str, Any]) -> str:
 
 
 def phase_threads(res: dict[str, Any]) -> str:
-    """bench/phase_threads.py: update phases at update_threads 0 and 2, one run and two."""
+    """bench/phase_threads.py: update phases at each update_threads, one run and two."""
     m, wall, r = res['machine'], res['wall_s_median'], res['wall_ratios']
     rate = {k: statistics.median(x['steps_per_s'] for x in v) for k, v in res['samples'].items()}
     lines = [f'`bench/phase_threads.py` on {m["cpu"]} ({m["cores"]} cores), code '
@@ -221,16 +223,22 @@ def phase_threads(res: dict[str, Any]) -> str:
              '|---|---|---|---|']
     for k, v in wall.items():
         lines.append(f'| {k} | {_f(v, 1)} | {_f(rate[k], 1)} | {len(res["samples"][k])} |')
-    lines += ['', '| wall-time ratio | value |', '|---|---|',
-              f'| one run, update_threads 2 / 0 | {_f(r["one_run_2_vs_0"])} |',
-              f'| two runs at once, update_threads 2 / 0 | {_f(r["two_runs_2_vs_0"])} |']
+
+    def ratio_name(key: str) -> str:  # one_run_2_vs_0, two_runs_auto_vs_0
+        who, rest = key.split('_run_', 1) if key.startswith('one_') else key.split('_runs_', 1)
+        t = rest.removesuffix('_vs_0')
+        t = '-1 (auto)' if t == 'auto' else t
+        return f'{"one run" if who == "one" else "two runs at once"}, update_threads {t} / 0'
+
+    lines += ['', '| wall-time ratio | value |', '|---|---|']
+    lines += [f'| {ratio_name(k)} | {_f(v)} |' for k, v in r.items()]
     one, two = (rate[k] for k in wall if k.endswith('update_threads=0'))
     best_one = max(v for k, v in rate.items() if k.startswith('one run'))
     lines += ['', f'Env steps per second of all runs together: two runs at once at one thread '
               f'train {_f(two / one)}x as many as one run at one thread and {_f(two / best_one)}x '
               'as many as the faster single-run setting' + (
                   ': for a study (many runs) two runs at once at one thread each use the cores '
-                  'best, and `update_threads: 2` is for one run that should end sooner.'
+                  'best, and more update threads are for one run that should end sooner.'
                   if two > best_one else '.')]
     return '\n'.join(lines)
 
@@ -411,7 +419,8 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            threads_path: 'pathlib.Path | None' = None,
            after_path: 'pathlib.Path | None' = None,
            twins_path: 'pathlib.Path | None' = None,
-           phases_path: 'pathlib.Path | None' = None) -> str:
+           phases_path: 'pathlib.Path | None' = None,
+           auto_path: 'pathlib.Path | None' = None) -> str:
     """The page. ``after_path``: a ``--parts-only`` result of the new code to set beside
     ``before`` (measured with it, side by side); without it the after column is ``res``'s
     breakdown section."""
@@ -483,6 +492,10 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
         out += [f'## Two update threads in update phases ([{rel(phases_path)}]'
                 f'(../{rel(phases_path)}))', '',
                 phase_threads(json.loads(phases_path.read_text())), '']
+    if auto_path:
+        out += [f'## Update threads chosen per phase: `update_threads: -1` ([{rel(auto_path)}]'
+                f'(../{rel(auto_path)}))', '',
+                phase_threads(json.loads(auto_path.read_text())), '', AUTO_NOTE, '']
     out += [WHAT]
     return '\n'.join(out)
 
@@ -506,7 +519,8 @@ def main(argv: 'list[str] | None' = None) -> int:
                   json.loads(before_path.read_text()) if before_path else None, before_path,
                   _newest('update_threads_*.json'),
                   pathlib.Path(a.after) if a.after else _newest('parts_after_*.json'),
-                  _newest('critic_threads_*.json'), _newest('phase_threads_*.json'))
+                  _newest('critic_threads_*.json'), _newest('phase_threads_*.json'),
+                  _newest('phase_threads_auto_*.json'))
     pathlib.Path(a.out).write_text(page)
     print(f'wrote {a.out}')
     return 0

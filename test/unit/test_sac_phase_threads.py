@@ -90,6 +90,7 @@ def test_a_gain_below_the_threshold_is_not_taken():
     a.run(100, m.updates)
     assert m.runs() == [(10, 1), (10, 2), (80, 1)]
     assert a.last['threads'] == pytest.approx(1.1)
+    assert (a.skip, a.backoff) == (0, 1)  # not slower at 2 threads: probed again next phase
 
 
 def test_a_run_that_starts_beside_falls_back_to_one_thread():
@@ -110,6 +111,7 @@ def test_a_run_that_starts_beside_falls_back_to_one_thread():
     a = auto(m)
     a.run(200, m.updates)
     assert m.runs() == [(10, 1), (85, 2), (105, 1)]
+    assert (a.skip, a.backoff) == (0, 1)  # no gain in that block: probed again next phase
 
 
 def test_a_screen_slower_at_more_threads_spares_the_probe_of_whole_updates():
@@ -120,6 +122,7 @@ def test_a_screen_slower_at_more_threads_spares_the_probe_of_whole_updates():
         screens.append(threads)
         return {1: 0.4e-3, 2: 12e-3}[threads] if len(screens) <= 2 else {1: 0.4e-3,
                                                                          2: 0.25e-3}[threads]
+    # (a screen faster at 2 threads by less than the gain still lets the probe decide: below)
 
     a = auto(m, screen=screen)
     a.run(100, m.updates)
@@ -130,6 +133,13 @@ def test_a_screen_slower_at_more_threads_spares_the_probe_of_whole_updates():
     a.run(100, m.updates)  # the screen is faster at 2 now: the updates are probed, and win
     assert screens == [2, 1, 2, 1] and a.last['screen'] == pytest.approx(0.625)
     assert m.runs() == [(100 + 10, 1), (90, 2)]
+
+
+def test_a_screen_as_fast_at_more_threads_lets_the_probe_decide():
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 6.0)
+    a = auto(m, screen=lambda threads: {1: 0.40e-3, 2: 0.38e-3}[threads])
+    a.run(100, m.updates)
+    assert m.runs() == [(10, 1), (90, 2)] and a.last['screen'] == pytest.approx(0.95)
 
 
 def test_short_phases_and_one_core_run_at_the_base_threads():

@@ -12,17 +12,20 @@ property of the machine's load now, not of the run, so auto measures it in every
    reference's time per update (on shared cores one update at more threads can take tens of
    times as long as at one);
 3. the rest of the phase at ``more`` if the probe won, else at ``base``. At ``more`` each
-   update is held to the reference: one slower than 4 times it, or a block of ``guard``
-   slower than it, and the rest of the phase runs at ``base`` (a run that started beside
-   this one).
+   update is held to the reference: after one slower than 4 times it (a run that started
+   beside this one), or a block of ``guard`` slower than it, the rest of the phase runs at
+   ``base``.
 
 Before step 2, an optional ``screen(threads)`` (the agent's: its main matmul, a few times,
-the fastest's seconds) runs at both thread counts: unless ``more`` is faster by ``gain``, the
-probe of whole updates is not tried (on shared cores one of them can take a second; the
-matmul takes milliseconds there).
+the fastest's seconds) runs at both thread counts: if it is slower at ``more``, the probe of
+whole updates is not tried (on shared cores one of them can take a second; the matmul takes
+milliseconds there).
 
-A lost probe (or a fall-back) skips the next ``backoff`` phases' probes of ``more``, doubling
-up to ``max_backoff``, so a machine that stays shared pays for a probe rarely. Phases shorter
+Signs of shared cores (the screen slower at ``more``, a probe slower at ``more`` than at
+``base``, one update past 4 times the reference) skip the next ``backoff`` phases' probes of
+``more``, doubling up to ``max_backoff``, so a machine that stays shared pays for a probe
+rarely. A probe that is faster but by less than ``gain``, or a block without gain, tries
+again in the next phase (free cores, a noisy moment: the probe costs nothing there). Phases shorter
 than ``3 * probe`` updates run at ``base``. Updates at 1 and 2 threads were bit-identical on
 the machines measured (test/unit/test_sac_phase_threads.py checks it on the one it runs on),
 so the choice changes the wall time, not the result.
@@ -98,7 +101,7 @@ class AutoThreads:
             while k < p and spent <= budget:
                 spent += self._timed(updates, 1, self.more) / 1e3
                 k += 1
-            self.last['more_ms'] = 1e3 * spent / k
+            more_ms = self.last['more_ms'] = 1e3 * spent / k
             done += k
             at_more += k
             if k == p and spent <= budget:
@@ -111,15 +114,16 @@ class AutoThreads:
                     done += 1
                     at_more += 1
                     block_s, block_k = block_s + ms, block_k + 1
-                    if ms > 4.0 * base_ms or (block_k == self.guard
-                                              and block_s > base_ms * block_k):
+                    if ms > 4.0 * base_ms:  # another run's threads on the cores
                         self._lost()
                         break
                     if block_k == self.guard:
+                        if block_s > base_ms * block_k:  # no gain now: try again next phase
+                            break
                         block_s, block_k = 0.0, 0
                 else:
                     self.backoff = 1
-            else:
+            elif more_ms > base_ms:  # slower at more threads: the cores are shared
                 self._lost()
         if done < n:
             updates(n - done, self.base)
@@ -131,12 +135,13 @@ class AutoThreads:
         return 1e3 * (self.clock() - t) / n
 
     def _screened(self) -> bool:
-        """Whether the screen (a few milliseconds of the update's main matmul) runs faster at
-        ``more`` threads: on shared cores it runs tens of times slower, and the probe of
-        whole updates (one of which can then take a second) is not tried."""
+        """Whether the screen (a few milliseconds of the update's main matmul) runs at least
+        as fast at ``more`` threads: on shared cores it runs tens of times slower, and the
+        probe of whole updates (one of which can then take a second) is not tried. (Whether
+        ``more`` gains is the probe's question: the screen's own gain varies with the moment.)"""
         ratio = self.screen(self.more) / max(self.screen(self.base), 1e-12)
         self.last['screen'] = ratio
-        return ratio <= self.gain
+        return ratio <= 1.0
 
     def _lost(self) -> None:
         self.skip = self.backoff
