@@ -41,9 +41,19 @@ wall-clock rates) is in [bench/README.md](../bench/README.md).
 .venv/bin/python bench/update_threads.py        # 1 vs 2 update threads beside a light load
 .venv/bin/python bench/critic_threads.py        # critic_threads 1 vs 2 in the graph; SB3 threads
 .venv/bin/python bench/phase_threads.py         # update_threads 0 vs 2: one run, two at once
+.venv/bin/python bench/phase_threads.py --threads 0,-1   # 0 vs auto (-1)
 .venv/bin/python bench/perf_doc.py             # regenerate this page
 ```
 """
+
+AUTO_NOTE = """With `update_threads: -1` the policy logs each change of the threads its phases run at,
+with the probe's milliseconds per update at each thread count and the matmul screen's ratio
+(more / base threads; tens on shared cores, below 1 on free ones); `train/update_threads` in
+`policy_stats` is the latest phase's average. What auto gives up against a fixed number: the
+first updates of every phase run at one thread to time the reference, and a probe in a noisy
+moment keeps that phase at one thread. The ratios here and those of the fixed 2 in the
+section above are each against `update_threads: 0` in their own run (different code, other
+hours of this shared machine): read them side by side, not as one measurement."""
 
 WHAT = """## What changed for speed (issue 18)
 
@@ -53,13 +63,23 @@ WHAT = """## What changed for speed (issue 18)
   "policy: acting" before and after show the difference at 16 slots.
 - **One-sample normaliser updates** skip `np.mean`/`np.var` (exact same statistics).
 - **`sac.update_threads`**: torch threads for an update phase of several updates (the `cpu`,
-  `hop` and `paper` schedules). Default 0 (= `torch_threads`, 1). A second thread is faster
+  `hop` and `paper` schedules). 0 = `torch_threads` (1); the default is -1 (auto, the next
+  item). A fixed second thread is faster
   only on a core nothing else wakes on (the section "Two update threads on two cores"). In
   the update phase of one run the simulator idles and the other nodes hardly wake, and 2
   threads shorten the run; two runs at once on two cores (a study's `--jobs 2`) compete for
   every core and are several times slower (the section "Two update threads in update
   phases"). `ued-ros sweep` warns, naming the values, when its parallel runs' update threads
   outnumber the cores.
+- **`sac.update_threads: -1`** (auto, `core/sac/phase_threads.py`): each update phase times
+  its first updates at `torch_threads`, checks with a few milliseconds of the update's main
+  matmul that more threads are not slower (shared cores), probes whole updates at up to 4
+  threads, runs the rest of the phase at the faster and falls back as soon as the cores
+  become shared. It gains most of the second thread for one run and loses nothing measurable
+  for two runs at once (the section "Update threads chosen per phase"); updates at 1, 2 and
+  auto threads are bit-identical here (`test/unit/test_sac_phase_threads.py`), and an agent
+  whose screen matmul differs in its bits between thread counts turns auto off and says so in
+  `SACAgent.fallbacks` (a run must not depend on the machine's load). The default.
 - **`sac.critic_threads`**: 2 runs the twin critics' passes of the fused update on two
   threads (Q2's on a helper thread; torch releases the GIL inside every op), bit-identical to
   1. Default 1: the gain in the graph is small and varies from run to run (the section "The
@@ -162,7 +182,8 @@ def update_threads(res: dict[str, Any]) -> str:
               'second thread\'s gain holds only on a core that nothing else wakes on: in the '
               'update phase of one run, where the simulator idles (the section "Two update '
               'threads in update phases"), but not for two runs on two cores (the study\'s '
-              '`--jobs 2`): `sac.update_threads` stays 0 (= `torch_threads`, 1) by default.']
+              '`--jobs 2`): a fixed `sac.update_threads` above 1 is for one run alone; the '
+              'default, -1, chooses per phase (the section "Update threads chosen per phase").']
     if twins:
         lines += ['', 'The twin critics on two threads (`sac.critic_threads: 2`, one torch '
                   'thread) meet 4 times per update and block rather than spin while they wait: '

@@ -172,8 +172,10 @@ def _weights(agent):
 
 def test_auto_threads_give_the_updates_of_one_thread_and_say_which_ran():
     torch.set_num_threads(1)
-    one, two, chosen = _agent(), _agent(update_threads=2), _agent(update_threads=-1)
-    m1, m2, m_auto = one.update(40), two.update(40), chosen.update(40)
+    assert SACConfig().update_threads == -1  # the default
+    one, two, chosen = _agent(update_threads=0), _agent(update_threads=2), _agent()
+    # 100 updates: the first runs alone (it builds the buffers), 99 >= 3 probes: auto probes
+    m1, m2, m_auto = one.update(100), two.update(100), chosen.update(100)
     assert torch.get_num_threads() == 1  # restored after every phase
     assert m1['train/update_threads'] == 1.0 and m2['train/update_threads'] == 2.0
     more = chosen.auto_threads.more
@@ -183,4 +185,19 @@ def test_auto_threads_give_the_updates_of_one_thread_and_say_which_ran():
     # kernels split no reduction of these shapes across threads).
     assert torch.equal(_weights(one), _weights(two))
     assert torch.equal(_weights(one), _weights(chosen))
-    assert one.update(1)['train/update_threads'] == 1.0  # one update: torch_threads
+    assert chosen.update(1)['train/update_threads'] == 1.0  # one update: torch_threads
+    assert chosen.fallbacks == []
+
+
+def test_auto_turns_itself_off_where_the_threads_change_the_bits():
+    torch.set_num_threads(1)
+    agent = _agent()
+    if agent.auto_threads.more == 1:
+        pytest.skip('one usable core: auto has nothing to choose')
+    agent._screen_matmul(1)
+    agent._screen_out[1].add_(1e-3)  # as if 1 thread had summed in another order
+    agent._screen_matmul(agent.auto_threads.more)
+    torch.set_num_threads(1)  # (in an update the screen's caller sets the threads back)
+    assert agent.auto_threads.more == agent.auto_threads.base == 1
+    assert len(agent.fallbacks) == 1 and 'updates stay at 1 thread(s)' in agent.fallbacks[0]
+    assert agent.update(100)['train/update_threads'] == 1.0

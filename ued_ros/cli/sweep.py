@@ -212,8 +212,8 @@ def update_threads_warning(scale: 'Scale', algos: Sequence[str], jobs: int,
             '(measured: two runs at once on 2 cores with update_threads 2 took several times '
             'as long as with 0; docs/PERFORMANCE.md); without oversubscription: '
             + (f'--jobs {fits}, or ' if 1 <= fits < jobs else '')
-            + 'one thread per update (--set policy.sac.torch_threads=1 --set '
-            'policy.sac.update_threads=0 --set policy.sac.critic_threads=1)')
+            + 'one thread per update, or auto (--set policy.sac.torch_threads=1 --set '
+            'policy.sac.update_threads=-1 --set policy.sac.critic_threads=1)')
 
 
 def _csv_list(text: str) -> list[str]:

@@ -187,8 +187,10 @@ class SACAgent:
         self._target_params = list(self.critic_target.parameters())
         self._fused: FusedUpdate | None = None  # buffers of update_impl='fused'
         self._screen_mats: list[torch.Tensor] | None = None  # of update_threads -1's screen
-        self.auto_threads = AutoThreads(config.torch_threads, min(usable_cores(), 4),
-                                        screen=self._screen_matmul)
+        self._screen_out: dict[int, torch.Tensor] = {}  # its product at each thread count
+        # More threads only for updates on the CPU (elsewhere they would time the wrong thing).
+        more = min(usable_cores(), 4) if self.device.type == 'cpu' else config.torch_threads
+        self.auto_threads = AutoThreads(config.torch_threads, more, screen=self._screen_matmul)
         """The thread choice of ``update_threads: -1`` (its ``last`` phase: threads, probes)."""
         self.env_steps = 0  # env steps passed to observe(), stored or not
         self.num_updates = 0  # gradient updates run so far
@@ -382,6 +384,17 @@ class SACAgent:
             t = time.perf_counter()
             torch.mm(x, w, out=out)
             best = min(best, time.perf_counter() - t)
+        # The choice must not change the result: a matmul whose bits depend on the threads
+        # (a kernel that splits its sums by thread) turns auto off for this agent.
+        self._screen_out.setdefault(threads, out.clone())
+        ref = self._screen_out.get(self.auto_threads.base)
+        if ref is not None and threads != self.auto_threads.base and not torch.equal(ref, out):
+            self.auto_threads.more = self.auto_threads.base
+            self.fallbacks.append(
+                f'update_threads -1 (auto): the update\'s matmul at {threads} threads differs '
+                f'from {self.auto_threads.base} in its last bits on this machine; updates stay '
+                f'at {self.auto_threads.base} thread(s) so that a run does not depend on the '
+                'machine\'s load (set update_threads to a number to choose)')
         return best
 
     def _updates(self, num_updates: int, step: Any, sums: dict[str, float]) -> None:

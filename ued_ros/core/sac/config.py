@@ -65,8 +65,8 @@ class SACConfig:
     """TD error of the PLR scores: soft (r - alpha log pi(a|s) + gamma V' - V, mean 0) or plain."""
     torch_threads: int = 1
     """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
-    update_threads: int = 0
-    """torch threads in an update phase of several updates (0: torch_threads; -1: auto, timed)."""
+    update_threads: int = -1
+    """torch threads in an update phase of several updates (-1: auto, timed; 0: torch_threads)."""
     critic_threads: int = 1
     """Threads of the fused update's twin-critic passes: 1, or 2 (Q2 beside Q1; policy.yaml)."""
     device: str = 'cpu'
