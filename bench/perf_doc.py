@@ -501,22 +501,18 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
             out += ['Other end-to-end results: ' + '; '.join(
                 f'[{rel(q)}](../{rel(q)}) ({r["steps"]} steps, {r.get("plan", "")} plan, '
                 f'started {r["started"]})' for r, q in earlier) + '.', '']
-    if threads_path:
-        out += [f'## Two update threads on two cores ([{rel(threads_path)}]'
-                f'(../{rel(threads_path)}))', '',
-                update_threads(json.loads(threads_path.read_text())), '']
-    if twins_path:
-        out += [f'## The twin critics on two threads in the graph ([{rel(twins_path)}]'
-                f'(../{rel(twins_path)}))', '',
-                critic_threads(json.loads(twins_path.read_text())), '']
-    if phases_path:
-        out += [f'## Two update threads in update phases ([{rel(phases_path)}]'
-                f'(../{rel(phases_path)}))', '',
-                phase_threads(json.loads(phases_path.read_text())), '']
-    if auto_path:
-        out += [f'## Update threads chosen per phase: `update_threads: -1` ([{rel(auto_path)}]'
-                f'(../{rel(auto_path)}))', '',
-                phase_threads(json.loads(auto_path.read_text())), '', AUTO_NOTE, '']
+    def section(title: str, path: 'pathlib.Path | None', body: Any, *after: str) -> list[str]:
+        """A section rendered from one result file (none when there is no such file)."""
+        if path is None:
+            return []
+        return [f'## {title} ([{rel(path)}](../{rel(path)}))', '',
+                body(json.loads(path.read_text())), '', *after]
+
+    out += section('Two update threads on two cores', threads_path, update_threads)
+    out += section('The twin critics on two threads in the graph', twins_path, critic_threads)
+    out += section('Two update threads in update phases', phases_path, phase_threads)
+    out += section('Update threads chosen per phase: `update_threads: -1`', auto_path,
+                   phase_threads, AUTO_NOTE, '')
     out += [WHAT]
     return '\n'.join(out)
 

@@ -443,15 +443,16 @@ class PolicyNode(Node):
             return
         self._auto_said = threads
         auto = self.agent.auto_threads
-        probes = [f'{auto.base} thread(s) {last["base_ms"]:.2f} ms per update']
-        if not math.isnan(last['screen']):
-            probes.append(f'matmul screen {auto.more} / {auto.base} threads '
-                          f'{last["screen"]:.2f}')
-        if not math.isnan(last['more_ms']):
-            probes.append(f'{auto.more} threads {last["more_ms"]:.2f} ms per update')
+        probes = [text for key, text in (
+            ('base_ms', f'{auto.base} thread(s) {last["base_ms"]:.2f} ms per update'),
+            ('screen', f'matmul screen {auto.more} / {auto.base} threads {last["screen"]:.2f}'),
+            ('more_ms', f'{auto.more} threads {last["more_ms"]:.2f} ms per update'))
+            if not math.isnan(last[key])]
         self.get_logger().info(
-            f'update phase at {threads} torch thread(s) (update_threads -1, auto; probed: '
-            f'{", ".join(probes)})')
+            f'update phase at {threads} torch thread(s) (update_threads -1, auto; '
+            + (f'probed: {", ".join(probes)})' if probes else
+               f'not probed: {auto.more} usable thread(s), phases under {3 * auto.probe} '
+               'updates run at torch_threads)'))
 
     def _value_scores(self, ep, final_obs, terminated: bool) -> dict:
         """Value scores of a finished episode in raw reward units (``core.episodes``)."""
