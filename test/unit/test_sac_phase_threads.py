@@ -180,7 +180,9 @@ def test_auto_threads_give_the_updates_of_one_thread_and_say_which_ran():
     assert m1['train/update_threads'] == 1.0 and m2['train/update_threads'] == 2.0
     more = chosen.auto_threads.more
     assert 1.0 <= m_auto['train/update_threads'] <= more
-    assert m_auto['train/update_threads'] == pytest.approx(chosen.auto_threads.last['threads'])
+    # the first update at 1 thread (it builds the buffers), the 99 others as auto chose
+    assert m_auto['train/update_threads'] == pytest.approx(
+        (1 + 99 * chosen.auto_threads.last['threads']) / 100)
     # The threads change the wall time only: the same weights, bit for bit (this torch's
     # kernels split no reduction of these shapes across threads).
     assert torch.equal(_weights(one), _weights(two))
@@ -201,3 +203,11 @@ def test_auto_turns_itself_off_where_the_threads_change_the_bits():
     assert agent.auto_threads.more == agent.auto_threads.base == 1
     assert len(agent.fallbacks) == 1 and 'updates stay at 1 thread(s)' in agent.fallbacks[0]
     assert agent.update(100)['train/update_threads'] == 1.0
+    # The screen runs more threads first: the check comes at the first base screen after it.
+    other = _agent()
+    more = other.auto_threads.more
+    other._screen_matmul(more)
+    other._screen_out[more].add_(1e-3)
+    other._screen_matmul(1)
+    assert other.auto_threads.more == 1 and f'matmul at {more} threads differs from 1' in \
+        other.fallbacks[0]

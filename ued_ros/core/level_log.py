@@ -11,8 +11,8 @@ largest one in it). Every row names one episode by its key (role and
   scored);
 * ``dropped``: an assignment whose episode ran another level, with the ``reason``: displaced
   by a manual level set from outside the curriculum (the first episode that ran it), not
-  applied in time (the slot repeated its level, a manual one included), or its simulator restarted before the episode was reported (interrupted, or never
-  started). An assignment made before the teacher itself restarted whose result never came
+  applied in time (the slot repeated its level, a manual one included), or its simulator
+  restarted before the episode was reported (interrupted, or never started). An assignment made before the teacher itself restarted whose result never came
   stays ``assigned`` only: the result may have been published while the teacher was down, so
   the teacher cannot say it did not run (``ued-ros check`` compares with episodes.csv).
 

@@ -386,15 +386,19 @@ class SACAgent:
             best = min(best, time.perf_counter() - t)
         # The choice must not change the result: a matmul whose bits depend on the threads
         # (a kernel that splits its sums by thread) turns auto off for this agent.
-        self._screen_out.setdefault(threads, out.clone())
-        ref = self._screen_out.get(self.auto_threads.base)
-        if ref is not None and threads != self.auto_threads.base and not torch.equal(ref, out):
-            self.auto_threads.more = self.auto_threads.base
+        # (Checked as soon as both thread counts ran once, whichever ran first.)
+        if threads not in self._screen_out:
+            self._screen_out[threads] = out.clone()
+        auto = self.auto_threads
+        ref, other = self._screen_out.get(auto.base), self._screen_out.get(auto.more)
+        if (ref is not None and other is not None and auto.more != auto.base
+                and not torch.equal(ref, other)):
             self.fallbacks.append(
-                f'update_threads -1 (auto): the update\'s matmul at {threads} threads differs '
-                f'from {self.auto_threads.base} in its last bits on this machine; updates stay '
-                f'at {self.auto_threads.base} thread(s) so that a run does not depend on the '
-                'machine\'s load (set update_threads to a number to choose)')
+                f'update_threads -1 (auto): the update\'s matmul at {auto.more} threads differs '
+                f'from {auto.base} in its last bits on this machine; updates stay at '
+                f'{auto.base} thread(s) so that a run does not depend on the machine\'s load '
+                '(set update_threads to a number to choose)')
+            auto.more = auto.base
         return best
 
     def _updates(self, num_updates: int, step: Any, sums: dict[str, float]) -> None:
