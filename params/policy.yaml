@@ -38,13 +38,14 @@
       value_samples: 4            # action samples of V(s) = E[min Q - alpha log pi]
       value_score_td: soft        # PLR TD error: soft (r - alpha log pi + gamma V' - V) or plain
       torch_threads: 1            # one thread per process: 2 threads collapse when cores are shared
-      # threads of an update phase. -1 (auto) times each phase's first updates at torch_threads
-      # and at up to 4 threads (the cores there are), runs the rest at the faster and falls
-      # back when the cores become shared (core/sac/phase_threads.py; the policy logs each
-      # change): one run alone gains the idle simulator's core, runs that share the cores keep
-      # one thread (docs/PERFORMANCE.md "Update threads chosen per phase"). 0: torch_threads;
-      # N: N threads always (2 makes runs that share the cores several times slower; ued-ros
-      # sweep warns).
+      # threads of the updates. -1 (auto) times each update phase's first updates at
+      # torch_threads and at up to 4 threads (the cores there are), runs the rest at the faster
+      # and falls back when the cores become shared (core/sac/phase_threads.py; the policy logs
+      # each change); at one update per env step (the default scale) the same plan runs over
+      # windows of 500 update calls, timing whole lockstep rounds. One run alone gains the
+      # simulator's idle core, runs that share the cores keep one thread (docs/PERFORMANCE.md
+      # "Update threads chosen per phase"). 0: torch_threads; N: N threads in calls of several
+      # updates (2 makes runs that share the cores several times slower; ued-ros sweep warns).
       update_threads: -1
       # twin critics' passes of the fused update on 2 threads (bit-identical to 1): a small gain
       # in the graph with a wide spread between runs (docs/PERFORMANCE.md, from

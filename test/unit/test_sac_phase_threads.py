@@ -1,5 +1,6 @@
 """sac.update_threads -1 (auto): the threads of an update phase chosen by timing (pure)."""
 
+import copy
 import math
 
 import numpy as np
@@ -151,6 +152,96 @@ def test_short_phases_and_one_core_run_at_the_base_threads():
         AutoThreads(1, 2, gain=1.5)
 
 
+class FakeRounds(FakeMachine):
+    """Lockstep rounds of one update call each: the update takes ``ms(threads, calls so
+    far)``, the rest of the round (the simulator's step, acting) ``rest(threads, calls)``."""
+
+    def __init__(self, ms, rest):
+        super().__init__(ms)
+        self.rest = rest
+
+    def rounds(self, auto_threads, n):
+        for _ in range(n):
+            i, k = self.done, None
+            auto_threads.cycle(1, self.updates)
+            k = self.calls[-1][1]
+            self.t += self.rest(k, i) / 1e3
+
+
+def test_one_update_calls_are_planned_in_windows_and_timed_by_the_whole_round():
+    # 9 ms + 1 ms of round at 1 thread, 6 ms + 1 ms at 2: the window of 100 calls probes
+    # 10 at 1 thread, 10 at 2, and runs the 80 others at 2.
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0, lambda k, i: 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 100)
+    assert m.runs() == [(10, 1), (90, 2)]
+    m.rounds(a, 1)  # the first call of the next window ends the last one
+    assert a.last_unit == 'call'
+    assert a.last['base_ms'] == pytest.approx(10.0) and a.last['more_ms'] == pytest.approx(7.0)
+    assert a.last['threads'] == pytest.approx(1.9)
+    assert m.runs() == [(10, 1), (90, 2), (1, 1)]  # a new window: its reference first
+    # An update faster at 2 threads in a round that the second thread slows (the simulator
+    # shares its core): 6 + 5 ms > 10 ms per round at 1 thread. The probe's budget, 0.9 x
+    # 10 ms x 10, is spent after 9 rounds (99 ms); it loses, and the next window does not probe.
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0, lambda k, i: 1.0 if k == 1 else 5.0)
+    a = auto(m, window=100)
+    m.rounds(a, 101)
+    assert m.runs() == [(10, 1), (9, 2), (82, 1)]
+    assert a.last['more_ms'] == pytest.approx(11.0) and (a.skip, a.backoff) == (1, 2)
+
+
+def test_a_long_pause_between_two_calls_does_not_set_the_reference():
+    # One round of the reference takes 500 ms (an evaluation between two updates): the
+    # reference is the median, 10 ms, and 2 threads at 10.5 ms per round are not taken: their
+    # probe stops after 9 rounds (94.5 ms > 0.9 x 10 ms x 10). (A mean reference of 59 ms
+    # would have taken them.)
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 9.5,
+                   lambda k, i: 491.0 if i == 3 else 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 101)
+    assert a.last['base_ms'] == pytest.approx(10.0)
+    assert m.runs() == [(10, 1), (9, 2), (82, 1)]
+
+
+def test_one_slow_call_in_a_window_is_a_pause_two_in_a_row_are_shared_cores():
+    # Calls at 2 threads take 7 ms, but call 30 takes 600 ms (a checkpoint after it): it
+    # counts as 2 x 10 ms in its block (25 calls: 24 x 7 + 20 = 188 ms < 250 ms) and the
+    # window stays at 2 threads.
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0,
+                   lambda k, i: 594.0 if i == 30 else 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 101)
+    assert m.runs() == [(10, 1), (90, 2), (1, 1)] and (a.skip, a.backoff) == (0, 1)
+    # A pause in the probe: 9 x 7 + 20 = 83 ms <= 90 ms: the probe still wins.
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0,
+                   lambda k, i: 594.0 if i == 12 else 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 100)
+    assert m.runs() == [(10, 1), (90, 2)]
+    # Calls 40 and 41 past 4 x 10 ms (another run started beside this one): back to 1 thread
+    # after the second, and the next window does not probe.
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else (6.0 if i < 40 else 60.0),
+                   lambda k, i: 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 101)
+    assert m.runs() == [(10, 1), (32, 2), (59, 1)] and (a.skip, a.backoff) == (1, 2)
+
+
+def test_a_phase_between_short_calls_starts_a_new_window():
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0, lambda k, i: 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 15)  # 15 of the window's 10 reference + 10 probe calls
+    twin = copy.deepcopy(a)  # (an agent's copy) the window under way is not copied
+    assert twin._window is None and a._window is not None and twin.skip == a.skip
+    a.run(100, m.updates)  # a phase: its own plan, in updates
+    assert a.last_unit == 'update'
+    m.calls.clear()
+    m.rounds(a, 20)  # the window starts over: its reference first
+    assert m.runs() == [(10, 1), (10, 2)]
+    with pytest.raises(ValueError, match='window=50'):
+        AutoThreads(1, 2, probe=20, window=50)
+
+
 def _agent(**overrides):
     cfg = SACConfig(hidden_sizes=(64, 64), batch_size=64, buffer_size=4000, learning_starts=0,
                     update_interval=1, updates_per_interval=1, seed=5, **overrides)
@@ -187,8 +278,19 @@ def test_auto_threads_give_the_updates_of_one_thread_and_say_which_ran():
     # kernels split no reduction of these shapes across threads).
     assert torch.equal(_weights(one), _weights(two))
     assert torch.equal(_weights(one), _weights(chosen))
-    assert chosen.update(1)['train/update_threads'] == 1.0  # one update: torch_threads
+    assert chosen.update(1)['train/update_threads'] == 1.0  # a window's reference: 1 thread
     assert chosen.fallbacks == []
+    # One update per call (the default schedule): windows of calls, the same bits.
+    one, stepped = _agent(update_threads=0), _agent()
+    stepped.auto_threads = AutoThreads(1, stepped.auto_threads.more, probe=5, window=30,
+                                       screen=stepped._screen_matmul)
+    threads = [(one.update(1), stepped.update(1)['train/update_threads'])[1]
+               for _ in range(100)]
+    assert torch.get_num_threads() == 1
+    assert set(threads) <= {1.0, float(stepped.auto_threads.more)}
+    assert stepped.auto_threads.last_unit == 'call'
+    assert torch.equal(_weights(one), _weights(stepped))
+    assert stepped.fallbacks == []
 
 
 def test_auto_turns_itself_off_where_the_threads_change_the_bits():

@@ -432,27 +432,29 @@ class PolicyNode(Node):
                 return
             self.last_metrics['train/update_s'] = (time.monotonic() - t) / due
             self.updates_run += due
-            if due > 1 and self.sac_config.update_threads == AUTO_THREADS:
+            if self.sac_config.update_threads == AUTO_THREADS:
                 self._say_auto_threads()
 
     def _say_auto_threads(self) -> None:
-        """Log the threads ``update_threads: -1`` chose when they differ from the last phase's."""
-        last = self.agent.auto_threads.last
+        """Log the threads ``update_threads: -1`` chose when they differ from the last
+        phase's (or window's: one update per env step)."""
+        auto = self.agent.auto_threads
+        last = auto.last
         threads = round(last['threads'])
-        if threads == self._auto_said:
+        if auto.planned == 0 or threads == self._auto_said:
             return
         self._auto_said = threads
-        auto = self.agent.auto_threads
+        per, what = (('round', f'window of {auto.window} update calls')
+                     if auto.last_unit == 'call' else ('update', 'phase'))
         probes = [text for key, text in (
-            ('base_ms', f'{auto.base} thread(s) {last["base_ms"]:.2f} ms per update'),
+            ('base_ms', f'{auto.base} thread(s) {last["base_ms"]:.2f} ms per {per}'),
             ('screen', f'matmul screen {auto.more} / {auto.base} threads {last["screen"]:.2f}'),
-            ('more_ms', f'{auto.more} threads {last["more_ms"]:.2f} ms per update'))
+            ('more_ms', f'{auto.more} threads {last["more_ms"]:.2f} ms per {per}'))
             if not math.isnan(last[key])]
         self.get_logger().info(
-            f'update phase at {threads} torch thread(s) (update_threads -1, auto; '
+            f'updates at {threads} torch thread(s) in this {what} (update_threads -1, auto; '
             + (f'probed: {", ".join(probes)})' if probes else
-               f'not probed: {auto.more} usable thread(s), phases under {3 * auto.probe} '
-               'updates run at torch_threads)'))
+               f'not probed: {auto.more} usable thread(s))'))
 
     def _value_scores(self, ep, final_obs, terminated: bool) -> dict:
         """Value scores of a finished episode in raw reward units (``core.episodes``)."""

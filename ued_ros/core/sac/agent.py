@@ -355,12 +355,15 @@ class SACAgent:
             sums['train/update_threads'] += k * n
 
         try:
-            if num_updates > 1 and threads == AUTO:
+            if threads == AUTO:
                 rest = num_updates
                 if self.num_updates == 0:  # the first update builds buffers: not a timing
                     run(1, before)
                     rest -= 1
-                self.auto_threads.run(rest, run)
+                if rest >= self.auto_threads.min_phase:
+                    self.auto_threads.run(rest, run)
+                elif rest:  # one update per env step: a cycle of a window of such calls
+                    self.auto_threads.cycle(rest, run)
             else:
                 run(num_updates, threads if num_updates > 1 and threads > 0 else before)
         finally:

@@ -66,7 +66,8 @@ class SACConfig:
     torch_threads: int = 1
     """torch.set_num_threads and numpy BLAS thread cap, set when the agent is built (process)."""
     update_threads: int = -1
-    """torch threads in an update phase of several updates (-1: auto, timed; 0: torch_threads)."""
+    """torch threads of the updates (-1: auto, timed per phase or window; 0: torch_threads; N: in
+    calls of several updates)."""
     critic_threads: int = 1
     """Threads of the fused update's twin-critic passes: 1, or 2 (Q2 beside Q1; policy.yaml)."""
     device: str = 'cpu'

@@ -1,4 +1,4 @@
-"""``sac.update_threads: -1`` (auto): the torch threads of each update phase, chosen by timing.
+"""``sac.update_threads: -1`` (auto): the torch threads of the updates, chosen by timing.
 
 A second torch thread shortens an update phase only on a core nothing else wakes on: one run
 alone on the machine gains (its simulator idles during the phase), while runs that share the
@@ -25,18 +25,24 @@ Signs of shared cores (the screen slower at ``more``, a probe slower at ``more``
 ``base``, one update past 4 times the reference) skip the next ``backoff`` phases' probes of
 ``more``, doubling up to ``max_backoff``, so a machine that stays shared pays for a probe
 rarely. A probe that is faster but by less than ``gain``, or a block without gain, tries
-again in the next phase (free cores, a noisy moment: the probe costs nothing there). Phases shorter
-than ``3 * probe`` updates run at ``base``. Updates at 1 and 2 threads were bit-identical on
-the machines measured (test/unit/test_sac_phase_threads.py checks it on the one it runs on),
-so the choice changes the wall time, not the result.
+again in the next phase (free cores, a noisy moment: the probe costs nothing there).
+
+The default schedule updates once per env step, in calls too short to be phases of their own
+(under ``3 * probe`` updates). :meth:`AutoThreads.cycle` plans ``window`` consecutive such
+calls as one phase whose units are the calls: a call's time runs to the start of the next,
+so it holds the whole lockstep round around the update, the simulator's step on the other
+core included (a second update thread that slowed the round loses its probe). Updates at 1
+and 2 threads were bit-identical on the machines measured (test/unit/test_sac_phase_threads.py
+checks it on the one it runs on), so the choice changes the wall time, not the result.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import statistics
 import time
-from typing import Callable
+from typing import Any, Callable, Generator
 
 __all__ = ['AUTO', 'AutoThreads', 'usable_cores']
 
@@ -56,91 +62,162 @@ class AutoThreads:
     """Per update phase, the faster of ``base`` and ``more`` torch threads (see the module)."""
 
     def __init__(self, base: int, more: int, probe: int = 20, guard: int = 25,
-                 gain: float = 0.9, max_backoff: int = 16,
+                 gain: float = 0.9, max_backoff: int = 16, window: int = 500,
                  clock: Callable[[], float] = time.perf_counter,
                  screen: 'Callable[[int], float] | None' = None):
-        if base < 1 or probe < 1 or guard < 1 or max_backoff < 1 or not 0.0 < gain <= 1.0:
+        if (base < 1 or probe < 1 or guard < 1 or max_backoff < 1 or not 0.0 < gain <= 1.0
+                or window < 3 * probe):
             raise ValueError(f'AutoThreads(base={base}, probe={probe}, guard={guard}, '
-                             f'gain={gain}, max_backoff={max_backoff}); allowed: base, probe, '
-                             'guard, max_backoff >= 1 and gain in (0, 1]')
+                             f'gain={gain}, max_backoff={max_backoff}, window={window}); '
+                             'allowed: base, probe, guard, max_backoff >= 1, gain in (0, 1] '
+                             'and window >= 3 * probe')
         self.base, self.more = int(base), max(int(more), int(base))
         self.probe, self.guard, self.gain = int(probe), int(guard), float(gain)
-        self.max_backoff = int(max_backoff)
+        self.max_backoff, self.window = int(max_backoff), int(window)
         self.clock = clock
         self.screen = screen
         self.skip = 0          # phases left before ``more`` is probed again
         self.backoff = 1       # phases a lost probe skips next
         self.last: dict[str, float] = self._blank()
-        """The latest phase: its threads (updates at each, averaged), the probes' ms per
-        update and the screen's time at more / at base threads (NaN where not run)."""
+        """The latest phase: its threads (units at each, averaged), the probes' ms per
+        unit and the screen's time at more / at base threads (NaN where not run)."""
+        self.last_unit = 'update'
+        """The unit of ``last``: 'update' (a phase of :meth:`run`) or 'call' (a window of
+        :meth:`cycle`, its ms per call and the time to the next)."""
+        self.planned = 0
+        """Phases and windows run to their end (``last`` is the latest of them)."""
+        self._window: 'dict[str, Any] | None' = None  # the window of cycle() calls under way
 
     def _blank(self) -> dict[str, float]:
         return {'threads': float(self.base), 'base_ms': math.nan, 'more_ms': math.nan,
                 'screen': math.nan}
 
+    def __getstate__(self) -> dict[str, Any]:
+        # A window under way holds its plan, a generator (not copyable): a copy starts a new one.
+        return {**self.__dict__, '_window': None}
+
+    @property
+    def min_phase(self) -> int:
+        """The fewest updates of one call that :meth:`run` probes as a phase of its own."""
+        return 3 * self.probe
+
     def run(self, num_updates: int, updates: Callable[[int, int], None]) -> None:
-        """Run ``num_updates`` updates as ``updates(n, threads)`` calls (the caller sets the
-        threads of each call)."""
-        n, p = int(num_updates), self.probe
-        self.last = self._blank()
+        """Run ``num_updates`` updates as one phase, as ``updates(n, threads)`` calls (the
+        caller sets the threads of each call)."""
+        self._window = None  # a phase ends a window of short calls (a cycle would span it)
+        plan = self._plan(int(num_updates), 'update')
+        ms = None
+        while True:
+            try:
+                n, k = plan.send(ms)
+            except StopIteration:
+                return
+            ms = self._timed(updates, n, k)
+
+    def cycle(self, num_updates: int, updates: Callable[[int, int], None]) -> None:
+        """Run a call of fewer than :attr:`min_phase` updates (one per env step, the default
+        schedule) as one cycle of a window of ``window`` such calls, planned as one phase.
+
+        A cycle's time runs from the start of its updates to the start of the next call's, so
+        it holds everything between: the lockstep round, the simulator's step, acting, and
+        what a second update thread takes from them. Each chunk of cycles at one thread count
+        is timed by the median of its cycles (an evaluation or a checkpoint between two calls
+        does not set the reference)."""
+        now = self.clock()
+        w = self._window
+        if w is None:
+            w = self._new_window()
+        else:
+            w['times'].append(now - w['t'])
+            if len(w['times']) == w['count']:
+                try:
+                    w['count'], w['threads'] = w['plan'].send(
+                        1e3 * statistics.median(w['times']))
+                    w['times'] = []
+                except StopIteration:  # the window ended: the next one starts with this call
+                    w = self._new_window()
+        w['t'] = self.clock()
+        updates(int(num_updates), w['threads'])
+
+    def _new_window(self) -> dict[str, Any]:
+        plan = self._plan(self.window, 'call')
+        count, threads = next(plan)
+        self._window = {'plan': plan, 'count': count, 'threads': threads, 'times': []}
+        return self._window
+
+    def _plan(self, n: int, unit: str) -> Generator[tuple[int, int], 'float | None', None]:
+        """The phase of ``n`` units (updates, or calls of :meth:`cycle`): yields ``(count,
+        threads)`` chunks and receives each one's milliseconds per unit; ``last`` at its end."""
+        p = self.probe
+        last = self._blank()
         if self.more == self.base or n < 3 * p:
-            updates(n, self.base)
+            yield n, self.base
+            self.last, self.last_unit = last, unit
+            self.planned += 1
             return
-        base_ms = self._timed(updates, p, self.base)
-        self.last['base_ms'] = base_ms
+        base_ms = yield p, self.base
+        last['base_ms'] = base_ms
+        # A call's time holds the pause to the next call (an evaluation, a checkpoint): in a
+        # window a call counts at most twice the reference in the probe's and the blocks'
+        # sums, and it takes two calls in a row past 4 times it to fall back (on shared cores
+        # every call is slow).
+        cap, strikes_out = (2.0 * base_ms, 2) if unit == 'call' else (math.inf, 1)
         done, at_more = p, 0
         if self.skip > 0:
             self.skip -= 1
-        elif self.screen is not None and not self._screened():
+        elif self.screen is not None and not self._screened(last):
             self._lost()
         else:
-            # The probe of ``more``, one update at a time: it stops as soon as it can no longer
+            # The probe of ``more``, one unit at a time: it stops as soon as it can no longer
             # beat ``gain * base_ms`` (an update at more threads on shared cores can take tens
             # of times as long as at one).
-            budget, spent, k = self.gain * base_ms * p / 1e3, 0.0, 0
+            budget, spent, k = self.gain * base_ms * p, 0.0, 0
             while k < p and spent <= budget:
-                spent += self._timed(updates, 1, self.more) / 1e3
+                spent += min((yield 1, self.more), cap)
                 k += 1
-            more_ms = self.last['more_ms'] = 1e3 * spent / k
+            more_ms = last['more_ms'] = spent / k
             done += k
             at_more += k
             if k == p and spent <= budget:
-                # At ``more`` for the rest, in blocks of ``guard`` updates, each held to the
-                # reference: one update slower than 4 times it, or a block slower than it, and
-                # the rest of the phase runs at ``base``.
-                block_s, block_k = 0.0, 0
+                # At ``more`` for the rest, in blocks of ``guard`` units, each held to the
+                # reference: a unit slower than 4 times it (two calls in a row), or a block
+                # slower than it, and the rest of the phase runs at ``base``.
+                block_ms, block_k, strikes = 0.0, 0, 0
                 while done < n:
-                    ms = self._timed(updates, 1, self.more)
+                    ms = yield 1, self.more
                     done += 1
                     at_more += 1
-                    block_s, block_k = block_s + ms, block_k + 1
-                    if ms > 4.0 * base_ms:  # another run's threads on the cores
+                    block_ms, block_k = block_ms + min(ms, cap), block_k + 1
+                    strikes = strikes + 1 if ms > 4.0 * base_ms else 0
+                    if strikes == strikes_out:  # another run's threads on the cores
                         self._lost()
                         break
                     if block_k == self.guard:
-                        if block_s > base_ms * block_k:  # no gain now: try again next phase
+                        if block_ms > base_ms * block_k:  # no gain now: try again next phase
                             break
-                        block_s, block_k = 0.0, 0
+                        block_ms, block_k = 0.0, 0
                 else:
                     self.backoff = 1
             elif more_ms > base_ms:  # slower at more threads: the cores are shared
                 self._lost()
         if done < n:
-            updates(n - done, self.base)
-        self.last['threads'] = (at_more * self.more + (n - at_more) * self.base) / n
+            yield n - done, self.base
+        last['threads'] = (at_more * self.more + (n - at_more) * self.base) / n
+        self.last, self.last_unit = last, unit
+        self.planned += 1
 
     def _timed(self, updates: Callable[[int, int], None], n: int, threads: int) -> float:
         t = self.clock()
         updates(n, threads)
         return 1e3 * (self.clock() - t) / n
 
-    def _screened(self) -> bool:
+    def _screened(self, last: dict[str, float]) -> bool:
         """Whether the screen (a few milliseconds of the update's main matmul) runs at least
         as fast at ``more`` threads: on shared cores it runs tens of times slower, and the
         probe of whole updates (one of which can then take a second) is not tried. (Whether
         ``more`` gains is the probe's question: the screen's own gain varies with the moment.)"""
         ratio = self.screen(self.more) / max(self.screen(self.base), 1e-12)
-        self.last['screen'] = ratio
+        last['screen'] = ratio
         return ratio <= 1.0
 
     def _lost(self) -> None:
