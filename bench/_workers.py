@@ -66,6 +66,9 @@ def _sac_config(a: dict[str, Any]):
                      learning_starts=int(a['learning_starts']), update_interval=1,
                      updates_per_interval=int(a.get('updates_per_interval', 1)),
                      torch_threads=int(a.get('threads', 1)), device=a.get('device', 'cpu'),
+                     # The bench's learner at its torch threads (0): update_threads -1, the
+                     # default, would time and choose them (bench/phase_threads.py measures it).
+                     update_threads=int(a.get('update_threads', 0)),
                      seed=int(a.get('seed', 0)))
 
 

@@ -9,7 +9,8 @@ torch releases the GIL inside every op). This measures what that gives where it 
 condition rotated over rounds, side by side on this machine:
 
 - **graph, 1 update per step** (``--scale small``, HalfCheetah DR; the bench's training rate):
-  steps/s over a ``--window`` s window after learning starts, at ``critic_threads`` 1 and 2,
+  steps/s over a ``--window`` s window after learning starts, at ``critic_threads`` 1 and 2
+  (``update_threads`` 0, as the main bench) and at ``update_threads`` -1 (auto, the default),
   with Stable-Baselines3 SAC (same hyperparameters, one process) at 1 torch thread (the main
   bench's baseline) and at 2 (torch's default here: what a user running SB3 gets);
 - **graph, update phases** (``--scale cpu``: 1000 env steps, then 1000 updates; the simulator
@@ -36,15 +37,18 @@ import perf  # noqa: E402
 
 RATE_ENV = 'HalfCheetah-v5'
 PHASE_CMD = ['--env', 'Hopper-v5', '--algo', 'dr', '--scale', 'cpu', '--no-record',
-             '--set', 'policy.eval_interval=0']
+             '--set', 'policy.eval_interval=0', '--set', 'policy.sac.update_threads=0']
 
 
-def graph_rate(threads: int, window_s: float, tmp: pathlib.Path) -> dict[str, Any]:
-    """Training steps/s of the graph at 1 update per step with ``critic_threads``."""
+def graph_rate(threads: int, window_s: float, tmp: pathlib.Path,
+               update_threads: int = 0) -> dict[str, Any]:
+    """Training steps/s of the graph at 1 update per step with ``critic_threads`` and
+    ``update_threads`` (0, the main bench's: one thread; -1: auto, the default)."""
     run = H.GraphRun(RATE_ENV, workdir=tmp / f'rate_{threads}_{time.monotonic_ns()}',
                      overrides=perf._graph_overrides('cpu', 'events') + [
                          'policy.sac.learning_starts=1000',
-                         f'policy.sac.critic_threads={threads}'])
+                         f'policy.sac.critic_threads={threads}',
+                         f'policy.sac.update_threads={update_threads}'])
     out = perf._window_rate(run, lambda x: x.get('updates', 0) >= 20, window_s)
     upd = [x['train/update_s'] for x in run.samples[-10:] if 'train/update_s' in x]
     out['update_ms'] = 1e3 * statistics.median(upd) if upd else None
@@ -70,6 +74,7 @@ def run(rounds: int, window_s: float, steps: int) -> dict[str, Any]:
     tmp = pathlib.Path(tempfile.mkdtemp(prefix='ued_critic_threads_'))
     kinds = {'graph critic_threads=1': lambda: graph_rate(1, window_s, tmp),
              'graph critic_threads=2': lambda: graph_rate(2, window_s, tmp),
+             'graph update_threads=-1': lambda: graph_rate(1, window_s, tmp, -1),
              'sb3 threads=1': lambda: sb3_rate(1, window_s),
              'sb3 threads=2': lambda: sb3_rate(2, window_s),
              'phases critic_threads=1': lambda: phase_run(1, steps, tmp),
@@ -92,7 +97,10 @@ def run(rounds: int, window_s: float, steps: int) -> dict[str, Any]:
         'graph_vs_sb3_1thread': med['graph critic_threads=1'] / med['sb3 threads=1'],
         'graph_vs_sb3_2threads': med['graph critic_threads=1'] / med['sb3 threads=2'],
         'graph_twins_vs_sb3_2threads': (med['graph critic_threads=2']
-                                        / med['sb3 threads=2'])}
+                                        / med['sb3 threads=2']),
+        'graph_auto_vs_one': med['graph update_threads=-1'] / med['graph critic_threads=1'],
+        'graph_auto_vs_sb3_1thread': med['graph update_threads=-1'] / med['sb3 threads=1'],
+        'graph_auto_vs_sb3_2threads': med['graph update_threads=-1'] / med['sb3 threads=2']}
     return {'samples': samples, 'steps_per_s_median': med, 'ratios': ratios}
 
 

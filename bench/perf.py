@@ -86,7 +86,10 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def _graph_overrides(device: str, executor: str) -> list[str]:
     o = ['policy.eval_interval=0', 'policy.checkpoint_every=1000000000',
-         'policy.stats_period_s=0.5', f'policy.sac.device={device}']
+         'policy.stats_period_s=0.5', f'policy.sac.device={device}',
+         # One update thread, as the in-process learner and SB3 at 1 thread beside it: the
+         # default -1 (auto) chooses more by timing (bench/phase_threads.py measures that).
+         'policy.sac.update_threads=0']
     # The executor of the lockstep pair (teacher and curriculum keep their default).
     o += [f'{n}.executor={executor}' for n in ('simulator', 'policy')]
     return o

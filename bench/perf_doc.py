@@ -55,6 +55,14 @@ moment keeps that phase at one thread. The ratios here and those of the fixed 2 
 section above are each against `update_threads: 0` in their own run (different code, other
 hours of this shared machine): read them side by side, not as one measurement."""
 
+ROUNDS_NOTE = """At one update per env step (the `small` scale, the README's main job) the
+calls are too short to be phases: auto plans windows of 500 calls instead (the same
+reference, screen, probe and guard), each call timed to the start of the next, so a call's
+time is the whole lockstep round (the simulator steps on the other core while the policy
+updates). A second thread shortens such a round less than it shortens a phase's update:
+about 1.5 ms of the round is not the update, and the simulator's step shares the second
+core."""
+
 WHAT = """## What changed for speed (issue 18)
 
 - **numpy BLAS threads follow `sac.torch_threads`** (`core/sac/fused.limit_blas_threads`,
@@ -79,7 +87,12 @@ WHAT = """## What changed for speed (issue 18)
   for two runs at once (the section "Update threads chosen per phase"); updates at 1, 2 and
   auto threads are bit-identical here (`test/unit/test_sac_phase_threads.py`), and an agent
   whose screen matmul differs in its bits between thread counts turns auto off and says so in
-  `SACAgent.fallbacks` (a run must not depend on the machine's load). The default.
+  `SACAgent.fallbacks` (a run must not depend on the machine's load). The default. At one
+  update per env step (the `small` scale, the README's main job) the same plan runs over
+  windows of 500 update calls, each timed as the whole lockstep round it is in (the section
+  "Update threads at one update per env step"). The main bench's rows (the targets above)
+  pin `update_threads: 0`: one update thread, as the in-process learner and SB3 at 1 thread
+  beside them.
 - **`sac.critic_threads`**: 2 runs the twin critics' passes of the fused update on two
   threads (Q2's on a helper thread; torch releases the GIL inside every op), bit-identical to
   1. Default 1: the gain in the graph is small and varies from run to run (the section "The
@@ -129,7 +142,7 @@ def _newest(pattern: str, need: str = '') -> 'pathlib.Path | None':
     for p in BENCH.glob(pattern):
         other = [x for x in ('learning_', 'simulators_', 'study_e2e_', 'update_threads_',
                              'parts_', 'critic_threads_', 'phase_threads_auto_',
-                             'phase_threads_') if p.name.startswith(x)
+                             'phase_threads_', 'round_threads_') if p.name.startswith(x)
                  and not pattern.startswith(x)]
         if other:
             continue
@@ -210,7 +223,8 @@ def critic_threads(res: dict[str, Any]) -> str:
     walls = {k: statistics.median(x['wall_s'] for x in v) for k, v in res['samples'].items()
              if k.startswith('phases')}
     lines += ['', f'Rows "graph": {res["rate_env"]} DR, `--scale small` (1 update per env step), '
-              f'{_f(res["window_s"], 0)} s windows after learning starts; rows "sb3": '
+              f'{_f(res["window_s"], 0)} s windows after learning starts, `update_threads` 0 '
+              '(one update thread, as the main bench) unless the row names it; rows "sb3": '
               'Stable-Baselines3 SAC with the same hyperparameters in one process at 1 and 2 '
               'torch threads (2 is torch\'s default on this machine); rows "phases": '
               f'`ued-ros train {phase} --steps {res["phase_steps"]}` (1000 env steps, then 1000 '
@@ -222,7 +236,10 @@ def critic_threads(res: dict[str, Any]) -> str:
              'sb3_two_vs_one_thread': 'SB3, 2 torch threads / 1',
              'graph_vs_sb3_1thread': 'graph (critic_threads 1) / SB3 at 1 thread',
              'graph_vs_sb3_2threads': 'graph (critic_threads 1) / SB3 at 2 threads',
-             'graph_twins_vs_sb3_2threads': 'graph (critic_threads 2) / SB3 at 2 threads'}
+             'graph_twins_vs_sb3_2threads': 'graph (critic_threads 2) / SB3 at 2 threads',
+             'graph_auto_vs_one': 'graph, update_threads -1 (auto) / 0 (1 update per step)',
+             'graph_auto_vs_sb3_1thread': 'graph (update_threads -1, auto) / SB3 at 1 thread',
+             'graph_auto_vs_sb3_2threads': 'graph (update_threads -1, auto) / SB3 at 2 threads'}
     lines += [f'| {names.get(k, k)} | {_f(v)} |' for k, v in r.items()]
     return '\n'.join(lines)
 
@@ -234,8 +251,11 @@ def phase_threads(res: dict[str, Any]) -> str:
     lines = [f'`bench/phase_threads.py` on {m["cpu"]} ({m["cores"]} cores), code '
              f'`{res.get("code_commit", "?")}`, started {res["started"]}, load '
              f'{res.get("load_start")} to {res.get("load_end")}: `ued-ros train '
-             f'{" ".join(res["train_args"])} --steps {res["steps"]}` (1000 env steps, then 1000 '
-             'updates while the simulator idles), medians of '
+             f'{" ".join(res["train_args"])} --steps {res["steps"]}` ('
+             + ('one update per env step after the first 1000 steps: the README\'s main job, '
+                'no update phases' if 'small' in res['train_args'] else
+                '1000 env steps, then 1000 updates while the simulator idles')
+             + '), medians of '
              f'{res["rounds"]} rotated rounds; "two runs at once" are seeds 0 and 1 started '
              'together, each in its own ROS domain (a sweep\'s `--jobs 2`), timed until both '
              'ended.' + (f' Note recorded with the result: {res["code_note"]}.'
@@ -441,7 +461,8 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            after_path: 'pathlib.Path | None' = None,
            twins_path: 'pathlib.Path | None' = None,
            phases_path: 'pathlib.Path | None' = None,
-           auto_path: 'pathlib.Path | None' = None) -> str:
+           auto_path: 'pathlib.Path | None' = None,
+           rounds_path: 'pathlib.Path | None' = None) -> str:
     """The page. ``after_path``: a ``--parts-only`` result of the new code to set beside
     ``before`` (measured with it, side by side); without it the after column is ``res``'s
     breakdown section."""
@@ -513,6 +534,8 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
     out += section('Two update threads in update phases', phases_path, phase_threads)
     out += section('Update threads chosen per phase: `update_threads: -1`', auto_path,
                    phase_threads, AUTO_NOTE, '')
+    out += section('Update threads at one update per env step: `update_threads: -1`',
+                   rounds_path, phase_threads, ROUNDS_NOTE, '')
     out += [WHAT]
     return '\n'.join(out)
 
@@ -537,7 +560,7 @@ def main(argv: 'list[str] | None' = None) -> int:
                   _newest('update_threads_*.json'),
                   pathlib.Path(a.after) if a.after else _newest('parts_after_*.json'),
                   _newest('critic_threads_*.json'), _newest('phase_threads_*.json'),
-                  _newest('phase_threads_auto_*.json'))
+                  _newest('phase_threads_auto_*.json'), _newest('round_threads_auto_*.json'))
     pathlib.Path(a.out).write_text(page)
     print(f'wrote {a.out}')
     return 0
