@@ -143,6 +143,40 @@ def test_a_screen_as_fast_at_more_threads_lets_the_probe_decide():
     assert m.runs() == [(10, 1), (90, 2)] and a.last['screen'] == pytest.approx(0.95)
 
 
+def test_busy_cores_beside_the_reference_spare_the_probe():
+    # 0.2 idle cores while the reference ran (another run on the second core): 2 threads
+    # would gain here (6 ms) but take that core from the other run: not probed, backed off.
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 6.0)
+    idle = {'cores': 0.2}
+    a = auto(m, idle=lambda: m.t * idle['cores'])
+    a.run(100, m.updates)
+    assert m.runs() == [(100, 1)] and a.last['idle'] == pytest.approx(0.2)
+    assert math.isnan(a.last['more_ms']) and (a.skip, a.backoff) == (1, 2)
+    a.run(100, m.updates)  # skipped
+    idle['cores'] = 0.9  # the other run ended
+    m.calls.clear()
+    a.run(100, m.updates)
+    assert m.runs() == [(10, 1), (90, 2)] and a.last['idle'] == pytest.approx(0.9)
+    # Unknown (no /proc/stat): the probe decides, as without the check.
+    m = FakeMachine(lambda k, i: 9.0 if k == 1 else 6.0)
+    a = auto(m, idle=lambda: None)
+    a.run(100, m.updates)
+    assert m.runs() == [(10, 1), (90, 2)] and math.isnan(a.last['idle'])
+    # In a window of calls the idle time is read around its reference calls too.
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0, lambda k, i: 1.0)
+    a = auto(m, window=100, idle=lambda: m.t * 0.3)
+    m.rounds(a, 101)
+    assert m.runs() == [(101, 1)] and a.last['idle'] == pytest.approx(0.3)
+
+
+def test_idle_seconds_reads_this_machine():
+    from ued_ros.core.sac.phase_threads import idle_seconds
+    first = idle_seconds()
+    if first is None:
+        pytest.skip('no /proc/stat here')
+    assert first > 0.0 and idle_seconds() >= first
+
+
 def test_short_phases_and_one_core_run_at_the_base_threads():
     m = FakeMachine(lambda k, i: 1.0)
     auto(m).run(29, m.updates)
@@ -150,6 +184,8 @@ def test_short_phases_and_one_core_run_at_the_base_threads():
     assert m.calls == [(29, 1), (500, 1)]
     with pytest.raises(ValueError, match='gain=1.5'):
         AutoThreads(1, 2, gain=1.5)
+    with pytest.raises(ValueError, match='min_idle=-1'):
+        AutoThreads(1, 2, min_idle=-1)
 
 
 class FakeRounds(FakeMachine):

@@ -448,11 +448,12 @@ class PolicyNode(Node):
                      if auto.last_unit == 'call' else ('update', 'phase'))
         probes = [text for key, text in (
             ('base_ms', f'{auto.base} thread(s) {last["base_ms"]:.2f} ms per {per}'),
+            ('idle', f'{last["idle"]:.2f} idle core(s) beside it'),
             ('screen', f'matmul screen {auto.more} / {auto.base} threads {last["screen"]:.2f}'),
             ('more_ms', f'{auto.more} threads {last["more_ms"]:.2f} ms per {per}'))
             if not math.isnan(last[key])]
         self.get_logger().info(
-            f'updates at {threads} torch thread(s) in this {what} (update_threads -1, auto; '
+            f'updates at {threads} torch thread(s) in the last {what} (update_threads -1, auto; '
             + (f'probed: {", ".join(probes)})' if probes else
                f'not probed: {auto.more} usable thread(s))'))
 

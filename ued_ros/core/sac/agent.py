@@ -27,7 +27,7 @@ from ued_ros.core.sac.config import SACConfig
 from ued_ros.core.sac.fused import FusedUpdate, lerp_all_, limit_blas_threads, make_adam
 from ued_ros.core.sac.networks import Actor, NumpyActor, TwinQ
 from ued_ros.core.sac.normalize import ObsNormalizer, RewardNormalizer
-from ued_ros.core.sac.phase_threads import AUTO, AutoThreads, usable_cores
+from ued_ros.core.sac.phase_threads import AUTO, AutoThreads, idle_seconds, usable_cores
 from ued_ros.core.sac.replay import Batch, ReplayBuffer
 
 __all__ = ['CHECKPOINT_FORMAT', 'METRIC_KEYS', 'NonFiniteLossError', 'SACAgent', 'UpdateSchedule',
@@ -190,7 +190,8 @@ class SACAgent:
         self._screen_out: dict[int, torch.Tensor] = {}  # its product at each thread count
         # More threads only for updates on the CPU (elsewhere they would time the wrong thing).
         more = min(usable_cores(), 4) if self.device.type == 'cpu' else config.torch_threads
-        self.auto_threads = AutoThreads(config.torch_threads, more, screen=self._screen_matmul)
+        self.auto_threads = AutoThreads(config.torch_threads, more, screen=self._screen_matmul,
+                                        idle=idle_seconds if self.device.type == 'cpu' else None)
         """The thread choice of ``update_threads: -1`` (its ``last`` phase: threads, probes)."""
         self.env_steps = 0  # env steps passed to observe(), stored or not
         self.num_updates = 0  # gradient updates run so far

@@ -16,16 +16,22 @@ property of the machine's load now, not of the run, so auto measures it in every
    beside this one), or a block of ``guard`` slower than it, the rest of the phase runs at
    ``base``.
 
-Before step 2, an optional ``screen(threads)`` (the agent's: its main matmul, a few times,
-the fastest's seconds) runs at both thread counts: if it is slower at ``more``, the probe of
-whole updates is not tried (on shared cores one of them can take a second; the matmul takes
-milliseconds there).
+Before step 2, an optional ``idle()`` (the agent's: :func:`idle_seconds`, the idle time of
+the cores this process may use) read around the reference must show at least ``min_idle``
+idle cores per extra thread: otherwise other work (another run of a sweep, another user)
+holds the cores that the extra threads would take from it, and ``more`` is not probed. (A
+probe times this process only: a second thread that took another run's core could look
+faster here while the other run slows down.) Then an optional ``screen(threads)`` (the
+agent's: its main matmul, a few times, the fastest's seconds) runs at both thread counts: if
+it is slower at ``more``, the probe of whole updates is not tried (on shared cores one of
+them can take a second; the matmul takes milliseconds there).
 
-Signs of shared cores (the screen slower at ``more``, a probe slower at ``more`` than at
-``base``, one update past 4 times the reference) skip the next ``backoff`` phases' probes of
-``more``, doubling up to ``max_backoff``, so a machine that stays shared pays for a probe
-rarely. A probe that is faster but by less than ``gain``, or a block without gain, tries
-again in the next phase (free cores, a noisy moment: the probe costs nothing there).
+Signs of shared cores (too few idle cores, the screen slower at ``more``, a probe slower at
+``more`` than at ``base``, one update past 4 times the reference) skip the next ``backoff``
+phases' probes of ``more``, doubling up to ``max_backoff``, so a machine that stays shared
+pays for a probe rarely. A probe that is faster but by less than ``gain``, or a block
+without gain, tries again in the next phase (free cores, a noisy moment: the probe costs
+nothing there).
 
 The default schedule updates once per env step, in calls too short to be phases of their own
 (under ``3 * probe`` updates). :meth:`AutoThreads.cycle` plans ``window`` consecutive such
@@ -44,7 +50,7 @@ import statistics
 import time
 from typing import Any, Callable, Generator
 
-__all__ = ['AUTO', 'AutoThreads', 'usable_cores']
+__all__ = ['AUTO', 'AutoThreads', 'idle_seconds', 'usable_cores']
 
 AUTO = -1
 """The value of ``SACConfig.update_threads`` that selects :class:`AutoThreads`."""
@@ -58,29 +64,50 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def idle_seconds() -> 'float | None':
+    """Idle seconds so far of the cores this process may run on, summed (Linux's /proc/stat:
+    idle and iowait; None where it cannot be read)."""
+    try:
+        cpus = os.sched_getaffinity(0)
+        ticks = 0
+        with open('/proc/stat', encoding='ascii') as f:
+            for line in f:
+                if line.startswith('cpu') and line[3].isdigit():
+                    name, *fields = line.split()
+                    if int(name[3:]) in cpus:
+                        ticks += int(fields[3]) + int(fields[4])
+        return ticks / os.sysconf('SC_CLK_TCK')
+    except (AttributeError, OSError, ValueError, IndexError):
+        return None
+
+
 class AutoThreads:
     """Per update phase, the faster of ``base`` and ``more`` torch threads (see the module)."""
 
     def __init__(self, base: int, more: int, probe: int = 20, guard: int = 25,
                  gain: float = 0.9, max_backoff: int = 16, window: int = 500,
+                 min_idle: float = 0.5,
                  clock: Callable[[], float] = time.perf_counter,
-                 screen: 'Callable[[int], float] | None' = None):
+                 screen: 'Callable[[int], float] | None' = None,
+                 idle: 'Callable[[], float | None] | None' = None):
         if (base < 1 or probe < 1 or guard < 1 or max_backoff < 1 or not 0.0 < gain <= 1.0
-                or window < 3 * probe):
+                or window < 3 * probe or not min_idle >= 0.0):
             raise ValueError(f'AutoThreads(base={base}, probe={probe}, guard={guard}, '
-                             f'gain={gain}, max_backoff={max_backoff}, window={window}); '
-                             'allowed: base, probe, guard, max_backoff >= 1, gain in (0, 1] '
-                             'and window >= 3 * probe')
+                             f'gain={gain}, max_backoff={max_backoff}, window={window}, '
+                             f'min_idle={min_idle}); allowed: base, probe, guard, max_backoff '
+                             '>= 1, gain in (0, 1], window >= 3 * probe and min_idle >= 0')
         self.base, self.more = int(base), max(int(more), int(base))
         self.probe, self.guard, self.gain = int(probe), int(guard), float(gain)
         self.max_backoff, self.window = int(max_backoff), int(window)
         self.clock = clock
         self.screen = screen
+        self.idle, self.min_idle = idle, float(min_idle)
         self.skip = 0          # phases left before ``more`` is probed again
         self.backoff = 1       # phases a lost probe skips next
         self.last: dict[str, float] = self._blank()
         """The latest phase: its threads (units at each, averaged), the probes' ms per
-        unit and the screen's time at more / at base threads (NaN where not run)."""
+        unit, the screen's time at more / at base threads and the idle cores beside the
+        reference (NaN where not run or not known)."""
         self.last_unit = 'update'
         """The unit of ``last``: 'update' (a phase of :meth:`run`) or 'call' (a window of
         :meth:`cycle`, its ms per call and the time to the next)."""
@@ -90,7 +117,7 @@ class AutoThreads:
 
     def _blank(self) -> dict[str, float]:
         return {'threads': float(self.base), 'base_ms': math.nan, 'more_ms': math.nan,
-                'screen': math.nan}
+                'screen': math.nan, 'idle': math.nan}
 
     def __getstate__(self) -> dict[str, Any]:
         # A window under way holds its plan, a generator (not copyable): a copy starts a new one.
@@ -155,8 +182,12 @@ class AutoThreads:
             self.last, self.last_unit = last, unit
             self.planned += 1
             return
+        t0, idle0 = self.clock(), self._idle()
         base_ms = yield p, self.base
         last['base_ms'] = base_ms
+        idle1 = self._idle()
+        if idle0 is not None and idle1 is not None:  # idle cores beside the reference
+            last['idle'] = (idle1 - idle0) / max(self.clock() - t0, 1e-9)
         # A call's time holds the pause to the next call (an evaluation, a checkpoint): in a
         # window a call counts at most twice the reference in the probe's and the blocks'
         # sums, and it takes two calls in a row past 4 times it to fall back (on shared cores
@@ -165,6 +196,10 @@ class AutoThreads:
         done, at_more = p, 0
         if self.skip > 0:
             self.skip -= 1
+        elif last['idle'] < self.min_idle * (self.more - self.base):
+            # The cores the extra threads would need were busy beside the reference (other
+            # runs, other work): more threads would take them from it, whatever they gain here.
+            self._lost()
         elif self.screen is not None and not self._screened(last):
             self._lost()
         else:
@@ -205,6 +240,9 @@ class AutoThreads:
         last['threads'] = (at_more * self.more + (n - at_more) * self.base) / n
         self.last, self.last_unit = last, unit
         self.planned += 1
+
+    def _idle(self) -> 'float | None':
+        return None if self.idle is None else self.idle()
 
     def _timed(self, updates: Callable[[int, int], None], n: int, threads: int) -> float:
         t = self.clock()
