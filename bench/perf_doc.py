@@ -57,9 +57,9 @@ hours of this shared machine): read them side by side, not as one measurement.""
 
 ROUNDS_NOTE = """At one update per env step (the `small` scale, the README's main job) the
 calls are too short to be phases: auto plans windows of 500 calls instead (the same
-reference, screen, probe and guard), each call timed to the start of the next, so a call's
-time is the whole lockstep round (the simulator steps on the other core while the policy
-updates). A second thread shortens such a round less than it shortens a phase's update:
+reference, idle-core check, screen, probe and guard), each call timed to the start of the
+next, so a call's time is the whole lockstep round (the simulator steps on the other core
+while the policy updates), judged by medians (a pause before a call is not a slow round). A second thread shortens such a round less than it shortens a phase's update:
 about 1.5 ms of the round is not the update, and the simulator's step shares the second
 core."""
 
@@ -80,8 +80,11 @@ WHAT = """## What changed for speed (issue 18)
   phases"). `ued-ros sweep` warns, naming the values, when its parallel runs' update threads
   outnumber the cores.
 - **`sac.update_threads: -1`** (auto, `core/sac/phase_threads.py`): each update phase times
-  its first updates at `torch_threads`, checks with a few milliseconds of the update's main
-  matmul that more threads are not slower (shared cores), probes whole updates at up to 4
+  its first updates at `torch_threads`, checks that the cores more threads need were idle
+  meanwhile (`/proc/stat`: a probe times this process only, and a thread that takes another
+  run's core can look faster here while that run slows down) and, with a few milliseconds of
+  the update's main matmul, that more threads are not slower (shared cores), probes whole
+  updates at up to 4
   threads, runs the rest of the phase at the faster and falls back as soon as the cores
   become shared. It gains most of the second thread for one run and loses nothing measurable
   for two runs at once (the section "Update threads chosen per phase"); updates at 1, 2 and

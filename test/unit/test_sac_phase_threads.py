@@ -217,38 +217,36 @@ def test_one_update_calls_are_planned_in_windows_and_timed_by_the_whole_round():
     assert a.last['threads'] == pytest.approx(1.9)
     assert m.runs() == [(10, 1), (90, 2), (1, 1)]  # a new window: its reference first
     # An update faster at 2 threads in a round that the second thread slows (the simulator
-    # shares its core): 6 + 5 ms > 10 ms per round at 1 thread. The probe's budget, 0.9 x
-    # 10 ms x 10, is spent after 9 rounds (99 ms); it loses, and the next window does not probe.
+    # shares its core): 6 + 5 ms > 10 ms per round at 1 thread. The probe's median, 11 ms,
+    # loses, and the next window does not probe.
     m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0, lambda k, i: 1.0 if k == 1 else 5.0)
     a = auto(m, window=100)
     m.rounds(a, 101)
-    assert m.runs() == [(10, 1), (9, 2), (82, 1)]
+    assert m.runs() == [(10, 1), (10, 2), (81, 1)]
     assert a.last['more_ms'] == pytest.approx(11.0) and (a.skip, a.backoff) == (1, 2)
 
 
 def test_a_long_pause_between_two_calls_does_not_set_the_reference():
     # One round of the reference takes 500 ms (an evaluation between two updates): the
-    # reference is the median, 10 ms, and 2 threads at 10.5 ms per round are not taken: their
-    # probe stops after 9 rounds (94.5 ms > 0.9 x 10 ms x 10). (A mean reference of 59 ms
-    # would have taken them.)
+    # reference is the median, 10 ms, and 2 threads at 10.5 ms per round are not taken
+    # (> 0.9 x 10 ms; a mean reference of 59 ms would have taken them).
     m = FakeRounds(lambda k, i: 9.0 if k == 1 else 9.5,
                    lambda k, i: 491.0 if i == 3 else 1.0)
     a = auto(m, window=100)
     m.rounds(a, 101)
     assert a.last['base_ms'] == pytest.approx(10.0)
-    assert m.runs() == [(10, 1), (9, 2), (82, 1)]
+    assert m.runs() == [(10, 1), (10, 2), (81, 1)]
 
 
 def test_one_slow_call_in_a_window_is_a_pause_two_in_a_row_are_shared_cores():
-    # Calls at 2 threads take 7 ms, but call 30 takes 600 ms (a checkpoint after it): it
-    # counts as 2 x 10 ms in its block (25 calls: 24 x 7 + 20 = 188 ms < 250 ms) and the
-    # window stays at 2 threads.
+    # Calls at 2 threads take 7 ms, but call 30 takes 600 ms (a checkpoint after it): its
+    # block's median is 7 ms, and the window stays at 2 threads.
     m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0,
                    lambda k, i: 594.0 if i == 30 else 1.0)
     a = auto(m, window=100)
     m.rounds(a, 101)
     assert m.runs() == [(10, 1), (90, 2), (1, 1)] and (a.skip, a.backoff) == (0, 1)
-    # A pause in the probe: 9 x 7 + 20 = 83 ms <= 90 ms: the probe still wins.
+    # A pause in the probe: its median is 7 ms, and it still wins.
     m = FakeRounds(lambda k, i: 9.0 if k == 1 else 6.0,
                    lambda k, i: 594.0 if i == 12 else 1.0)
     a = auto(m, window=100)
@@ -261,6 +259,14 @@ def test_one_slow_call_in_a_window_is_a_pause_two_in_a_row_are_shared_cores():
     a = auto(m, window=100)
     m.rounds(a, 101)
     assert m.runs() == [(10, 1), (32, 2), (59, 1)] and (a.skip, a.backoff) == (1, 2)
+    # Calls from 45 on at 12 ms, slower than the reference but not 4 times: the block of calls
+    # 45-69 has a median of 12 ms > 10 ms, and the rest of the window runs at 1 thread
+    # (probed again in the next window).
+    m = FakeRounds(lambda k, i: 9.0 if k == 1 else (6.0 if i < 45 else 11.0),
+                   lambda k, i: 1.0)
+    a = auto(m, window=100)
+    m.rounds(a, 101)
+    assert m.runs() == [(10, 1), (60, 2), (31, 1)] and (a.skip, a.backoff) == (0, 1)
 
 
 def test_a_phase_between_short_calls_starts_a_new_window():

@@ -37,7 +37,10 @@ The default schedule updates once per env step, in calls too short to be phases 
 (under ``3 * probe`` updates). :meth:`AutoThreads.cycle` plans ``window`` consecutive such
 calls as one phase whose units are the calls: a call's time runs to the start of the next,
 so it holds the whole lockstep round around the update, the simulator's step on the other
-core included (a second update thread that slowed the round loses its probe). Updates at 1
+core included (a second update thread that slowed the round loses its probe). A call's time
+also holds any pause before the next call (an evaluation, a checkpoint), so a window judges
+its reference, probe and blocks by their median calls, and falls back after two calls in a
+row past 4 times the reference. Updates at 1
 and 2 threads were bit-identical on the machines measured (test/unit/test_sac_phase_threads.py
 checks it on the one it runs on), so the choice changes the wall time, not the result.
 """
@@ -149,7 +152,7 @@ class AutoThreads:
         it holds everything between: the lockstep round, the simulator's step, acting, and
         what a second update thread takes from them. Each chunk of cycles at one thread count
         is timed by the median of its cycles (an evaluation or a checkpoint between two calls
-        does not set the reference)."""
+        sets neither the reference nor a probe)."""
         now = self.clock()
         w = self._window
         if w is None:
@@ -189,10 +192,11 @@ class AutoThreads:
         if idle0 is not None and idle1 is not None:  # idle cores beside the reference
             last['idle'] = (idle1 - idle0) / max(self.clock() - t0, 1e-9)
         # A call's time holds the pause to the next call (an evaluation, a checkpoint): in a
-        # window a call counts at most twice the reference in the probe's and the blocks'
-        # sums, and it takes two calls in a row past 4 times it to fall back (on shared cores
-        # every call is slow).
-        cap, strikes_out = (2.0 * base_ms, 2) if unit == 'call' else (math.inf, 1)
+        # window the probe and the blocks are judged by their median calls, and it takes two
+        # calls in a row past 4 times the reference to fall back (on shared cores every call
+        # is slow). Updates of a phase are judged by their mean (their sum is the phase's time).
+        stat = statistics.median if unit == 'call' else statistics.fmean
+        strikes_out = 2 if unit == 'call' else 1
         done, at_more = p, 0
         if self.skip > 0:
             self.skip -= 1
@@ -203,34 +207,38 @@ class AutoThreads:
         elif self.screen is not None and not self._screened(last):
             self._lost()
         else:
-            # The probe of ``more``, one unit at a time: it stops as soon as it can no longer
-            # beat ``gain * base_ms`` (an update at more threads on shared cores can take tens
-            # of times as long as at one).
-            budget, spent, k = self.gain * base_ms * p, 0.0, 0
-            while k < p and spent <= budget:
-                spent += min((yield 1, self.more), cap)
-                k += 1
-            more_ms = last['more_ms'] = spent / k
+            # The probe of ``more``, one unit at a time. Updates stop as soon as they can no
+            # longer beat ``gain * base_ms`` (an update at more threads on shared cores can
+            # take tens of times as long as at one); calls after two in a row past 4 times it.
+            budget, spent, strikes, times = self.gain * base_ms * p, 0.0, 0, []
+            while len(times) < p and (strikes < strikes_out if unit == 'call'
+                                      else spent <= budget):
+                ms = yield 1, self.more
+                times.append(ms)
+                spent += ms
+                strikes = strikes + 1 if ms > 4.0 * base_ms else 0
+            k = len(times)
+            more_ms = last['more_ms'] = stat(times)
             done += k
             at_more += k
-            if k == p and spent <= budget:
+            if k == p and strikes < strikes_out and more_ms <= self.gain * base_ms:
                 # At ``more`` for the rest, in blocks of ``guard`` units, each held to the
                 # reference: a unit slower than 4 times it (two calls in a row), or a block
                 # slower than it, and the rest of the phase runs at ``base``.
-                block_ms, block_k, strikes = 0.0, 0, 0
+                block, strikes = [], 0
                 while done < n:
                     ms = yield 1, self.more
                     done += 1
                     at_more += 1
-                    block_ms, block_k = block_ms + min(ms, cap), block_k + 1
+                    block.append(ms)
                     strikes = strikes + 1 if ms > 4.0 * base_ms else 0
                     if strikes == strikes_out:  # another run's threads on the cores
                         self._lost()
                         break
-                    if block_k == self.guard:
-                        if block_ms > base_ms * block_k:  # no gain now: try again next phase
+                    if len(block) == self.guard:
+                        if stat(block) > base_ms:  # no gain now: try again next phase
                             break
-                        block_ms, block_k = 0.0, 0
+                        block = []
                 else:
                     self.backoff = 1
             elif more_ms > base_ms:  # slower at more threads: the cores are shared
