@@ -22,6 +22,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _harness as H  # noqa: E402
 import breakdown as BD  # noqa: E402
 import perf  # noqa: E402
+import phase_threads as PT  # noqa: E402
 
 BENCH = H.REPO / 'results' / 'bench'
 
@@ -59,9 +60,12 @@ ROUNDS_NOTE = """At one update per env step (the `small` scale, the README's mai
 calls are too short to be phases: auto plans windows of 500 calls instead (the same
 reference, idle-core check, screen, probe and guard), each call timed to the start of the
 next, so a call's time is the whole lockstep round (the simulator steps on the other core
-while the policy updates), judged by medians (a pause before a call is not a slow round). A second thread shortens such a round less than it shortens a phase's update:
-about 1.5 ms of the round is not the update, and the simulator's step shares the second
-core."""
+while the policy updates), judged by medians (a pause before a call is not a slow round).
+A second thread shortens such a round less than it shortens a phase's update (the policy
+logs 0.8-0.9 of the round at 1 thread where it gains): about 1.5 ms of the round is not the
+update, the simulator's step shares the second core, and a window whose probe gains less
+than 10 % stays at one thread. The gain for one run is smaller than the spread between
+rounds here; what the table shows is that two runs at once lose nothing measurable."""
 
 WHAT = """## What changed for speed (issue 18)
 
@@ -274,8 +278,14 @@ def phase_threads(res: dict[str, Any]) -> str:
         t = '-1 (auto)' if t == 'auto' else t
         return f'{"one run" if who == "one" else "two runs at once"}, update_threads {t} / 0'
 
-    lines += ['', '| wall-time ratio | value |', '|---|---|']
-    lines += [f'| {ratio_name(k)} | {_f(v)} |' for k, v in r.items()]
+    # Per round: each condition against update_threads 0 of the same round (rotated order).
+    per_round = {PT.ratio_key(c, t): [
+        a['wall_s'] / b['wall_s'] for a, b in zip(res['samples'][PT.condition(t, c)],
+                                                  res['samples'][PT.condition(0, c)])]
+        for c in (1, 2) for t in res.get('threads') or (0, 2) if t != 0}  # (older: 0, 2)
+    lines += ['', '| wall-time ratio | value | per round |', '|---|---|---|']
+    lines += [f'| {ratio_name(k)} | {_f(v)} | '
+              f'{", ".join(_f(x) for x in per_round.get(k, []))} |' for k, v in r.items()]
     one, two = (rate[k] for k in wall if k.endswith('update_threads=0'))
     best_one = max(v for k, v in rate.items() if k.startswith('one run'))
     lines += ['', f'Env steps per second of all runs together: two runs at once at one thread '

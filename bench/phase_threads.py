@@ -54,6 +54,11 @@ def phases(threads: int, copies: int, steps: int, tmp: pathlib.Path,
     return res
 
 
+def condition(threads: int, copies: int) -> str:
+    """The name of a measured condition (the key of ``samples``)."""
+    return f'{"one run" if copies == 1 else "two runs at once"} update_threads={threads}'
+
+
 def ratio_key(copies: int, threads: int) -> str:
     """The key of ``wall_ratios`` for ``threads`` against 0: e.g. ``two_runs_auto_vs_0``."""
     return f'{"one_run" if copies == 1 else "two_runs"}_{"auto" if threads == -1 else threads}_vs_0'
@@ -64,8 +69,7 @@ def run(rounds: int, steps: int, threads: list[int], scale: str = 'cpu') -> dict
         raise SystemExit(f'--threads {threads}: allowed: distinct values >= -1, 0 among them '
                          '(the baseline of the ratios)')
     tmp = pathlib.Path(tempfile.mkdtemp(prefix='ued_phase_threads_'))
-    kinds = {f'{"one run" if copies == 1 else "two runs at once"} update_threads={t}':
-             (t, copies) for copies in (1, 2) for t in threads}
+    kinds = {condition(t, copies): (t, copies) for copies in (1, 2) for t in threads}
     names = list(kinds)
     samples: dict[str, list[dict[str, Any]]] = {k: [] for k in names}
     for r in range(rounds):
