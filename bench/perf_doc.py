@@ -328,11 +328,15 @@ def targets(res: dict[str, Any], twins: 'dict | None' = None,
                   'load still inflate every CPU time.']
     if twins:
         r = twins['ratios']
-        lines += ['', f'The SB3 baseline above runs on 1 torch thread. At 2 threads (torch\'s '
+        auto = (f', {_f(r["graph_auto_vs_sb3_2threads"])} with the default '
+                f'`sac.update_threads: -1` (auto; {_f(r["graph_auto_vs_sb3_1thread"])} against '
+                'SB3 at 1 thread)' if 'graph_auto_vs_sb3_2threads' in r else '')
+        lines += ['', f'The SB3 baseline above runs on 1 torch thread, and the graph on one '
+                  f'update thread. At 2 threads (torch\'s '
                   f'default on this {twins["machine"]["cores"]}-core machine) SB3 trains '
                   f'{_f(r["sb3_two_vs_one_thread"])}x as fast, and graph / SB3 is '
                   f'{_f(r["graph_vs_sb3_2threads"])} ({_f(r["graph_twins_vs_sb3_2threads"])} '
-                  f'with `sac.critic_threads: 2`), measured side by side in '
+                  f'with `sac.critic_threads: 2`{auto}), measured side by side in '
                   f'[{twins_rel}](../{twins_rel}) (section "The twin critics on two threads in '
                   'the graph").']
     return '\n'.join(lines)
