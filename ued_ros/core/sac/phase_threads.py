@@ -40,9 +40,11 @@ so it holds the whole lockstep round around the update, the simulator's step on 
 core included (a second update thread that slowed the round loses its probe). A call's time
 also holds any pause before the next call (an evaluation, a checkpoint), so a window judges
 its reference, probe and blocks by their median calls, and falls back after two calls in a
-row past 4 times the reference. Updates at 1
-and 2 threads were bit-identical on the machines measured (test/unit/test_sac_phase_threads.py
-checks it on the one it runs on), so the choice changes the wall time, not the result.
+row past 4 times the reference.
+
+Updates at 1 and 2 threads were bit-identical on the machines measured
+(test/unit/test_sac_phase_threads.py checks it on the one it runs on), so the choice changes
+the wall time, not the result.
 """
 
 from __future__ import annotations
@@ -85,7 +87,8 @@ def idle_seconds() -> 'float | None':
 
 
 class AutoThreads:
-    """Per update phase, the faster of ``base`` and ``more`` torch threads (see the module)."""
+    """Per update phase (or window of short update calls), the faster of ``base`` and ``more``
+    torch threads (see the module)."""
 
     def __init__(self, base: int, more: int, probe: int = 20, guard: int = 25,
                  gain: float = 0.9, max_backoff: int = 16, window: int = 500,
