@@ -335,6 +335,57 @@ def test_auto_threads_give_the_updates_of_one_thread_and_say_which_ran():
     assert stepped.fallbacks == []
 
 
+@pytest.mark.parametrize('obs_dim, act_dim', [(17, 6), (4, 1)])
+def test_narrow_layers_keep_the_bits_of_one_thread_at_two(obs_dim, act_dim):
+    # Table 2's networks and batch (256): with act_dim 6 (HalfCheetah's) the heads' weight
+    # gradient has 6 rows, a product this torch's MKL summed differently on 2 threads (the
+    # update at 2 threads differed from 1 in its last bits before such products ran at one).
+    torch.set_num_threads(1)
+
+    def trained(threads):
+        cfg = SACConfig(learning_starts=0, buffer_size=1000, update_threads=threads, seed=3)
+        agent = SACAgent(obs_dim, -np.ones(act_dim), np.ones(act_dim), cfg)
+        rng = np.random.default_rng(1)
+        obs = rng.standard_normal((1, obs_dim))
+        for t in range(300):
+            nxt = rng.standard_normal((1, obs_dim))
+            agent.observe(obs, rng.uniform(-1, 1, (1, act_dim)), rng.standard_normal(1), nxt,
+                          [t % 50 == 49], [False])
+            obs = nxt
+        agent.update(4)
+        return _weights(agent), agent
+
+    one, agent = trained(0)
+    two, _ = trained(2)
+    assert torch.get_num_threads() == 1
+    assert torch.equal(one, two)
+    # auto's own check compares the same (on a probe agent) and leaves the threads as found
+    assert torch.equal(agent._update_bits(1), agent._update_bits(2))
+    assert torch.get_num_threads() == 1
+
+
+def test_auto_turns_itself_off_where_whole_updates_change_the_bits():
+    torch.set_num_threads(1)
+    agent = _agent()
+    more = agent.auto_threads.more
+    if more == 1:
+        pytest.skip('one usable core: auto has nothing to choose')
+    asked = []
+
+    def bits(threads):  # as if a product of these shapes summed in another order at more
+        asked.append(threads)
+        return torch.tensor([float(threads)])
+
+    agent._update_bits = bits
+    agent._screen_matmul(more)  # auto screens more threads first: then whole updates, once
+    torch.set_num_threads(1)
+    assert asked == [1, more] and agent.auto_threads.more == 1
+    assert f'updates at {more} threads differ from 1' in agent.fallbacks[0]
+    assert len(agent.fallbacks) == 1
+    assert agent.update(100)['train/update_threads'] == 1.0
+    assert asked == [1, more]  # checked once per agent
+
+
 def test_auto_turns_itself_off_where_the_threads_change_the_bits():
     torch.set_num_threads(1)
     agent = _agent()

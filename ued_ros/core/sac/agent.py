@@ -188,6 +188,7 @@ class SACAgent:
         self._fused: FusedUpdate | None = None  # buffers of update_impl='fused'
         self._screen_mats: list[torch.Tensor] | None = None  # of update_threads -1's screen
         self._screen_out: dict[int, torch.Tensor] = {}  # its product at each thread count
+        self._bits_checked = False  # whether updates at auto's more threads were compared
         # More threads only for updates on the CPU (elsewhere they would time the wrong thing).
         more = min(usable_cores(), 4) if self.device.type == 'cpu' else config.torch_threads
         self.auto_threads = AutoThreads(config.torch_threads, more, screen=self._screen_matmul,
@@ -397,13 +398,47 @@ class SACAgent:
         ref, other = self._screen_out.get(auto.base), self._screen_out.get(auto.more)
         if (ref is not None and other is not None and auto.more != auto.base
                 and not torch.equal(ref, other)):
-            self.fallbacks.append(
-                f'update_threads -1 (auto): the update\'s matmul at {auto.more} threads differs '
-                f'from {auto.base} in its last bits on this machine; updates stay at '
-                f'{auto.base} thread(s) so that a run does not depend on the machine\'s load '
-                '(set update_threads to a number to choose)')
-            auto.more = auto.base
+            self._threads_change_bits(f'the update\'s matmul at {auto.more} threads differs '
+                                      f'from {auto.base}')
+        elif threads == auto.more != auto.base and not self._bits_checked:
+            # Then whole updates (every product and sum of this agent's shapes), once.
+            self._bits_checked = True
+            if not torch.equal(self._update_bits(auto.base), self._update_bits(auto.more)):
+                self._threads_change_bits(f'updates at {auto.more} threads differ from '
+                                          f'{auto.base}')
         return best
+
+    def _threads_change_bits(self, what: str) -> None:
+        """Turn auto's more threads off: ``what`` differs between thread counts here."""
+        auto = self.auto_threads
+        self.fallbacks.append(
+            f'update_threads -1 (auto): {what} in its last bits on this machine; updates stay '
+            f'at {auto.base} thread(s) so that a run does not depend on the machine\'s load '
+            '(set update_threads to a number to choose)')
+        auto.more = auto.base
+
+    def _update_bits(self, threads: int) -> torch.Tensor:
+        """The weights after two updates at ``threads`` of a fresh agent of this one's
+        networks, batch size and update implementation, on a replay of random transitions
+        (the same at every call): what must not depend on the threads."""
+        before = torch.get_num_threads()
+        cfg = self.config.replace(update_threads=0, learning_starts=0,
+                                  buffer_size=2 * self.config.batch_size)
+        try:
+            probe = SACAgent(self.obs_dim, self.action_low, self.action_high, cfg)
+            rng = np.random.default_rng(0)
+            obs = rng.standard_normal((1, self.obs_dim))
+            for t in range(cfg.batch_size + 1):
+                nxt = rng.standard_normal((1, self.obs_dim))
+                probe.observe(obs, rng.uniform(self.action_low, self.action_high)[None],
+                              rng.standard_normal(1), nxt, [t % 7 == 6], [t % 11 == 10])
+                obs = nxt
+            torch.set_num_threads(threads)
+            probe.update(2)
+            return torch.cat([p.detach().flatten() for p in
+                              [*probe.actor.parameters(), *probe.critic.parameters()]])
+        finally:
+            torch.set_num_threads(before)
 
     def _updates(self, num_updates: int, step: Any, sums: dict[str, float]) -> None:
         for _ in range(num_updates):

@@ -335,18 +335,64 @@ def _linears(seq: nn.Sequential) -> list[nn.Linear]:
     return [m for m in seq if isinstance(m, nn.Linear)]
 
 
+NARROW = 16
+"""Outputs of fewer rows than this (weight gradients of narrow layers) are products whose long
+sum (over the batch) a BLAS may split across threads, so that their bits depend on the thread
+count (this torch's MKL did at 5-11 rows on 2 threads, on an AMD EPYC): the fused update runs
+them :func:`at_one_thread`. A narrow strided column slice is multiplied as a contiguous copy."""
+
+
+def at_one_thread(op: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+    """``op(*args, **kwargs)`` on one torch thread (restored after): for the narrow products
+    and column sums of :data:`NARROW`, whose bits must not depend on the update's threads (one
+    such product gains nothing from more threads; switching costs well under a microsecond)."""
+    k = torch.get_num_threads()
+    if k == 1:
+        op(*args, **kwargs)
+        return
+    torch.set_num_threads(1)
+    try:
+        op(*args, **kwargs)
+    finally:
+        torch.set_num_threads(k)
+
+
+def _call(op: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+    op(*args, **kwargs)
+
+
 class _MLP:
-    """Forward/backward of a Linear-ReLU stack with its activations kept in buffers."""
+    """Forward/backward of a Linear-ReLU stack with its activations kept in buffers.
+
+    The thin matmuls are laid out the way this CPU's BLAS runs them fastest (measured per
+    shape by ``bench/perf.py``'s roofline section, ``gemm_shapes_ms``): a one-unit output layer
+    is a matrix-vector product, its input gradient an outer product by broadcast (one multiply
+    per element, as the matmul), the weight gradient of a first layer whose input is narrower
+    than its output is computed transposed (``x^T dz``: a wide output) and copied into
+    ``.grad``, and the gradient of fewer than :data:`NARROW` input columns multiplies a
+    contiguous transposed copy of their weight columns. Same arithmetic up to float rounding.
+    ``pin``: run the products with fewer than :data:`NARROW` output rows, and the transposed
+    weight gradient, at one thread (:func:`at_one_thread`), so that every product left to the
+    update's threads has a batch or a hidden layer of rows. Only where this stack runs on the
+    thread that sets the update's threads: a helper thread (``critic_threads: 2``) must not
+    set them, and runs the same products as they come.
+    """
 
     def __init__(self, layers: list[nn.Linear], batch: int, relu_last: bool,
-                 device: torch.device):
+                 device: torch.device, input_cols: slice | None = None, pin: bool = True):
         self.layers = layers
+        self.narrow = at_one_thread if pin else _call
         self.relu_last = relu_last
         self.relu_backward = relu_backward_fn()
         kw = {'device': device, 'dtype': torch.float32}
         self.out = [torch.empty(batch, m.out_features, **kw) for m in layers]
         # Gradients of the hidden outputs (the last layer's comes in as ``dout``).
         self.grad = [torch.empty(batch, m.out_features, **kw) for m in layers[:-1]]
+        first = layers[0]
+        self.grad0_t = torch.empty(first.in_features, first.out_features, **kw)
+        self.input_cols = input_cols
+        width = 0 if input_cols is None else len(range(first.in_features)[input_cols])
+        self.cols_t = torch.empty(width, first.out_features, **kw)
 
     def forward(self, x: torch.Tensor, weights: list[nn.Linear] | None = None) -> torch.Tensor:
         """Run ``x`` through the stack (``weights``: other layers of the same shapes)."""
@@ -355,18 +401,22 @@ class _MLP:
         h = x
         for i, m in enumerate(layers):
             z = self.out[i]
-            torch.addmm(m.bias, h, m.weight.t(), out=z)
+            if m.out_features == 1:
+                torch.addmv(m.bias, h, m.weight.view(-1), out=z.view(-1))
+            else:
+                torch.addmm(m.bias, h, m.weight.t(), out=z)
             if i < last or self.relu_last:
                 z.clamp_min_(0.0)
             h = z
         return h
 
     def backward(self, x: torch.Tensor, dout: torch.Tensor, weight_grads: bool,
-                 input_cols: slice | None = None, dinput: torch.Tensor | None = None) -> None:
+                 dinput: torch.Tensor | None = None) -> None:
         """Backpropagate ``dout`` (gradient of the last output; overwritten).
 
         ``weight_grads`` writes every layer's weight and bias gradient into ``.grad``;
-        ``dinput`` receives the gradient of the input columns ``input_cols``.
+        ``dinput`` receives the gradient of the input columns ``input_cols`` (given at
+        construction).
         """
         last = len(self.layers) - 1
         dz = dout
@@ -377,14 +427,31 @@ class _MLP:
                 self.relu_backward(dz, self.out[i])
             h_prev = self.out[i - 1] if i > 0 else x
             if weight_grads:
-                torch.mm(dz.t(), h_prev, out=m.weight.grad)
+                narrow = self.narrow
+                if i == 0 and m.in_features < m.out_features:
+                    # (out x in) = dz^T x runs slowly with a narrow x: x^T dz (in rows), then
+                    # transposed
+                    narrow(torch.mm, h_prev.t(), dz, out=self.grad0_t)
+                    m.weight.grad.copy_(self.grad0_t.t())
+                elif m.out_features < NARROW:
+                    narrow(torch.mm, dz.t(), h_prev, out=m.weight.grad)
+                else:
+                    torch.mm(dz.t(), h_prev, out=m.weight.grad)
                 torch.sum(dz, 0, out=m.bias.grad)
             if i > 0:
-                torch.mm(dz, m.weight, out=self.grad[i - 1])
+                if m.out_features == 1:  # (B x 1)(1 x H): each element one product
+                    torch.mul(dz, m.weight, out=self.grad[i - 1])
+                else:
+                    torch.mm(dz, m.weight, out=self.grad[i - 1])
                 dz = self.grad[i - 1]
             elif dinput is not None:
-                w = m.weight if input_cols is None else m.weight[:, input_cols]
-                torch.mm(dz, w, out=dinput)
+                if self.input_cols is None:
+                    torch.mm(dz, m.weight, out=dinput)
+                elif self.cols_t.shape[0] >= NARROW:
+                    torch.mm(dz, m.weight[:, self.input_cols], out=dinput)
+                else:  # a strided slice of narrow columns: multiply a contiguous copy
+                    self.cols_t.copy_(m.weight[:, self.input_cols].t())
+                    torch.mm(dz, self.cols_t.t(), out=dinput)
 
 
 class _AdamStep:
@@ -450,7 +517,9 @@ class FusedUpdate:
                 p.grad = torch.zeros_like(p)
         self.trunk = _MLP(_linears(actor.trunk), batch, True, dev)
         q1, q2 = _linears(agent.critic.q1), _linears(agent.critic.q2)
-        self.critics = [_MLP(q1, batch, False, dev), _MLP(q2, batch, False, dev)]
+        cols = slice(od, od + ad)  # the action columns of the critic input
+        pin = int(getattr(agent.config, 'critic_threads', 1)) == 1  # Q2 on a helper thread
+        self.critics = [_MLP(q, batch, False, dev, cols, pin) for q in (q1, q2)]
         self.targets = [_linears(agent.critic_target.q1), _linears(agent.critic_target.q2)]
         self.heads = [actor.mean_head, actor.log_std_head]
         e = lambda *shape: torch.empty(*shape, **kw)  # noqa: E731
@@ -582,9 +651,7 @@ class FusedUpdate:
         """Twin k's share of dL/du: -1/B on the rows where Qk is the minimum (Q1 on ties)."""
         sel = self.q_sel if k == 0 else torch.logical_not(self.q_sel, out=self.q_sel2)
         torch.mul(sel, -1.0 / self.batch, out=self.dq[k].view(-1))
-        cols = slice(self.obs_dim, self.obs_dim + self.act_dim)
-        self.critics[k].backward(self.x_in, self.dq[k], weight_grads=False, input_cols=cols,
-                                 dinput=self.du[k])
+        self.critics[k].backward(self.x_in, self.dq[k], weight_grads=False, dinput=self.du[k])
 
     @torch.no_grad()
     def actor_step(self, obs: torch.Tensor) -> None:
@@ -601,10 +668,11 @@ class FusedUpdate:
         dls.mul_(self.tmp)                                            # dL/ds
         mh, sh = self.heads
         h = self.trunk.out[-1]
-        torch.mm(dx.t(), h, out=mh.weight.grad)
-        torch.sum(dx, 0, out=mh.bias.grad)
-        torch.mm(dls.t(), h, out=sh.weight.grad)
-        torch.sum(dls, 0, out=sh.bias.grad)
+        # Narrow products and column sums (act_dim rows): at one thread (:data:`NARROW`).
+        at_one_thread(torch.mm, dx.t(), h, out=mh.weight.grad)
+        at_one_thread(torch.sum, dx, 0, out=mh.bias.grad)
+        at_one_thread(torch.mm, dls.t(), h, out=sh.weight.grad)
+        at_one_thread(torch.sum, dls, 0, out=sh.bias.grad)
         torch.mm(dx, mh.weight, out=self.dh)
         self.dh.addmm_(dls, sh.weight)
         self.trunk.backward(obs, self.dh, weight_grads=True)

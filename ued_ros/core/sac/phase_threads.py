@@ -42,9 +42,12 @@ also holds any pause before the next call (an evaluation, a checkpoint), so a wi
 its reference, probe and blocks by their median calls, and falls back after two calls in a
 row past 4 times the reference.
 
-Updates at 1 and 2 threads were bit-identical on the machines measured
-(test/unit/test_sac_phase_threads.py checks it on the one it runs on), so the choice changes
-the wall time, not the result.
+The choice must change the wall time, not the result. The fused update runs its narrow
+products (a weight gradient of a few rows, whose long sum a BLAS may split across threads) at
+one thread (``fused.NARROW``), and before auto first runs more threads the agent compares two
+whole updates of a probe agent of its shapes at both thread counts (``SACAgent._update_bits``)
+and, where they differ in any bit, turns auto off and says so in ``SACAgent.fallbacks``.
+test/unit/test_sac_phase_threads.py checks the bits on the machine it runs on.
 """
 
 from __future__ import annotations
