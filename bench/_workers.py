@@ -473,6 +473,7 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
         tiny = torch.ones(4, device=device)
         act = torch.randn(batch, hidden[0], device=device)
         upd, sq, gsum, t_small, t_large, floor = [], [], [], [], [], []
+        per_shape: dict[tuple, list[float]] = {s: [] for s in rec.calls}
         upd_wall, upd_ref = [], []
         for _ in range(rounds):
             t_wall = time.perf_counter()
@@ -489,7 +490,9 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
             for s, c in rec.calls.items():
                 p, q = shapes[s]
                 mm = torch.bmm if p.dim() == 3 else torch.mm
-                total += c * _time_block(lambda: mm(p, q), 20, device, clock)
+                t_one = _time_block(lambda: mm(p, q), 20, device, clock)
+                per_shape[s].append(t_one)
+                total += c * t_one
             gsum.append(total)
         t_upd, t_sq, t_gsum = (statistics.median(v) for v in (upd, sq, gsum))
         t_sm, t_lg = statistics.median(t_small), statistics.median(t_large)
@@ -505,6 +508,10 @@ def roofline(a: dict[str, Any]) -> dict[str, Any]:
             'flops_formula': formula, 'flops_counted': counted,
             'gemm_calls': sum(rec.calls.values()),
             'gemm_shapes': [[list(k), c] for k, c in sorted(rec.calls.items())],
+            # [shape (b, m, k, n, x transposed, w transposed), calls per update, ms of one
+            # call alone (median over rounds)]: where "GEMMs alone" exceeds the roofline.
+            'gemm_shapes_ms': [[list(k), c, 1e3 * statistics.median(per_shape[k])]
+                               for k, c in sorted(rec.calls.items())],
             'update_ms': 1e3 * t_upd, 'update_ms_rounds': [1e3 * v for v in upd],
             'update_wall_ms': 1e3 * statistics.median(upd_wall),
             'update_impl': agent.config.update_impl,

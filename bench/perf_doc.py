@@ -91,10 +91,13 @@ WHAT = """## What changed for speed (issue 18)
   updates at up to 4
   threads, runs the rest of the phase at the faster and falls back as soon as the cores
   become shared. It gains most of the second thread for one run and loses nothing measurable
-  for two runs at once (the section "Update threads chosen per phase"); updates at 1, 2 and
-  auto threads are bit-identical here (`test/unit/test_sac_phase_threads.py`), and an agent
-  whose screen matmul differs in its bits between thread counts turns auto off and says so in
-  `SACAgent.fallbacks` (a run must not depend on the machine's load). The default. At one
+  for two runs at once (the section "Update threads chosen per phase"). A run must not
+  depend on the machine's load: the fused update runs its narrow products (weight gradients
+  of fewer than 16 rows, whose sum over the batch this torch's MKL split across 2 threads:
+  HalfCheetah's 6-row head gradient differed in its last bits until then) at one thread, and
+  before auto first runs more threads the agent compares two whole updates of its shapes at
+  both thread counts; where they differ, or its screen matmul does, auto turns itself off and
+  says so in `SACAgent.fallbacks` (`test/unit/test_sac_phase_threads.py`). The default. At one
   update per env step (the `small` scale, the README's main job) the same plan runs over
   windows of 500 update calls, each timed as the whole lockstep round it is in (the section
   "Update threads at one update per env step"). The main bench's rows (the targets above)
@@ -121,17 +124,24 @@ WHAT = """## What changed for speed (issue 18)
   shapes and layouts (column "GEMMs alone"), already take nearly all of the roofline budget
   that the target allows, and the same update code on 8-unit networks (the framework floor:
   Python, dispatch, replay sampling, normalisers, Adam) costs several times the headroom
-  left. The target would need GEMMs faster than this CPU's own square-matmul rate, or
-  fewer kernels than the update has GEMMs. A `torch.compile` of the update (inductor, CPU)
-  was measured two sessions ago at 0.78-0.89 of eager autograd, against the fused update's
-  ratio in the table, with about a minute of compile: not pursued. The hand-written fused
-  update stays the default and the autograd update the reference.
+  left. The table "How far the unmet targets are from this machine's limits" adds to the
+  GEMMs only what the arithmetic itself needs (elementwise passes over the activations, the
+  optimiser steps): where that alone passes the target, no framework reaches it here. The
+  target would need GEMMs faster than this CPU's own square-matmul rate, or fewer kernels
+  than the update has GEMMs. The thin GEMMs are laid out as this CPU's BLAS runs them
+  fastest (`core/sac/fused._MLP`); what is left of their excess is in the table. A
+  `torch.compile` of the update (inductor, CPU) was measured two sessions ago at 0.78-0.89
+  of eager autograd, against the fused update's ratio in the table, with about a minute of
+  compile: not pursued. The hand-written fused update stays the default and the autograd
+  update the reference.
 - **Graph / SB3.** The graph's training rate is at the in-process learner's (the graph /
   in-process row), so the remaining gap to SB3 is the learner itself, mostly the update
   above: a 2x needs an update at about half of SB3's cost per step, environment included.
-  And the baseline of that row is SB3 on one torch thread: SB3 at torch's default (one
-  thread per core) uses the second core for its update and is faster (the note under the
-  targets table), so against it the graph is further from 2x than the row says.
+  The last columns of the limits table give graph / SB3 with the update at its target: the
+  two targets are one. And the baseline of that row is SB3 on one torch thread: SB3 at
+  torch's default (one thread per core) uses the second core for its update and is faster
+  (the note under the targets table), so against it the graph is further from 2x than the
+  row says.
 - **Graph residual row.** Wall clock, the graph's round is shorter than the sum of its parts
   timed in one process (negative residual): with one update per step the policy node
   updates while the simulator steps the next state on the other core, so the two overlap.
@@ -368,6 +378,63 @@ def roofline(res: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+OPTIMISER_PARTS = ('critic Adam step', 'actor Adam step', 'alpha Adam step',
+                   'target critics Polyak update')
+"""The breakdown's update parts that are optimiser and target steps (memory-bound)."""
+
+
+def limits(res: dict[str, Any], target: float = 1.15) -> str:
+    """How far the two unmet targets are from what this machine's arithmetic allows."""
+    envs = res.get('roofline', {}).get('envs', {})
+    if not envs:
+        return ''
+    configs = res.get('breakdown', {}).get('configs', {})
+    lines = ['| env | roofline ms | update / roofline | GEMMs alone / roofline | thin GEMMs '
+             '(a side < 64): ms alone / at the matmul rate | GEMMs + activation-sized '
+             'elementwise + optimiser steps / roofline | graph: round without its update, ms '
+             f'| graph steps/s with the update at {target} x roofline | that / SB3 |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for e, r in envs.items():
+        roof = r['roofline_ms']
+        thin = '-'
+        if r.get('gemm_shapes_ms'):
+            rate = r['matmul_gflops'] * 1e6  # FLOP per ms
+            rows = [(c * ms, c * 2 * b * m * k * n / rate)
+                    for (b, m, k, n, *_), c, ms in r['gemm_shapes_ms'] if min(m, k, n) < 64]
+            thin = f'{_f(sum(a for a, _ in rows))} / {_f(sum(b for _, b in rows))}'
+        parts = configs.get(f'{e}_x1', {}).get('update', {}).get('parts', {})
+        floor = '-'
+        if parts and 'breakdown_ms' in r:
+            opt = sum(parts[k]['cpu_ms'] for k in OPTIMISER_PARTS if k in parts)
+            floor = _f((r['gemm_sum_ms'] + r['breakdown_ms']['activation_sized_elementwise']
+                        + opt) / roof)
+        rest, proj, vs = [], [], []
+        for rd in res.get('train', {}).get(e, {}).get('rounds', []):
+            g, sb3 = rd.get('graph', {}), rd.get('sb3', {})
+            if g.get('update_ms_last') and g.get('steps_per_s') and sb3.get('steps_per_s'):
+                rest.append(1e3 / g['steps_per_s'] - g['update_ms_last'])
+                proj.append(1e3 / (rest[-1] + target * roof))
+                vs.append(proj[-1] / sb3['steps_per_s'])
+        med = (lambda v: _f(statistics.median(v)) if v else '-')  # noqa: E731
+        lines.append(f'| {e} | {_f(roof)} | {_f(r["update_vs_roofline"])} | '
+                     f'{_f(r["gemm_sum_ms"] / roof)} | {thin} | {floor} | {med(rest)} | '
+                     f'{med(proj)} | {med(vs)} |')
+    lines += ['', 'Read from the same run. "GEMMs alone" times each matmul of one update alone, '
+              'with its own shapes and layouts; "thin" are those with a side under 64 (first '
+              'layers, heads, one-unit outputs), which run far below the square-matmul rate. '
+              'The next column adds what the arithmetic needs beside them and no Python or '
+              'dispatch cost: the activation-sized elementwise ops counted in one update times '
+              'the cost of one, and the optimiser and target steps timed in the breakdown. '
+              f'Where it exceeds {target}, the update target is out of reach on this CPU in '
+              'fp32 (the numeric contract: the autograd reference to float rounding) whatever '
+              'the framework; below it, what is left is dispatch and Python. The last columns '
+              'take the graph\'s round without its update from each round of the training rows '
+              '(1000 / steps/s minus the update\'s median ms in the graph), add an update at '
+              f'{target} x roofline, and divide by SB3\'s rate of that round (medians over '
+              'rounds): graph / SB3 if the update target were met.']
+    return '\n'.join(lines)
+
+
 def e2e(res: dict[str, Any]) -> str:
     """The study-scale runs: wall time and steps/s, before and after, alone and two at once."""
     m = res['machine']
@@ -504,7 +571,9 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
                    str(rel(twins_path)) if twins_path else ''), '',
            '### All rows of that run', '',
            perf.table({k: v for k, v in res.items() if k != 'breakdown'}), '',
-           '### The update and its roofline', '', roofline(res), '']
+           '### The update and its roofline', '', roofline(res), '',
+           "### How far the unmet targets are from this machine's limits", '', limits(res),
+           '']
     if res.get('breakdown'):
         out += ['## Where a training step goes (after)', '',
                 'Milliseconds per lockstep round (all slots; the update rows are per round: '
