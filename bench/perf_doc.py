@@ -108,6 +108,12 @@ WHAT = """## What changed for speed (issue 18)
   1. Default 1: the gain in the graph is small and varies from run to run (the section "The
   twin critics on two threads in the graph"), and a study's `--jobs 2` puts a second run on
   the core the helper would use. For one run on an otherwise idle machine, try 2.
+- **Thin matmuls** (`core/sac/fused._MLP`, from the roofline section's time of each GEMM
+  shape alone, `gemm_shapes_ms`): a one-unit output layer as a matrix-vector product and its
+  input gradient as a broadcast product, the weight gradient of a first layer narrower than
+  its output as `x^T dz` (transposed into `.grad`), the narrow action columns of the critic
+  input as a contiguous copy; products of fewer than 16 output rows at one thread (their
+  bits would depend on the threads). "GEMMs alone" in the limits table is what is left.
 - **Breakdown section** (`bench/breakdown.py`): the update split by network and phase, the
   real node code of one lockstep round split by part, and the graph's measured round minus
   both (executor, DDS transport, wake-ups); `--parts-only` measures the in-process parts of
@@ -126,9 +132,10 @@ WHAT = """## What changed for speed (issue 18)
   Python, dispatch, replay sampling, normalisers, Adam) costs several times the headroom
   left. The table "How far the unmet targets are from this machine's limits" adds to the
   GEMMs only what the arithmetic itself needs (elementwise passes over the activations, the
-  optimiser steps): where that alone passes the target, no framework reaches it here. The
-  target would need GEMMs faster than this CPU's own square-matmul rate, or fewer kernels
-  than the update has GEMMs. The thin GEMMs are laid out as this CPU's BLAS runs them
+  optimiser steps): where that alone passes the target, no update that makes them as passes
+  of their own over memory reaches it here. The target would need GEMMs faster than this
+  CPU's own square-matmul rate, or fewer kernels than the update has GEMMs (elementwise work
+  fused into them). The thin GEMMs are laid out as this CPU's BLAS runs them
   fastest (`core/sac/fused._MLP`); what is left of their excess is in the table. A
   `torch.compile` of the update (inductor, CPU) was measured two sessions ago at 0.78-0.89
   of eager autograd, against the fused update's ratio in the table, with about a minute of
@@ -174,9 +181,18 @@ def _f(x: Any, nd: int = 2) -> str:
 
 
 def _max_load(res: dict[str, Any]) -> float:
-    """The highest 1-minute load average at the start or end of a run (or of its parts)."""
-    loads = [x for part in res.get('parts', [res]) for key in ('load_start', 'load_end')
-             for x in (part.get(key) or [])[:1]]
+    """The highest 1-minute load average around the sections the targets come from: the
+    start of a run (or of its parts), the breakdown and every training round, and the end
+    of a run without a simulators section. (That section runs last and runs more processes
+    than cores by design: K simulators beside the policy. Its own load says nothing of other
+    work on the machine during the targets' sections.)"""
+    loads = []
+    for part in res.get('parts', [res]):
+        keys = ('load_start',) if part.get('simulators') else ('load_start', 'load_end')
+        sections = [part, part.get('breakdown') or {},
+                    *(r for t in (part.get('train') or {}).values() for r in t.get('rounds', []))]
+        loads += [x for sec in sections for key in (*keys, 'load_before', 'load_after')
+                  for x in (sec.get(key) or [])[:1]]
     return max(loads, default=0.0)
 
 
@@ -426,8 +442,11 @@ def limits(res: dict[str, Any], target: float = 1.15) -> str:
               'dispatch cost: the activation-sized elementwise ops counted in one update times '
               'the cost of one, and the optimiser and target steps timed in the breakdown. '
               f'Where it exceeds {target}, the update target is out of reach on this CPU in '
-              'fp32 (the numeric contract: the autograd reference to float rounding) whatever '
-              'the framework; below it, what is left is dispatch and Python. The last columns '
+              'fp32 (the numeric contract: the autograd reference to float rounding) for any '
+              'update that makes its elementwise passes and optimiser steps as passes of their '
+              'own over memory, as eager torch does (only kernels fused into the GEMMs, a '
+              'BLAS of its own, could go below); under it, what is left is dispatch and '
+              'Python. The last columns '
               'take the graph\'s round without its update from each round of the training rows '
               '(1000 / steps/s minus the update\'s median ms in the graph), add an update at '
               f'{target} x roofline, and divide by SB3\'s rate of that round (medians over '
@@ -563,7 +582,11 @@ def render(res: dict[str, Any], path: pathlib.Path, e2e_res: 'dict | None',
            f'{res["started"]}, load average at start {res.get("load_start")} and end '
            f'{res.get("load_end")} ('
            + ('the machine was shared with other work' if shared else
-              'load below the core count: a quiet machine') + '), '
+              f'the highest 1-minute load around the sections of the targets, {_max_load(res)},'
+              ' is below the core count: a quiet machine'
+              + ('; the load at the end is the simulators section\'s own K simulators'
+                 if res.get('simulators') and (res.get('load_end') or [0])[0] > m['cores']
+                 else '')) + '), '
            + (f'code `{commit}`, ' if commit else '') + f'command `{res["command"]}`.'
            + (f' Note recorded with the result: {res["code_note"]}.' if res.get('code_note')
               else ''), '',
