@@ -389,10 +389,14 @@ class _MLP:
         # Gradients of the hidden outputs (the last layer's comes in as ``dout``).
         self.grad = [torch.empty(batch, m.out_features, **kw) for m in layers[:-1]]
         first = layers[0]
-        self.grad0_t = torch.empty(first.in_features, first.out_features, **kw)
+        # The first layer's weight gradient, transposed (where its input is the narrower).
+        self.grad0_t = (torch.empty(first.in_features, first.out_features, **kw)
+                        if first.in_features < first.out_features else None)
         self.input_cols = input_cols
         width = 0 if input_cols is None else len(range(first.in_features)[input_cols])
-        self.cols_t = torch.empty(width, first.out_features, **kw)
+        # The input columns' weights, transposed (where they are narrow).
+        self.cols_t = (torch.empty(width, first.out_features, **kw)
+                       if 0 < width < NARROW else None)
 
     def forward(self, x: torch.Tensor, weights: list[nn.Linear] | None = None) -> torch.Tensor:
         """Run ``x`` through the stack (``weights``: other layers of the same shapes)."""
@@ -428,7 +432,7 @@ class _MLP:
             h_prev = self.out[i - 1] if i > 0 else x
             if weight_grads:
                 narrow = self.narrow
-                if i == 0 and m.in_features < m.out_features:
+                if i == 0 and self.grad0_t is not None:
                     # (out x in) = dz^T x runs slowly with a narrow x: x^T dz (in rows), then
                     # transposed
                     narrow(torch.mm, h_prev.t(), dz, out=self.grad0_t)
@@ -447,7 +451,7 @@ class _MLP:
             elif dinput is not None:
                 if self.input_cols is None:
                     torch.mm(dz, m.weight, out=dinput)
-                elif self.cols_t.shape[0] >= NARROW:
+                elif self.cols_t is None:
                     torch.mm(dz, m.weight[:, self.input_cols], out=dinput)
                 else:  # a strided slice of narrow columns: multiply a contiguous copy
                     self.cols_t.copy_(m.weight[:, self.input_cols].t())
