@@ -75,10 +75,15 @@ def test_results_index_is_generated_from_the_results_files():
         gen.render('no markers here')
 
 
-def test_performance_page_is_generated_from_the_bench_files(tmp_path):
+def _perf_doc():
     spec = importlib.util.spec_from_file_location('perf_doc', REPO / 'bench' / 'perf_doc.py')
     doc = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(doc)
+    return doc
+
+
+def test_performance_page_is_generated_from_the_bench_files(tmp_path):
+    doc = _perf_doc()
     out = tmp_path / 'PERFORMANCE.md'
     assert doc.main(['--out', str(out)]) == 0
     assert out.read_text() == _read('docs/PERFORMANCE.md'), \
@@ -86,3 +91,38 @@ def test_performance_page_is_generated_from_the_bench_files(tmp_path):
     # The target rows are the bench JSON's figures (the example: update / roofline).
     res = json.loads(doc._newest('*.json', 'breakdown').read_text())
     assert f'| {res["targets"]["update_vs_roofline"]["value"]:.2f} |' in out.read_text()
+
+
+def test_performance_limits_table_adds_the_arithmetic_to_the_gemms():
+    # One env, figures chosen to be computed by hand: roofline 10 ms at 100 GFLOP/s.
+    parts = {'critic Adam step': 0.2, 'actor Adam step': 0.1, 'alpha Adam step': 0.0,
+             'target critics Polyak update': 0.2, 'replay sampling': 5.0}
+    res = {'roofline': {'envs': {'E': {
+        'roofline_ms': 10.0, 'update_vs_roofline': 1.5, 'gemm_sum_ms': 11.0,
+        'matmul_gflops': 100.0, 'breakdown_ms': {'activation_sized_elementwise': 0.5},
+        # a thin shape (6 rows) called twice at 0.05 ms, and a square one (not thin)
+        'gemm_shapes_ms': [[[1, 256, 6, 256, False, False], 2, 0.05],
+                           [[1, 256, 256, 256, False, False], 1, 0.5]]}}},
+        'breakdown': {'configs': {'E_x1': {'update': {'parts': {
+            k: {'cpu_ms': v} for k, v in parts.items()}}}}},
+        'train': {'E': {'rounds': [
+            {'graph': {'steps_per_s': 100.0, 'update_ms_last': 9.0},
+             'sb3': {'steps_per_s': 50.0}}]}}}
+    row = [r for r in _perf_doc().limits(res).splitlines() if r.startswith('| E |')]
+    # GEMMs 11 / 10; thin 2 x 0.05 ms against 2 x (2 * 256 * 6 * 256) FLOP at 1e8 FLOP/ms;
+    # (11 + 0.5 + 0.2 + 0.1 + 0.2) / 10 (replay sampling is not arithmetic); the round
+    # without its update 1000 / 100 - 9 = 1 ms; 1000 / (1 + 1.15 * 10) = 80 steps/s, / 50.
+    assert row == ['| E | 10.00 | 1.50 | 1.10 | 0.10 / 0.02 | 1.20 | 1.00 | 80.00 | 1.60 |']
+
+
+def test_performance_quiet_machine_reads_the_targets_sections():
+    doc = _perf_doc()
+    rounds = [{'load_before': [1.2, 1.0, 1.0], 'load_after': [1.6, 1.0, 1.0]}]
+    res = {'load_start': [0.5, 0.5, 0.5], 'load_end': [3.0, 2.0, 1.0],
+           'train': {'E': {'rounds': rounds}}, 'breakdown': {'load_before': [0.9]}}
+    assert doc._max_load(res) == 3.0  # no simulators section: the end counts
+    # The simulators section runs last with K simulators beside the policy: its own load
+    # at the end is not other work during the training rounds.
+    assert doc._max_load({**res, 'simulators': {'rounds': []}}) == 1.6
+    merged = {'parts': [{**res, 'simulators': {'rounds': []}}, {'load_start': [2.5]}]}
+    assert doc._max_load(merged) == 2.5
