@@ -145,10 +145,10 @@ WHAT = """## What changed for speed (issue 18)
   in-process row), so the remaining gap to SB3 is the learner itself, mostly the update
   above: a 2x needs an update at about half of SB3's cost per step, environment included.
   The last columns of the limits table give graph / SB3 with the update at its target: the
-  two targets are one. And the baseline of that row is SB3 on one torch thread: SB3 at
-  torch's default (one thread per core) uses the second core for its update and is faster
-  (the note under the targets table), so against it the graph is further from 2x than the
-  row says.
+  second target stands or falls with the first. And the baseline of that row is SB3 on one
+  torch thread: SB3 at torch's default (one thread per core) uses the second core for its
+  update and is faster (the note under the targets table), so against it the graph is
+  further from 2x than the row says.
 - **Graph residual row.** Wall clock, the graph's round is shorter than the sum of its parts
   timed in one process (negative residual): with one update per step the policy node
   updates while the simulator steps the next state on the other core, so the two overlap.
