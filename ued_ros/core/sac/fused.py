@@ -519,10 +519,12 @@ class FusedUpdate:
         for p in self._all_params():
             if p.grad is None:
                 p.grad = torch.zeros_like(p)
+        self.twins = TwinRunner(int(getattr(agent.config, 'critic_threads', 1)))
+        weakref.finalize(self, self.twins.close)
         self.trunk = _MLP(_linears(actor.trunk), batch, True, dev)
         q1, q2 = _linears(agent.critic.q1), _linears(agent.critic.q2)
         cols = slice(od, od + ad)  # the action columns of the critic input
-        pin = int(getattr(agent.config, 'critic_threads', 1)) == 1  # Q2 on a helper thread
+        pin = self.twins.threads == 1  # else Q2's passes run on a helper thread
         self.critics = [_MLP(q, batch, False, dev, cols, pin) for q in (q1, q2)]
         self.targets = [_linears(agent.critic_target.q1), _linears(agent.critic_target.q2)]
         self.heads = [actor.mean_head, actor.log_std_head]
@@ -543,8 +545,6 @@ class FusedUpdate:
         self.critic_adam = _AdamStep(agent.critic_opt)
         self.actor_adam = _AdamStep(agent.actor_opt)
         self.alpha_adam = _AdamStep(agent.alpha_opt) if agent.alpha_opt is not None else None
-        self.twins = TwinRunner(int(getattr(agent.config, 'critic_threads', 1)))
-        weakref.finalize(self, self.twins.close)
         self._loss = [0.0, 0.0]
         self._q_mean = [0.0, 0.0]
         self._q: list[torch.Tensor | None] = [None, None]
