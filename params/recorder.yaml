@@ -5,4 +5,5 @@
     bag_path: ued_bag
     storage: mcap                 # mcap | sqlite3
     split_every_s: 0.0
+    catch_up: true                # take what publishers sent before the recorder joined
     executor: single

@@ -88,7 +88,7 @@ def render() -> str:
                  ('curriculum', CurriculumNode, {}), ('teacher (algo:=plr_robust)', TeacherNode,
                                                      {'algo': 'plr_robust'}),
                  ('teacher (algo:=sfl; docs/SFL.md)', TeacherNode, {'algo': 'sfl'}),
-                 ('recorder', RecorderNode, {'bag_path': ''}),
+                 ('recorder', RecorderNode, {}),
                  ('robot', RobotNode, {}),
                  ('deploy (checkpoint of an untrained Hopper-v5 policy)', DeployNode,
                   {'checkpoint': ckpt})]
@@ -97,12 +97,7 @@ def render() -> str:
         for title, cls, overrides in nodes:
             kwargs = {'context': ctx, 'start_parameter_services': False,
                       'parameter_overrides': [Parameter(k, value=v) for k, v in overrides.items()]}
-            if cls is RecorderNode:
-                # Do not create a bag: describe the parameters only.
-                out += [f'## {title}', '', '`topics` (string[]), `bag_path` (string), `storage` '
-                        '(mcap | sqlite3), `split_every_s` (double), `executor` (string): see '
-                        'ued_ros/ros/recorder_node.py.', '']
-                continue
+            # (The recorder opens its bag at its first timer tick: built and not spun, none.)
             node = cls(**kwargs)
             # The deploy node's checkpoint is the temporary file above: show it as required.
             out += [f'## {title}', ''] + [line.replace(repr(ckpt), "'' (required)")

@@ -184,3 +184,27 @@ def test_launch_file_starts_k_simulators_per_role(monkeypatch, tmp_path):
     assert 'num_envs' not in plain[0]['parameters'][-1]
     with pytest.raises(ConfigError, match=r'simulators:= 0 is not allowed'):
         launch_nodes('dr', 'Hopper-v5', str(REPO / 'params'), simulators=0)
+
+
+def test_only_the_first_recorder_of_a_run_catches_up(monkeypatch, tmp_path):
+    """A restarted recorder would record the running publishers' kept history a second time."""
+    from ued_ros.cli import train
+
+    made = {}
+
+    class FakeProc:
+        def __init__(self, name, argv, env, log):
+            self.argv = argv
+            made[name] = self
+
+        def start(self):
+            pass
+
+    monkeypatch.setattr(train, '_Proc', FakeProc)
+    spec = train.RunSpec(run_dir=str(tmp_path), algo='dr')
+    train._launch(spec, tmp_path, tmp_path / 'params.yaml', train._roles_of(spec.algo), {})
+    first = _ros_args(made['recorder'].argv())['-p']
+    assert 'catch_up:=true' in first and f'bag_path:={tmp_path / "bag"}' in first
+    (tmp_path / 'bag').mkdir()  # what the first recorder wrote
+    again = _ros_args(made['recorder'].argv())['-p']  # the supervisor's restart
+    assert 'catch_up:=false' in again and f'bag_path:={tmp_path / "bag_1"}' in again

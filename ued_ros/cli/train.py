@@ -298,9 +298,15 @@ def _launch(spec: RunSpec, run: pathlib.Path, params_file: pathlib.Path,
         procs[name] = _Proc(name, _node_argv(module, graph.namespace(), params_file, []), env,
                             logs / f'{name}.log')
     if spec.record:
+        starts = []
+
         def recorder_argv() -> list[str]:
+            # The first recorder takes what the publishers sent before it matched them; a
+            # restarted one only what is new (the earlier bag holds the rest).
+            starts.append(_free_bag_path(run))
             return _node_argv('recorder_node', graph.namespace(), params_file,
-                              ['-p', f'bag_path:={_free_bag_path(run)}'])
+                              ['-p', f'bag_path:={starts[-1]}',
+                               '-p', f'catch_up:={str(len(starts) == 1).lower()}'])
 
         procs['recorder'] = _Proc('recorder', recorder_argv, env, logs / 'recorder.log')
     return _start_here(procs, spec.only)

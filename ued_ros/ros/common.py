@@ -32,6 +32,7 @@ __all__ = [
     'configure_ros_environment',
     'LOCKSTEP_QOS',
     'EVENT_QOS',
+    'EVENT_PUB_QOS',
     'CONTROL_QOS',
     'declare_config',
     'declare_param',
@@ -57,9 +58,16 @@ LOCKSTEP_QOS = QoSProfile(depth=16, reliability=QoSReliabilityPolicy.RELIABLE,
                           history=QoSHistoryPolicy.KEEP_LAST,
                           durability=QoSDurabilityPolicy.VOLATILE)
 # Episode results, assignments, events: reliable and deep enough never to drop a burst.
+# Subscribers take EVENT_QOS (volatile: a restarted teacher or policy gets only what is new);
+# publishers offer EVENT_PUB_QOS, the same with transient-local durability, so that a subscriber
+# that asks for it (the recorder) also gets what was published before it matched, up to the
+# depth. A volatile subscriber matches a transient-local publisher; the reverse does not match.
 EVENT_QOS = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST,
                        durability=QoSDurabilityPolicy.VOLATILE)
+EVENT_PUB_QOS = QoSProfile(depth=EVENT_QOS.depth, reliability=EVENT_QOS.reliability,
+                           history=EVENT_QOS.history,
+                           durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
 # Robot I/O (joint_states, odom, effort_controller/commands) of the deploy and robot nodes: the
 # ROS default (reliable, depth 10), as ros2_control's joint state broadcaster and forward
 # command controller use; a best-effort subscriber matches it.

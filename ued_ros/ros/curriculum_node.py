@@ -38,8 +38,8 @@ from ued_ros.core.errors import UedError
 from ued_ros.core.levels import typed_value
 from ued_ros.core.simulators import check_simulators, locate, simulator_namespace, slot_range
 
-from ued_ros.ros.common import (EVENT_QOS, declare_param, declare_run_id, now_msg, run_node,
-                                slot_param)
+from ued_ros.ros.common import (EVENT_PUB_QOS, EVENT_QOS, declare_param, declare_run_id, now_msg,
+                                run_node, slot_param)
 
 __all__ = ['CurriculumNode', 'main']
 
@@ -89,7 +89,7 @@ class CurriculumNode(Node):
         self.unreachable: set[str] = set()
         self.counters = {'applied': 0, 'rejected': 0, 'superseded': 0, 'timeouts': 0}
         self.event_pub = self.run.publisher(
-            self.create_publisher(TeacherEvent, 'curriculum_events', EVENT_QOS))
+            self.create_publisher(TeacherEvent, 'curriculum_events', EVENT_PUB_QOS))
         self.create_subscription(LevelAssignment, 'level_assignment',
                                  self.run.checked(self._on_assignment, 'level_assignment'),
                                  EVENT_QOS)

@@ -67,7 +67,7 @@ from ued_ros.core.procs import set_realtime_priority
 from ued_ros.robot.deploy import (LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SAFE_COMMANDS, TRIGGERS,
                                   Command, DeployController, Health, load_deploy_policy)
 from ued_ros.robot.safety import RANGES, SafetyConfig, WatchdogConfig
-from ued_ros.ros.common import (CONTROL_QOS, EVENT_QOS, declare_empty_array, declare_param,
+from ued_ros.ros.common import (CONTROL_QOS, EVENT_PUB_QOS, declare_empty_array, declare_param,
                                 now_msg, run_node)
 
 __all__ = ['DeployNode', 'SENSOR_QOS', 'COMMAND_QOS', 'CONFIGURE_PARAMS', 'main']
@@ -150,7 +150,7 @@ class DeployNode(LifecycleNode):
         self._estop_pending = False
         self._estop_input = False
         self.status_name = f'{self.get_fully_qualified_name()}: controller'
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', EVENT_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', EVENT_PUB_QOS)
         self.create_subscription(Bool, 'estop', self._on_estop_topic, 10)
         self.create_service(Trigger, '~/estop', self._on_estop_service)
         self.create_service(Trigger, '~/reset', self._on_reset)

@@ -55,7 +55,7 @@ from ued_ros.core.sac.agent import NonFiniteLossError
 from ued_ros.core.sac.phase_threads import AUTO as AUTO_THREADS
 from ued_ros.core.simulators import (check_simulators, simulator_namespace, simulator_topic,
                                      slot_range)
-from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config,
+from ued_ros.ros.common import (EVENT_PUB_QOS, EVENT_QOS, LOCKSTEP_QOS, as_array, declare_config,
                                 declare_env_options, declare_param, declare_run_id, now_msg,
                                 run_node)
 from ued_ros.ros.csvlog import CsvLog
@@ -167,8 +167,8 @@ class PolicyNode(Node):
         self._ActionBatch, self._EpisodeResult, self._Metrics = ActionBatch, EpisodeResult, Metrics
         pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
         self.action_pub = pub(ActionBatch, 'action', LOCKSTEP_QOS)
-        self.episode_pub = pub(EpisodeResult, 'episode', EVENT_QOS)
-        self.stats_pub = pub(Metrics, 'policy_stats', EVENT_QOS)
+        self.episode_pub = pub(EpisodeResult, 'episode', EVENT_PUB_QOS)
+        self.stats_pub = pub(Metrics, 'policy_stats', EVENT_PUB_QOS)
         self.create_subscription(StateBatch, 'state', self.run.checked(self._on_state, 'state'),
                                  LOCKSTEP_QOS)
         self.create_subscription(EpisodeResult, 'sim_episode',

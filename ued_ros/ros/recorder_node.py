@@ -1,11 +1,20 @@
 """recorder node: writes selected topics to a rosbag2 bag with rosbags (MCAP or sqlite3).
 
-Subscribes to each topic of ``topics`` in serialized form (no decoding) once it appears in the
-ROS graph, with its type taken from the graph, and writes the CDR bytes with the message
-definitions, so ``ros2 bag info`` / ``AnyReader`` read the bag. Parameters: ``topics``
-(names, relative names resolve in the node's namespace), ``bag_path``, ``storage``
+Subscribes to each topic of ``topics`` in serialized form (no decoding) once it has a
+publisher in the ROS graph, with its type taken from the graph, and writes the CDR bytes with
+the message definitions, so ``ros2 bag info`` / ``AnyReader`` read the bag. Parameters:
+``topics`` (names, relative names resolve in the node's namespace), ``bag_path``, ``storage``
 (mcap | sqlite3), ``flush_every_s`` (make what was written survive a SIGKILL every N s),
-``split_every_s`` (close the bag and start ``<bag_path>_<k>`` every N s; 0 = one bag).
+``split_every_s`` (close the bag and start ``<bag_path>_<k>`` every N s; 0 = one bag),
+``catch_up``.
+
+Late joining: discovery takes a moment, and a volatile subscription misses what a publisher
+sent before the two matched. The graph's event publishers keep their last messages for late
+joiners (``EVENT_PUB_QOS``, transient-local), and the recorder asks for them where every
+publisher of a topic offers that (as ``ros2 bag record`` adapts its QoS to the publishers), so a
+recorder started after the graph still records its first episodes. ``catch_up: false`` takes
+only what is new: a recorder restarted beside running publishers, whose history the previous
+bag already holds, would otherwise record it twice.
 
 Crash safety: rosbags writes nothing durable before ``close()`` (see :mod:`ued_ros.bag`), so the
 recorder flushes the bag every ``flush_every_s``; a recorder killed with SIGKILL leaves an
@@ -21,11 +30,14 @@ import importlib
 import os
 import time
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.qos import QoSDurabilityPolicy
 
 from ued_ros.bag import STORAGES, BagWriter
 from ued_ros.core.errors import ConfigError, UnknownNameError
-from ued_ros.ros.common import EVENT_QOS, declare_param, declare_run_id, run_node
+from ued_ros.ros.common import (EVENT_PUB_QOS, EVENT_QOS, declare_param, declare_run_id,
+                                run_node)
 
 __all__ = ['RecorderNode', 'main']
 
@@ -55,6 +67,11 @@ class RecorderNode(Node):
                                    'flush the bag every this many seconds, so that a SIGKILL '
                                    'loses at most this much (0: only at close)')
         self.executor_kind = declare('executor', 'single', 'rclpy executor: single or events')
+        self.catch_up = declare('catch_up', True,
+                                'record what publishers sent before this recorder joined, where '
+                                'all of a topic\'s publishers keep it (transient-local, up to '
+                                f'{EVENT_PUB_QOS.depth} messages); false: only what is new (a '
+                                'restarted recorder, whose earlier bag holds the rest)')
         self.run = declare_run_id(self)
         if self.storage not in STORAGES:
             raise UnknownNameError('bag storage', self.storage, STORAGES)
@@ -101,11 +118,14 @@ class RecorderNode(Node):
         if self.bag is not None and self.split_every and \
                 time.monotonic() - self._opened > self.split_every:
             self._rotate()
-        types = dict(self.get_topic_names_and_types())
         for topic in self.topics:
-            if topic in self.subscribed or topic not in types:
+            if topic in self.subscribed:
                 continue
-            type_name = types[topic][0]
+            # Only a topic with a publisher: the type and the durability come from what it offers.
+            offered = self.get_publishers_info_by_topic(topic)
+            if not offered:
+                continue
+            type_name = offered[0].topic_type
             if self.bag is not None:
                 self.bag.add_topic(topic, type_name)
             self.subscribed[topic] = type_name
@@ -113,10 +133,21 @@ class RecorderNode(Node):
             cls = _msg_class(type_name)
             # A ued_ros message of another run is not recorded (decoded only to check its id).
             stamped = cls if hasattr(cls, 'run_id') else None
+            latched = self.catch_up and all(
+                i.qos_profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL for i in offered)
             self.create_subscription(
                 cls, topic, lambda data, topic=topic, cls=stamped: self._write(topic, data, cls),
-                EVENT_QOS, raw=True)
-            self.get_logger().info(f'recording {topic} [{type_name}]')
+                EVENT_PUB_QOS if latched else EVENT_QOS, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=lambda event, topic=topic: self._incompatible(topic)))
+            self.get_logger().info(f'recording {topic} [{type_name}]'
+                                   + (' with what was published before' if latched else ''))
+
+    def _incompatible(self, topic: str) -> None:
+        self.get_logger().warning(
+            f'{topic}: a publisher that joined later offers volatile durability, which this '
+            'recorder\'s transient-local subscription does not match: its messages are not '
+            'recorded (start the recorder with catch_up:=false to record every publisher)')
 
     def _flush(self) -> None:
         if self.bag is not None:

@@ -53,7 +53,7 @@ from ued_ros.core.procs import set_realtime_priority
 from ued_ros.robot.deploy import checkpoint_env
 from ued_ros.robot.obs_mapping import OBS_MODES
 from ued_ros.robot.robot_sim import CommandError, RealTimeRobot, RobotEpisode, RobotSettings
-from ued_ros.ros.common import (CONTROL_QOS, ENV_OPTIONS_DOC, EVENT_QOS, declare_empty_array,
+from ued_ros.ros.common import (CONTROL_QOS, ENV_OPTIONS_DOC, EVENT_PUB_QOS, declare_empty_array,
                                 declare_param, level_to_msg, now_msg, run_node)
 
 __all__ = ['RobotNode', 'main']
@@ -162,8 +162,8 @@ class RobotNode(Node):
         self.joint_pub = self.create_publisher(JointState, 'joint_states', ROBOT_QOS)
         self.odom_pub = (self.create_publisher(Odometry, 'odom', ROBOT_QOS)
                          if self.iface.free_joint is not None else None)
-        self.episode_pub = self.create_publisher(EpisodeResult, 'robot_episode', EVENT_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', EVENT_QOS)
+        self.episode_pub = self.create_publisher(EpisodeResult, 'robot_episode', EVENT_PUB_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', EVENT_PUB_QOS)
         self.create_subscription(Float64MultiArray, 'effort_controller/commands',
                                  self._on_command, ROBOT_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)

@@ -48,11 +48,10 @@ from ued_ros.core.errors import UedError
 from ued_ros.core.levels import (MANUAL_LEVEL_ID_BASE, MANUAL_ORIGIN, TEACHER_ORIGINS,
                                  level_space)
 from ued_ros.core.simulators import MAX_SIMULATORS
-from ued_ros.ros.common import (EVENT_QOS, LOCKSTEP_QOS, Connected, declare_level_slots,
-                                declare_env_options, declare_param, declare_run_id,
-                                label_outside_level_sets,
-                                level_to_msg, now_msg, run_node, slot_param,
-                                validate_level_params)
+from ued_ros.ros.common import (EVENT_PUB_QOS, LOCKSTEP_QOS, Connected, declare_env_options,
+                                declare_level_slots, declare_param, declare_run_id,
+                                label_outside_level_sets, level_to_msg, now_msg, run_node,
+                                slot_param, validate_level_params)
 
 __all__ = ['SimulatorNode', 'main']
 
@@ -139,9 +138,9 @@ class SimulatorNode(Node):
         self._LevelAssignment, self._Metrics = LevelAssignment, Metrics
         pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
         self.state_pub = pub(StateBatch, 'state', LOCKSTEP_QOS)
-        self.episode_pub = pub(EpisodeResult, 'sim_episode', EVENT_QOS)
-        self.request_pub = pub(LevelAssignment, 'level_request', EVENT_QOS)
-        self.stats_pub = pub(Metrics, 'sim_stats', EVENT_QOS)
+        self.episode_pub = pub(EpisodeResult, 'sim_episode', EVENT_PUB_QOS)
+        self.request_pub = pub(LevelAssignment, 'level_request', EVENT_PUB_QOS)
+        self.stats_pub = pub(Metrics, 'sim_stats', EVENT_PUB_QOS)
         self.action_sub = self.create_subscription(
             ActionBatch, 'action', self.run.checked(self._on_action, 'action'), LOCKSTEP_QOS)
 

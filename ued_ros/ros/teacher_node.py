@@ -40,9 +40,9 @@ from ued_ros.core.errors import CheckpointError, UedError
 from ued_ros.core.level_log import LevelLog, handed_out_ids
 from ued_ros.core.levels import MANUAL_ORIGIN, level_space
 from ued_ros.core.teachers.base import EpisodeOutcome, REGISTRY, algorithm_names, make_teacher
-from ued_ros.ros.common import (EVENT_QOS, Connected, declare_config, declare_env_options,
-                                declare_param, declare_run_id,
-                                level_to_msg, msg_to_level, now_msg, run_node)
+from ued_ros.ros.common import (EVENT_PUB_QOS, EVENT_QOS, Connected, declare_config,
+                                declare_env_options, declare_param, declare_run_id, level_to_msg,
+                                msg_to_level, now_msg, run_node)
 from ued_ros.ros.csvlog import CsvLog, read_rows
 
 __all__ = ['TeacherNode', 'main']
@@ -128,12 +128,12 @@ class TeacherNode(Node):
         pub = lambda *a: self.run.publisher(self.create_publisher(*a))  # noqa: E731
         # role -> the link from its policy's episode results to us (see _on_request).
         self._results_link: dict[str, Connected] = {}
-        self.assign_pub = pub(LevelAssignment, 'level_assignment', EVENT_QOS)
-        self.event_pub = pub(TeacherEvent, 'teacher_events', EVENT_QOS)
+        self.assign_pub = pub(LevelAssignment, 'level_assignment', EVENT_PUB_QOS)
+        self.event_pub = pub(TeacherEvent, 'teacher_events', EVENT_PUB_QOS)
         # Events held until the recorder (any subscriber) matched: _release_events.
         self._held: 'list | None' = [] if self.event_hold > 0 else None
         self._t_start = time.monotonic()
-        self.state_pub = pub(Metrics, 'teacher_state', EVENT_QOS)
+        self.state_pub = pub(Metrics, 'teacher_state', EVENT_PUB_QOS)
         for role in self.teacher.roles:
             topic = f'{role}/level_request'
             self.create_subscription(LevelAssignment, topic,

@@ -1,0 +1,108 @@
+"""A recorder started after the publishers still records what they sent before it joined.
+
+Discovery takes a moment, and a volatile subscription misses what a publisher sent before the
+two matched: a recorder started last by ``ued-ros train`` missed the first 7-9 episodes of a
+run under CI load, and ``ued-ros check`` rightly reported the bag and episodes.csv disagreeing.
+The graph's event publishers offer transient-local durability (``EVENT_PUB_QOS``) and the
+recorder asks for it where every publisher of a topic offers it; ``catch_up: false`` (a
+restarted recorder) takes only what is new, and a volatile publisher is still recorded.
+"""
+
+import signal
+import time
+
+import pytest
+from fault_helpers import wait_for
+
+rclpy = pytest.importorskip('rclpy')
+msgs = pytest.importorskip('ued_ros_msgs.msg')
+
+from ued_ros.bag import read_bag  # noqa: E402
+
+pytestmark = pytest.mark.graph
+
+EARLY = 40
+"""Messages each publisher sends before the recorder starts."""
+
+
+def _steps(bag, topic):
+    return [m.msg.step for m in read_bag(bag, [topic])]
+
+
+def _record_late(ros_env, tmp_path, procs, *params, join_volatile=False):
+    """Publish EARLY messages on a transient-local and a volatile topic, start the recorder,
+    publish EARLY more once it subscribed; return (bag path, recorder log text)."""
+    from ued_ros.ros.common import EVENT_PUB_QOS, EVENT_QOS
+
+    bag = tmp_path / 'bag'
+    rclpy.init()
+    node = rclpy.create_node('publisher', namespace='/ued')
+    latched = node.create_publisher(msgs.Metrics, 'teacher_state', EVENT_PUB_QOS)
+    volatile = node.create_publisher(msgs.Metrics, 'policy_stats', EVENT_QOS)
+    pubs = [latched, volatile]
+
+    def publish(steps):
+        for step in steps:
+            for pub in pubs:
+                pub.publish(msgs.Metrics(source='test', step=step, names=[], values=[]))
+            rclpy.spin_once(node, timeout_sec=0.005)
+
+    try:
+        publish(range(EARLY))
+        rec = procs.node('recorder_node', ros_env, 'recorder', '/ued',
+                         'topics:=[teacher_state, policy_stats]', f'bag_path:={bag}', *params)
+        wait_for(lambda: (rclpy.spin_once(node, timeout_sec=0.1),
+                          rec.log.read_text().count('recording /ued/') == 2)[1], 60,
+                 what='the recorder to subscribe to both topics')
+        if join_volatile:
+            # A volatile publisher joining the transient-local subscription does not match it.
+            pubs.append(node.create_publisher(msgs.Metrics, 'teacher_state', EVENT_QOS))
+            wait_for(lambda: (rclpy.spin_once(node, timeout_sec=0.1),
+                              'offers volatile durability' in rec.log.read_text())[1], 30,
+                     what='the incompatible-QoS warning')
+        # The volatile topic's subscription has matched once a message of the second batch
+        # arrives; publishing for 2 s leaves discovery that long.
+        t_end = time.monotonic() + 2.0
+        step = EARLY
+        while time.monotonic() < t_end:
+            publish([step])
+            step += 1
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(20) == 0, rec.log.read_text()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    return bag, step, rec.log.read_text()
+
+
+def test_a_late_recorder_records_the_history_of_transient_local_publishers(ros_env, tmp_path,
+                                                                           procs):
+    bag, sent, log = _record_late(ros_env, tmp_path, procs)
+    assert 'recording /ued/teacher_state [ued_ros_msgs/msg/Metrics] with what was published' \
+        in log
+    assert 'recording /ued/policy_stats [ued_ros_msgs/msg/Metrics]\n' in log
+    # Every message of the transient-local publisher, the ones before the recorder included.
+    assert _steps(bag, '/ued/teacher_state') == list(range(sent))
+    # The volatile publisher: adapted to (a transient-local subscription would not match it),
+    # recorded from some point after the recorder joined, gap-free from there.
+    volatile = _steps(bag, '/ued/policy_stats')
+    assert volatile and volatile[0] >= EARLY, volatile[:3]
+    assert volatile == list(range(volatile[0], sent))
+
+
+def test_catch_up_false_records_only_what_is_new(ros_env, tmp_path, procs):
+    bag, sent, log = _record_late(ros_env, tmp_path, procs, 'catch_up:=false')
+    assert 'with what was published before' not in log
+    got = _steps(bag, '/ued/teacher_state')
+    assert got and got[0] >= EARLY and got == list(range(got[0], sent)), got[:3]
+
+
+def test_a_volatile_publisher_joining_later_is_named(ros_env, tmp_path, procs):
+    bag, sent, log = _record_late(ros_env, tmp_path, procs, join_volatile=True)
+    assert 'offers volatile durability' in log and 'catch_up:=false' in log
+    # The transient-local publisher's messages are all there, each once: the volatile one's
+    # copies (the same steps) were not recorded.
+    assert _steps(bag, '/ued/teacher_state') == list(range(sent))
