@@ -106,3 +106,42 @@ def test_a_volatile_publisher_joining_later_is_named(ros_env, tmp_path, procs):
     # The transient-local publisher's messages are all there, each once: the volatile one's
     # copies (the same steps) were not recorded.
     assert _steps(bag, '/ued/teacher_state') == list(range(sent))
+
+
+def test_every_topic_a_run_records_has_transient_local_publishers(ctx, tmp_path):
+    """The graph's own nodes, built in-process: a publisher of a recorded topic left volatile
+    would bring the start-up race back for that topic (the recorder falls back to volatile)."""
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSDurabilityPolicy
+
+    from ued_ros.core.algo_graph import algo_graph
+    from ued_ros.ros.curriculum_node import CurriculumNode
+    from ued_ros.ros.policy_node import PolicyNode
+    from ued_ros.ros.simulator_node import SimulatorNode
+    from ued_ros.ros.teacher_node import TeacherNode
+
+    ns = '/ued/qos'
+    kw = {'context': ctx, 'start_parameter_services': False}
+    env = Parameter('env', value='InvertedPendulum-v5')
+    nodes = [SimulatorNode(namespace=f'{ns}/protagonist', parameter_overrides=[env], **kw),
+             PolicyNode(namespace=f'{ns}/protagonist', parameter_overrides=[
+                 env, Parameter('log_dir', value=str(tmp_path / 'logs')),
+                 Parameter('checkpoint_path', value=str(tmp_path / 'policy.pt'))], **kw),
+             TeacherNode(namespace=ns, parameter_overrides=[
+                 env, Parameter('algo', value='plr'),
+                 Parameter('checkpoint_path', value=str(tmp_path / 'teacher.pt'))], **kw),
+             CurriculumNode(namespace=ns, **kw)]
+    try:
+        offered = {}
+        for node in nodes:
+            for pub in node.publishers:
+                offered.setdefault(pub.topic_name, []).append(pub.qos_profile.durability)
+        recorded = [f'{ns}/{t}' for t in algo_graph('plr').recorder_topics()]
+        assert [t for t in recorded if t not in offered] == []  # every one has a publisher
+        volatile = {t: d for t in recorded for d in offered[t]
+                    if d != QoSDurabilityPolicy.TRANSIENT_LOCAL}
+        assert volatile == {}
+    finally:
+        for node in nodes:
+            getattr(node, 'close', lambda: None)()
+            node.destroy_node()
