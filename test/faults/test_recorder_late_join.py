@@ -30,8 +30,11 @@ def _steps(bag, topic):
 
 
 def _record_late(ros_env, tmp_path, procs, *params, join_volatile=False):
-    """Publish EARLY messages on a transient-local and a volatile topic, start the recorder,
-    publish EARLY more once it subscribed; return (bag path, recorder log text)."""
+    """Publish EARLY messages on a transient-local, a volatile and a best-effort topic,
+    start the recorder, publish for 2 s once it subscribed; return (bag path, messages each
+    publisher sent, recorder log text)."""
+    from rclpy.qos import QoSProfile, QoSReliabilityPolicy
+
     from ued_ros.ros.common import EVENT_PUB_QOS, EVENT_QOS
 
     bag = tmp_path / 'bag'
@@ -39,7 +42,9 @@ def _record_late(ros_env, tmp_path, procs, *params, join_volatile=False):
     node = rclpy.create_node('publisher', namespace='/ued')
     latched = node.create_publisher(msgs.Metrics, 'teacher_state', EVENT_PUB_QOS)
     volatile = node.create_publisher(msgs.Metrics, 'policy_stats', EVENT_QOS)
-    pubs = [latched, volatile]
+    best_effort = node.create_publisher(msgs.Metrics, 'sim_stats', QoSProfile(
+        depth=10, reliability=QoSReliabilityPolicy.BEST_EFFORT))
+    pubs = [latched, volatile, best_effort]
 
     def publish(steps):
         for step in steps:
@@ -50,10 +55,11 @@ def _record_late(ros_env, tmp_path, procs, *params, join_volatile=False):
     try:
         publish(range(EARLY))
         rec = procs.node('recorder_node', ros_env, 'recorder', '/ued',
-                         'topics:=[teacher_state, policy_stats]', f'bag_path:={bag}', *params)
+                         'topics:=[teacher_state, policy_stats, sim_stats]', f'bag_path:={bag}',
+                         *params)
         wait_for(lambda: (rclpy.spin_once(node, timeout_sec=0.1),
-                          rec.log.read_text().count('recording /ued/') == 2)[1], 60,
-                 what='the recorder to subscribe to both topics')
+                          rec.log.read_text().count('recording /ued/') == 3)[1], 60,
+                 what='the recorder to subscribe to the three topics')
         if join_volatile:
             # A volatile publisher joining the transient-local subscription does not match it.
             pubs.append(node.create_publisher(msgs.Metrics, 'teacher_state', EVENT_QOS))
@@ -91,6 +97,11 @@ def test_a_late_recorder_records_the_history_of_transient_local_publishers(ros_e
     volatile = _steps(bag, '/ued/policy_stats')
     assert volatile and volatile[0] >= EARLY, volatile[:3]
     assert volatile == list(range(volatile[0], sent))
+    # A best-effort publisher: recorded too (a reliable subscription would not match it).
+    best_effort = _steps(bag, '/ued/sim_stats')
+    assert best_effort and best_effort[0] >= EARLY and best_effort[-1] >= sent - 10, \
+        best_effort[-3:]
+    assert 'offers an incompatible' not in log
 
 
 def test_catch_up_false_records_only_what_is_new(ros_env, tmp_path, procs):

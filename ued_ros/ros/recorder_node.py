@@ -11,8 +11,9 @@ the message definitions, so ``ros2 bag info`` / ``AnyReader`` read the bag. Para
 Late joining: discovery takes a moment, and a volatile subscription misses what a publisher
 sent before the two matched. The graph's event publishers keep their last messages for late
 joiners (``EVENT_PUB_QOS``, transient-local), and the recorder asks for them where every
-publisher of a topic offers that (as ``ros2 bag record`` adapts its QoS to the publishers), so a
-recorder started after the graph still records its first episodes. ``catch_up: false`` takes
+publisher of a topic offers that (as ``ros2 bag record`` adapts its QoS to the publishers, and
+best-effort where one publisher is), so a recorder started after the graph still records its
+first episodes. ``catch_up: false`` takes
 only what is new: a recorder restarted beside running publishers, whose history the previous
 bag already holds, would otherwise record it twice.
 
@@ -25,6 +26,7 @@ timer tick or message, after the parameters were checked: a rejected start write
 
 from __future__ import annotations
 
+import copy
 import functools
 import importlib
 import os
@@ -32,7 +34,7 @@ import time
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import QoSDurabilityPolicy
+from rclpy.qos import QoSDurabilityPolicy, QoSPolicyKind, QoSReliabilityPolicy
 
 from ued_ros.bag import STORAGES, BagWriter
 from ued_ros.core.errors import ConfigError, UnknownNameError
@@ -135,19 +137,29 @@ class RecorderNode(Node):
             stamped = cls if hasattr(cls, 'run_id') else None
             latched = self.catch_up and all(
                 i.qos_profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL for i in offered)
+            qos = copy.copy(EVENT_PUB_QOS if latched else EVENT_QOS)
+            if any(i.qos_profile.reliability == QoSReliabilityPolicy.BEST_EFFORT
+                   for i in offered):
+                qos.reliability = QoSReliabilityPolicy.BEST_EFFORT  # matches every publisher
             self.create_subscription(
                 cls, topic, lambda data, topic=topic, cls=stamped: self._write(topic, data, cls),
-                EVENT_PUB_QOS if latched else EVENT_QOS, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(
-                    incompatible_qos=lambda event, topic=topic: self._incompatible(topic)))
+                qos, raw=True, event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=lambda event, topic=topic: self._incompatible(topic, event)))
             self.get_logger().info(f'recording {topic} [{type_name}]'
                                    + (' with what was published before' if latched else ''))
 
-    def _incompatible(self, topic: str) -> None:
-        self.get_logger().warning(
-            f'{topic}: a publisher that joined later offers volatile durability, which this '
-            'recorder\'s transient-local subscription does not match: its messages are not '
-            'recorded (start the recorder with catch_up:=false to record every publisher)')
+    def _incompatible(self, topic: str, event) -> None:
+        """A publisher that joined after the subscription offers QoS it does not match."""
+        kind = getattr(event, 'last_policy_kind', None)
+        if kind == QoSPolicyKind.DURABILITY:
+            what = ('volatile durability, which this recorder\'s transient-local subscription '
+                    'does not match: its messages are not recorded (start the recorder with '
+                    'catch_up:=false to record every publisher)')
+        else:
+            name = kind.name.lower() if kind is not None else 'a QoS policy'
+            what = (f'an incompatible {name} policy: its messages are not recorded (the '
+                    'subscription was made for the publishers there at the start)')
+        self.get_logger().warning(f'{topic}: a publisher that joined later offers {what}')
 
     def _flush(self) -> None:
         if self.bag is not None:
