@@ -13,9 +13,8 @@ sent before the two matched. The graph's event publishers keep their last messag
 joiners (``EVENT_PUB_QOS``, transient-local), and the recorder asks for them where every
 publisher of a topic offers that (as ``ros2 bag record`` adapts its QoS to the publishers, and
 best-effort where one publisher is), so a recorder started after the graph still records its
-first episodes. ``catch_up: false`` takes
-only what is new: a recorder restarted beside running publishers, whose history the previous
-bag already holds, would otherwise record it twice.
+first episodes. ``catch_up: false`` takes only what is new: a recorder restarted beside running
+publishers, whose history the previous bag already holds, would otherwise record it twice.
 
 Crash safety: rosbags writes nothing durable before ``close()`` (see :mod:`ued_ros.bag`), so the
 recorder flushes the bag every ``flush_every_s``; a recorder killed with SIGKILL leaves an
