@@ -1,7 +1,7 @@
 """A recorder started after the publishers still records what they sent before it joined.
 
 Discovery takes a moment, and a volatile subscription misses what a publisher sent before the
-two matched: a recorder started last by ``ued-ros train`` missed the first 7-9 episodes of a
+two matched: a recorder started last by ``ued-ros train`` missed the first 7-10 episodes of a
 run under CI load, and ``ued-ros check`` rightly reported the bag and episodes.csv disagreeing.
 The graph's event publishers offer transient-local durability (``EVENT_PUB_QOS``) and the
 recorder asks for it where every publisher of a topic offers it; ``catch_up: false`` (a
